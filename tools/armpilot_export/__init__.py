@@ -1,0 +1,1 @@
+"""armpilot reference networks and ONNX bundle exporter."""

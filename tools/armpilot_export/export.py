@@ -1,0 +1,407 @@
+"""Export the encoder and the one-step controller to ONNX, with golden vectors and manifest.
+
+    python -m armpilot_export --out ../models/default --seed 0            # seeded demo model
+    python -m armpilot_export --out ../models/mine --checkpoint net.pt    # trained weights
+
+See tools/README.md for the bundle and golden-vector format.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+from .model import JOINTS, TASKS, ArmPilotNet, Config, EncoderMean, init_seeded
+
+OPSET = 17
+IMAGE_MEAN = (0.5, 0.5, 0.5)
+IMAGE_STD = (0.5, 0.5, 0.5)
+GOLDEN_TOLERANCE = 1e-4
+PARITY_LIMIT = 1e-5  # torch vs onnxruntime, checked at export time
+ROLLOUT_TICKS = 4
+ROLLOUT_TASK = 1
+STEP_CASES = 4
+# model value y -> servo pulse: pulse = offset + scale * y (roboinstruct-2 conventions)
+PULSE = {name: (0.0, 2000.0) for name in JOINTS}
+PULSE["gripper"] = (2400.0, -1400.0)
+
+ENCODER_FILE = "encoder.onnx"
+CONTROLLER_FILE = "controller.onnx"
+GOLDEN_FILE = "golden.bin"
+MANIFEST_FILE = "manifest.toml"
+
+
+def state_names(cfg: Config) -> list[tuple[str, str]]:
+    """(input, output) names of the controller state, in graph order."""
+    out = []
+    for k in range(cfg.lstm_layers):
+        out += [(f"h{k}", f"h{k}_out"), (f"c{k}", f"c{k}_out")]
+    return out
+
+
+# --------------------------------------------------------------------------- model
+
+
+def load_checkpoint(net: ArmPilotNet, path: str) -> None:
+    """Load a trainer's state_dict: ArmPilotNet keys (encoder.*, controller.*, optionally
+    generator.*), possibly wrapped as {"state_dict": ...} or {"model": ...}."""
+    sd = torch.load(path, map_location="cpu", weights_only=True)
+    for wrap in ("state_dict", "model"):
+        if isinstance(sd, dict) and wrap in sd and isinstance(sd[wrap], dict):
+            sd = sd[wrap]
+    if not isinstance(sd, dict):
+        raise SystemExit(f"{path}: not a state_dict")
+    for part in ("encoder", "controller", "generator"):
+        sub = {k[len(part) + 1 :]: v for k, v in sd.items() if k.startswith(part + ".")}
+        if not sub:
+            if part == "generator":
+                continue
+            raise SystemExit(f"{path}: no '{part}.*' keys (expected an ArmPilotNet state_dict)")
+        getattr(net, part).load_state_dict(sub, strict=True)
+    other = sorted({k.split(".")[0] for k in sd} - {"encoder", "controller", "generator"})
+    if other:
+        print(f"note: ignoring checkpoint entries {other}", file=sys.stderr)
+
+
+def build_net(seed: int, checkpoint: str | None) -> ArmPilotNet:
+    net = init_seeded(ArmPilotNet(Config()), seed)
+    if checkpoint:
+        load_checkpoint(net, checkpoint)
+    return net.eval()
+
+
+def export_onnx(module: torch.nn.Module, args: tuple, path: Path, inputs, outputs) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            module,
+            args,
+            str(path),
+            dynamo=False,
+            export_params=True,
+            opset_version=OPSET,
+            do_constant_folding=True,
+            input_names=list(inputs),
+            output_names=list(outputs),
+        )
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model)
+    for t in model.graph.initializer:
+        if t.data_location == onnx.TensorProto.EXTERNAL:
+            raise RuntimeError(f"{path}: initializer {t.name} uses external data")
+    got_in = [i.name for i in model.graph.input]
+    got_out = [o.name for o in model.graph.output]
+    if got_in != list(inputs) or got_out != list(outputs):
+        raise RuntimeError(f"{path}: graph io {got_in} -> {got_out}, wanted {inputs} -> {outputs}")
+    for v in list(model.graph.input) + list(model.graph.output):
+        dims = v.type.tensor_type.shape.dim
+        if any(not d.HasField("dim_value") for d in dims):
+            raise RuntimeError(f"{path}: {v.name} has a dynamic dimension")
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def normalise(pixels_u8: np.ndarray) -> np.ndarray:
+    """[H, W, 3] uint8 RGB -> [1, 3, H, W] float32, value = (pixel/255 - mean)/std."""
+    x = pixels_u8.astype(np.float32) / np.float32(255.0)
+    x = (x - np.asarray(IMAGE_MEAN, np.float32)) / np.asarray(IMAGE_STD, np.float32)
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
+
+
+def synthetic_image(size: int) -> np.ndarray:
+    """A smooth test scene as 8-bit RGB: colour gradients, a disc and a rectangle."""
+    y, x = np.mgrid[0:size, 0:size].astype(np.float64) / (size - 1)
+    r = x
+    g = y
+    b = 0.5 + 0.4 * np.sin(2 * np.pi * np.hypot(x - 0.5, y - 0.5) * 2)
+    img = np.stack([r, g, b], axis=-1)
+    disc = np.hypot(x - 0.3, y - 0.65) < 0.15
+    img[disc] = (0.9, 0.25, 0.1)
+    rect = (x > 0.6) & (x < 0.85) & (y > 0.15) & (y < 0.4)
+    img[rect] = (0.1, 0.3, 0.8)
+    return np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------- golden
+
+
+class Golden:
+    def __init__(self) -> None:
+        self.tensors: list[tuple[str, int, tuple[int, ...]]] = []
+        self.chunks: list[np.ndarray] = []
+        self.offset = 0
+
+    def add(self, name: str, a: np.ndarray) -> None:
+        a = np.ascontiguousarray(a, dtype="<f4")
+        self.tensors.append((name, self.offset, tuple(a.shape)))
+        self.chunks.append(a.reshape(-1))
+        self.offset += a.size
+
+    def bytes(self) -> bytes:
+        return b"".join(c.tobytes() for c in self.chunks)
+
+
+def ort_session(path: Path) -> ort.InferenceSession:
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def max_err(a, b) -> float:
+    return float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))))
+
+
+def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceSession, seed: int):
+    cfg = net.cfg
+    rng = np.random.default_rng(seed + 1000)
+    gold = Golden()
+    # "rollout" compares each step with torch fed the same (onnxruntime) state; "rollout_free"
+    # lets torch carry its own state through all 24 steps (drift, checked against tolerance).
+    errs = {"encoder": 0.0, "step": 0.0, "rollout": 0.0, "rollout_free": 0.0}
+    sn = state_names(cfg)
+    out_names = ["mu", "sigma_raw", "alpha_logits"] + [o for _, o in sn]
+
+    def torch_step(features, state):
+        with torch.no_grad():
+            outs = net.controller(torch.from_numpy(features), *(torch.from_numpy(s) for s in state))
+        return [o.numpy() for o in outs]
+
+    # encoder cases
+    images = [
+        normalise(synthetic_image(cfg.image_size)),
+        rng.uniform(-1.0, 1.0, (1, 3, cfg.image_size, cfg.image_size)).astype(np.float32),
+    ]
+    means = []
+    for k, img in enumerate(images):
+        (mean,) = enc.run(["mean"], {"image": img})
+        with torch.no_grad():
+            ref = net.encoder(torch.from_numpy(img))[0].numpy()
+        errs["encoder"] = max(errs["encoder"], max_err(mean, ref))
+        gold.add(f"encoder.{k}.input", img)
+        gold.add(f"encoder.{k}.mean", mean)
+        means.append(mean)
+
+    # single steps with random features and state
+    for k in range(STEP_CASES):
+        feats = (rng.standard_normal((1, cfg.feature_size)) * 0.5).astype(np.float32)
+        state = [(rng.standard_normal((1, cfg.lstm_cells)) * 0.5).astype(np.float32) for _ in sn]
+        outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, state)}})
+        for o, r in zip(outs, torch_step(feats, state)):
+            errs["step"] = max(errs["step"], max_err(o, r))
+        gold.add(f"step.{k}.features", feats)
+        for (i, _), s in zip(sn, state):
+            gold.add(f"step.{k}.{i}", s)
+        for name, o in zip(out_names, outs):
+            gold.add(f"step.{k}.{name}", o)
+
+    # rollout: 4 ticks x 6 joints, state carried, prev_joint = mu of the top alpha logit
+    state = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
+    tstate = [s.copy() for s in state]
+    prev = 0.0
+    min_gap = float("inf")
+    nj = cfg.num_joints
+    for t in range(ROLLOUT_TICKS * nj):
+        tick, j = divmod(t, nj)
+        latent = means[0] if tick < ROLLOUT_TICKS // 2 else means[1]
+        task = np.zeros((1, cfg.num_tasks), np.float32)
+        task[0, ROLLOUT_TASK] = 1.0
+        joint = np.zeros((1, nj), np.float32)
+        joint[0, j] = 1.0
+        feats = np.concatenate([latent, task, np.float32([[prev]]), joint], axis=1).astype(np.float32)
+        outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, state)}})
+        for o, r in zip(outs, torch_step(feats, state)):
+            errs["rollout"] = max(errs["rollout"], max_err(o, r))
+        touts = torch_step(feats, tstate)
+        for o, r in zip(outs, touts):
+            errs["rollout_free"] = max(errs["rollout_free"], max_err(o, r))
+        mu, sigma_raw, alpha = outs[:3]
+        gold.add(f"rollout.{t}.features", feats)
+        gold.add(f"rollout.{t}.mu", mu)
+        gold.add(f"rollout.{t}.sigma_raw", sigma_raw)
+        gold.add(f"rollout.{t}.alpha_logits", alpha)
+        top2 = np.sort(alpha[0])[-2:]
+        min_gap = min(min_gap, float(top2[1] - top2[0]))
+        prev = float(mu[0, int(np.argmax(alpha[0]))])
+        state, tstate = list(outs[3:]), list(touts[3:])
+    for (_, o), s in zip(sn, state):
+        gold.add(f"rollout.final.{o}", s)
+    return gold, errs, min_gap
+
+
+# --------------------------------------------------------------------------- manifest
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def toml_str(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def toml_floats(xs) -> str:
+    return "[" + ", ".join(repr(float(x)) for x in xs) + "]"
+
+
+def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
+    L = []
+    L.append("# armpilot model bundle, written by tools/armpilot_export (do not edit by hand:")
+    L.append("# the sha256 entries in [files] cover every other file of the bundle).")
+    L.append("format_version = 1")
+    L.append("tasks = [" + ", ".join(toml_str(t) for t in TASKS) + "]")
+    L.append("")
+    L.append("[model]")
+    L.append(f"name = {toml_str(info['name'])}")
+    L.append(f"version = {toml_str(info['version'])}")
+    L.append(f"description = {toml_str(info['description'])}")
+    L.append("")
+    L.append("[image]")
+    L.append(f"width = {cfg.image_size}")
+    L.append(f"height = {cfg.image_size}")
+    L.append('channel_order = "rgb"')
+    L.append('layout = "nchw"')
+    L.append(f"mean = {toml_floats(IMAGE_MEAN)}  # value = (pixel/255 - mean)/std")
+    L.append(f"std = {toml_floats(IMAGE_STD)}")
+    L.append("crop = [0.0, 0.0, 1.0, 1.0]  # fractions x0, y0, x1, y1 of the raw frame")
+    L.append("")
+    L.append("[encoder]")
+    L.append(f'file = "{ENCODER_FILE}"')
+    L.append('input = "image"')
+    L.append('output = "mean"')
+    L.append(f"latent_size = {cfg.latent_size}")
+    L.append("")
+    L.append("[controller]")
+    L.append(f'file = "{CONTROLLER_FILE}"')
+    L.append('features_input = "features"')
+    L.append('features = ["latent", "task", "prev_joint", "joint_index"]')
+    L.append('mu = "mu"')
+    L.append('sigma = "sigma_raw"')
+    L.append('alpha = "alpha_logits"')
+    L.append("state = [")
+    for i, o in state_names(cfg):
+        L.append(f'  {{ input = "{i}", output = "{o}", size = {cfg.lstm_cells} }},')
+    L.append("]")
+    L.append("")
+    L.append("[mdn]")
+    L.append(f"components = {cfg.components}")
+    L.append('sigma_activation = "exp"')
+    L.append("default_bias = 1.0")
+    L.append("")
+    L.append("[control]")
+    L.append("rate_hz = 4.0")
+    for name in JOINTS:
+        off, scale = PULSE[name]
+        L.append("")
+        L.append("[[joints]]")
+        L.append(f'name = "{name}"')
+        L.append(f"pulse_offset = {off!r}")
+        L.append(f"pulse_scale = {scale!r}")
+    L.append("")
+    L.append("[files]")
+    for fname, h in files.items():
+        L.append(f'"{fname}" = "{h}"')
+    L.append("")
+    L.append("[golden]")
+    L.append(f'file = "{GOLDEN_FILE}"')
+    L.append(f"tolerance = {GOLDEN_TOLERANCE!r}")
+    L.append("tensors = [")
+    for name, off, shape in gold.tensors:
+        L.append(f'  {{ name = "{name}", offset = {off}, shape = [{", ".join(map(str, shape))}] }},')
+    L.append("]")
+    return "\n".join(L) + "\n"
+
+
+# --------------------------------------------------------------------------- main
+
+
+def export_bundle(
+    out: str | os.PathLike,
+    seed: int = 0,
+    checkpoint: str | None = None,
+    name: str = "armpilot-default",
+    version: str = "0.1.0",
+    description: str | None = None,
+    verbose: bool = True,
+) -> dict:
+    """Write encoder.onnx, controller.onnx, golden.bin and manifest.toml into `out`.
+    Returns the max torch-vs-onnxruntime errors and the smallest top-2 alpha-logit gap."""
+    torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    net = build_net(seed, checkpoint)
+    cfg = net.cfg
+    if description is None:
+        description = (
+            f"trained weights from {Path(checkpoint).name}"
+            if checkpoint
+            else f"seeded untrained weights (seed {seed}); for tests and the simulator demo"
+        )
+
+    image = torch.zeros(1, 3, cfg.image_size, cfg.image_size)
+    export_onnx(EncoderMean(net.encoder).eval(), (image,), out / ENCODER_FILE, ["image"], ["mean"])
+    sn = state_names(cfg)
+    feats = torch.zeros(1, cfg.feature_size)
+    state = tuple(torch.zeros(1, cfg.lstm_cells) for _ in sn)
+    export_onnx(
+        net.controller,
+        (feats, *state),
+        out / CONTROLLER_FILE,
+        ["features"] + [i for i, _ in sn],
+        ["mu", "sigma_raw", "alpha_logits"] + [o for _, o in sn],
+    )
+
+    gold, errs, min_gap = make_golden(
+        net, ort_session(out / ENCODER_FILE), ort_session(out / CONTROLLER_FILE), seed
+    )
+    (out / GOLDEN_FILE).write_bytes(gold.bytes())
+
+    files = {f: sha256(out / f) for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE)}
+    info = {"name": name, "version": version, "description": description}
+    (out / MANIFEST_FILE).write_text(manifest_text(cfg, info, files, gold))
+
+    if verbose:
+        print("max |torch - onnxruntime|:")
+        for k, v in errs.items():
+            print(f"  {k:12s} {v:.3e}")
+        print(f"smallest top-2 alpha_logits gap in the rollout: {min_gap:.3e}")
+        for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, MANIFEST_FILE):
+            print(f"  {out / f}: {(out / f).stat().st_size} bytes")
+    worst = max(errs["encoder"], errs["step"], errs["rollout"])
+    if worst >= PARITY_LIMIT:
+        raise SystemExit(f"torch and onnxruntime disagree: max abs error {worst:.3e} >= {PARITY_LIMIT}")
+    if errs["rollout_free"] >= GOLDEN_TOLERANCE:
+        raise SystemExit(f"free-running rollout drifts by {errs['rollout_free']:.3e} >= {GOLDEN_TOLERANCE}")
+    if min_gap < 2 * GOLDEN_TOLERANCE:
+        print(
+            f"warning: rollout top-2 alpha_logits gap {min_gap:.2e} is close to the golden "
+            "tolerance; a runtime that recomputes prev_joint may pick another component",
+            file=sys.stderr,
+        )
+    return {**errs, "min_alpha_gap": min_gap}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m armpilot_export", description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="bundle directory to write")
+    p.add_argument("--seed", type=int, default=0, help="seed of the untrained weights and golden inputs")
+    p.add_argument("--checkpoint", help="ArmPilotNet state_dict saved by a trainer (torch.save)")
+    p.add_argument("--name", default="armpilot-default", help="[model].name")
+    p.add_argument("--model-version", default="0.1.0", help="[model].version")
+    p.add_argument("--description", help="[model].description")
+    a = p.parse_args(argv)
+    export_bundle(a.out, a.seed, a.checkpoint, a.name, a.model_version, a.description)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,277 @@
+"""PyTorch reference networks (Rahmatizadeh et al., section III "Neural Network Architecture").
+
+Three parts:
+
+* ``Encoder``: the VAE-GAN encoder shared with the controller. 128x128 RGB in, the
+  256-d latent mean and log-variance out. The runtime only ever uses the mean
+  (``EncoderMean`` is the exported wrapper).
+* ``Controller``: ONE autoregressive step of the 3-layer layer-normalised LSTM with
+  skip connections from the input to every layer, and the MDN head on the
+  concatenation of all layers' outputs. The recurrent state is explicit
+  (inputs h0,c0,h1,c1,h2,c2 -> outputs h0_out..c2_out), so the runtime owns it.
+* ``Generator``: latent -> image, for reconstructions during training. Not exported.
+
+``ArmPilotNet`` bundles them; its ``state_dict()`` (keys ``encoder.*``,
+``controller.*``, ``generator.*``) is the checkpoint format ``--checkpoint`` reads.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+TASKS = ["pick_place", "push_to_pose", "push_cloth", "close_pliers", "pick_towel"]
+JOINTS = ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
+
+
+@dataclass(frozen=True)
+class Config:
+    image_size: int = 128
+    latent_size: int = 256
+    num_tasks: int = len(TASKS)
+    num_joints: int = len(JOINTS)
+    lstm_layers: int = 3
+    lstm_cells: int = 100
+    components: int = 50
+    dropout: float = 0.5
+    conv_channels: tuple = field(default=(16, 32, 64, 128))
+
+    @property
+    def feature_size(self) -> int:
+        # latent, task one-hot, previously sampled joint value, joint-index one-hot
+        return self.latent_size + self.num_tasks + 1 + self.num_joints
+
+    @property
+    def conv_out(self) -> int:
+        side = self.image_size // (2 ** len(self.conv_channels))
+        return self.conv_channels[-1] * side * side
+
+
+# --------------------------------------------------------------------------- encoder
+
+
+class Encoder(nn.Module):
+    """conv 4x4/2 3->16 (leaky ReLU 0.2), then 16->32, 32->64, 64->128 each with
+    BatchNorm and leaky ReLU; flatten (128*8*8 = 8192); linear heads to mean / logvar."""
+
+    def __init__(self, cfg: Config = Config()):
+        super().__init__()
+        layers: list[nn.Module] = []
+        cin = 3
+        for i, cout in enumerate(cfg.conv_channels):
+            layers.append(nn.Conv2d(cin, cout, 4, stride=2, padding=1, bias=(i == 0)))
+            if i > 0:
+                layers.append(nn.BatchNorm2d(cout))
+            layers.append(nn.LeakyReLU(0.2))
+            cin = cout
+        self.conv = nn.Sequential(*layers)
+        self.mean = nn.Linear(cfg.conv_out, cfg.latent_size)
+        self.logvar = nn.Linear(cfg.conv_out, cfg.latent_size)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = torch.flatten(self.conv(image), 1)
+        return self.mean(x), self.logvar(x)
+
+    @staticmethod
+    def sample(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        """Reparameterised z ~ q(z|x) (training only; the runtime uses the mean)."""
+        return mean + torch.randn_like(mean) * torch.exp(0.5 * logvar)
+
+
+class EncoderMean(nn.Module):
+    """Export wrapper: image -> latent mean only."""
+
+    def __init__(self, encoder: Encoder):
+        super().__init__()
+        self.encoder = encoder
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.encoder(image)[0]
+
+
+# --------------------------------------------------------------------------- generator
+
+
+class Generator(nn.Module):
+    """VAE-GAN decoder: latent -> 128x128 image in [-1, 1] (mirror of the encoder)."""
+
+    def __init__(self, cfg: Config = Config()):
+        super().__init__()
+        ch = list(cfg.conv_channels)[::-1]  # 128, 64, 32, 16
+        self.side = cfg.image_size // (2 ** len(ch))
+        self.ch0 = ch[0] * 2
+        self.fc = nn.Sequential(
+            nn.Linear(cfg.latent_size, self.ch0 * self.side * self.side, bias=False),
+            nn.BatchNorm1d(self.ch0 * self.side * self.side),
+            nn.ReLU(),
+        )
+        layers: list[nn.Module] = []
+        cin = self.ch0
+        for cout in ch:
+            layers += [
+                nn.ConvTranspose2d(cin, cout, 4, stride=2, padding=1, bias=False),
+                nn.BatchNorm2d(cout),
+                nn.ReLU(),
+            ]
+            cin = cout
+        layers += [nn.Conv2d(cin, 3, 3, padding=1), nn.Tanh()]
+        self.deconv = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = self.fc(z).view(z.shape[0], self.ch0, self.side, self.side)
+        return self.deconv(x)
+
+
+# --------------------------------------------------------------------------- controller
+
+
+class LayerNormLSTMCell(nn.Module):
+    """LSTM cell with layer normalisation (Ba et al. 2016).
+
+    gates = LN_g(W_g [x, h])  for g in (i, f, g, o), each gate normalised separately
+    c' = sigmoid(f) * c + sigmoid(i) * tanh(g)
+    h' = sigmoid(o) * tanh(LN_c(c'))
+    The carried cell state c' is the un-normalised one.
+    """
+
+    def __init__(self, input_size: int, hidden_size: int):
+        super().__init__()
+        self.hidden_size = hidden_size
+        # No bias: the LayerNorm shifts (beta) play that role.
+        self.linear = nn.Linear(input_size + hidden_size, 4 * hidden_size, bias=False)
+        self.ln_gates = nn.ModuleList(nn.LayerNorm(hidden_size) for _ in range(4))
+        self.ln_cell = nn.LayerNorm(hidden_size)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
+        pre = self.linear(torch.cat([x, h], dim=1))
+        n = self.hidden_size
+        i, f, g, o = (ln(pre[:, k * n : (k + 1) * n]) for k, ln in enumerate(self.ln_gates))
+        c_new = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h_new = torch.sigmoid(o) * torch.tanh(self.ln_cell(c_new))
+        return h_new, c_new
+
+
+class Controller(nn.Module):
+    """One step of the autoregressive controller.
+
+    forward(features, h0, c0, h1, c1, h2, c2) ->
+        (mu, sigma_raw, alpha_logits, h0_out, c0_out, h1_out, c1_out, h2_out, c2_out)
+
+    features = [latent (256) | task one-hot (5) | previous joint value (1) | joint one-hot (6)].
+    Layer 0 sees the features; layer k > 0 sees [features, h_{k-1}] (skip connections).
+    The MDN head maps [h0, h1, h2] (300) to 3*m values: mu, raw sigma (sigma = exp(raw))
+    and mixing logits (alpha = softmax(logits)); no activation is applied here.
+    """
+
+    def __init__(self, cfg: Config = Config()):
+        super().__init__()
+        self.cfg = cfg
+        f, n = cfg.feature_size, cfg.lstm_cells
+        self.cells = nn.ModuleList(
+            LayerNormLSTMCell(f if k == 0 else f + n, n) for k in range(cfg.lstm_layers)
+        )
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.head = nn.Linear(cfg.lstm_layers * n, 3 * cfg.components)
+
+    def forward(self, features: torch.Tensor, *state: torch.Tensor):
+        assert len(state) == 2 * len(self.cells)
+        outs, new_state = [], []
+        x = features
+        for k, cell in enumerate(self.cells):
+            h, c = cell(x, state[2 * k], state[2 * k + 1])
+            outs.append(h)
+            new_state += [h, c]
+            x = torch.cat([features, h], dim=1)
+        y = self.head(self.dropout(torch.cat(outs, dim=1)))
+        m = self.cfg.components
+        return (y[:, :m], y[:, m : 2 * m], y[:, 2 * m :], *new_state)
+
+    def zero_state(self, batch: int = 1) -> list[torch.Tensor]:
+        return [torch.zeros(batch, self.cfg.lstm_cells) for _ in range(2 * len(self.cells))]
+
+
+# --------------------------------------------------------------------------- whole net
+
+
+class ArmPilotNet(nn.Module):
+    def __init__(self, cfg: Config = Config()):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg)
+        self.controller = Controller(cfg)
+        self.generator = Generator(cfg)
+
+
+def init_seeded(net: ArmPilotNet, seed: int) -> ArmPilotNet:
+    """Deterministic, untrained but well-behaved weights for tests and the simulator demo.
+
+    * LSTM weights uniform(-0.08, 0.08) (the paper); LayerNorm gains 1 + U(-0.08, 0.08) and
+      shifts U(-0.08, 0.08), so that they are not the identity and the export exercises them.
+    * Encoder: PyTorch's default conv init, a unit-scale latent-mean head, random BatchNorm
+      affine parameters, and running statistics from a few random batches in train mode (so BN folding is exercised).
+    * MDN head: weights U(-0.01, 0.01); mu biases U(0.70, 0.80) (pulse = 2000*y, about
+      1400-1600 us, near the arm's home), sigma_raw biases ln(0.02), alpha biases N(0, 0.5).
+    """
+    cfg = net.cfg
+    torch.manual_seed(seed)
+    g = torch.Generator().manual_seed(seed)
+    # PyTorch's default init (convs, the generator's layers), redone under the seed.
+    for mod in net.modules():
+        if mod is not net and hasattr(mod, "reset_parameters"):
+            mod.reset_parameters()
+
+    def uniform_(t: torch.Tensor, lo: float, hi: float) -> None:
+        with torch.no_grad():
+            t.copy_(torch.rand(t.shape, generator=g) * (hi - lo) + lo)
+
+    # encoder / generator: default init from torch.manual_seed, then BN parameters.
+    # The mean head gets std 1/sqrt(fan_in) so the latent is roughly unit scale, as the KL
+    # prior makes it in a trained VAE; the log-variance head starts near 0 (unit variance).
+    enc = net.encoder
+    with torch.no_grad():
+        enc.mean.weight.copy_(torch.randn(enc.mean.weight.shape, generator=g) / math.sqrt(cfg.conv_out))
+        enc.mean.bias.zero_()
+    uniform_(enc.logvar.weight, -1e-3, 1e-3)
+    with torch.no_grad():
+        enc.logvar.bias.zero_()
+    for mod in list(net.encoder.modules()) + list(net.generator.modules()):
+        if isinstance(mod, (nn.BatchNorm1d, nn.BatchNorm2d)):
+            uniform_(mod.weight, 0.8, 1.2)
+            uniform_(mod.bias, -0.1, 0.1)
+
+    for cell in net.controller.cells:
+        uniform_(cell.linear.weight, -0.08, 0.08)
+        for ln in list(cell.ln_gates) + [cell.ln_cell]:
+            uniform_(ln.weight, 0.92, 1.08)
+            uniform_(ln.bias, -0.08, 0.08)
+
+    m = cfg.components
+    head = net.controller.head
+    uniform_(head.weight, -0.01, 0.01)
+    with torch.no_grad():
+        head.bias[:m].copy_(torch.rand(m, generator=g) * 0.10 + 0.70)
+        head.bias[m : 2 * m].fill_(math.log(0.02))
+        head.bias[2 * m :].copy_(torch.randn(m, generator=g) * 0.5)
+
+    # BatchNorm running statistics: random images in [-1, 1], train mode, no grad, as an
+    # exact average over the batches (momentum None) rather than a decayed one.
+    bns = [m for m in net.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    for bn in bns:
+        bn.reset_running_stats()
+        bn.momentum = None
+    net.train()
+    with torch.no_grad():
+        for _ in range(8):
+            img = torch.rand(16, 3, cfg.image_size, cfg.image_size, generator=g) * 2 - 1
+            # a random per-image brightness/contrast so the batches are not all alike
+            img = img * (torch.rand(16, 1, 1, 1, generator=g) * 0.8 + 0.2)
+            img = img + (torch.rand(16, 1, 1, 1, generator=g) - 0.5) * 0.5
+            mean, _ = net.encoder(img)
+            net.generator(mean)
+    for bn in bns:
+        bn.momentum = 0.1
+    net.eval()
+    return net

@@ -1,0 +1,194 @@
+"""Exporter checks (run by hand: `cd tools && python -m pytest tests`)."""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+TOOLS = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(TOOLS))
+
+from armpilot_export.export import export_bundle  # noqa: E402
+from armpilot_export.model import ArmPilotNet, Config, init_seeded  # noqa: E402
+
+DEFAULT_BUNDLE = TOOLS.parent / "models" / "default"
+
+# Keys of src/model/manifest.rs (serde deny_unknown_fields): required, optional.
+SCHEMA = {
+    "": ({"format_version", "model", "image", "encoder", "controller", "mdn", "control",
+          "tasks", "joints", "files"}, {"golden"}),
+    "model": ({"name", "version"}, {"description"}),
+    "image": ({"width", "height", "channel_order", "layout", "mean", "std"}, {"crop"}),
+    "encoder": ({"file", "input", "output", "latent_size"}, set()),
+    "controller": ({"file", "features_input", "features", "state", "mu", "sigma", "alpha"}, set()),
+    "controller.state": ({"input", "output", "size"}, set()),
+    "mdn": ({"components", "sigma_activation", "default_bias"}, set()),
+    "control": ({"rate_hz"}, set()),
+    "joints": ({"name", "pulse_offset", "pulse_scale"}, set()),
+    "golden": ({"file", "tolerance", "tensors"}, set()),
+    "golden.tensors": ({"name", "offset", "shape"}, set()),
+}
+
+# Ops the bundle may use: all are implemented by tract-onnx 0.23 (the runtime's engine).
+ALLOWED_OPS = {
+    "Conv", "LeakyRelu", "Flatten", "Reshape", "Gemm", "MatMul", "Add", "Mul", "Sigmoid",
+    "Tanh", "Concat", "Slice", "Split", "LayerNormalization", "Constant", "Identity",
+}
+
+
+def check_keys(table: dict, where: str) -> None:
+    required, optional = SCHEMA[where]
+    keys = set(table)
+    assert required <= keys, f"[{where}] misses {required - keys}"
+    assert keys <= required | optional, f"[{where}] has unknown keys {keys - required - optional}"
+
+
+def expected_golden_names() -> list[str]:
+    st = ["h0", "c0", "h1", "c1", "h2", "c2"]
+    out = [s + "_out" for s in st]
+    names = []
+    for k in range(2):
+        names += [f"encoder.{k}.input", f"encoder.{k}.mean"]
+    for k in range(4):
+        names += [f"step.{k}.{n}" for n in ["features", *st, "mu", "sigma_raw", "alpha_logits", *out]]
+    for t in range(24):
+        names += [f"rollout.{t}.{n}" for n in ["features", "mu", "sigma_raw", "alpha_logits"]]
+    names += [f"rollout.final.{o}" for o in out]
+    return names
+
+
+def io_shapes(values) -> list[tuple[str, list[int]]]:
+    return [(v.name, [d.dim_value for d in v.type.tensor_type.shape.dim]) for v in values]
+
+
+def check_bundle(d: Path) -> dict:
+    m = tomllib.loads((d / "manifest.toml").read_text())
+    check_keys(m, "")
+    for t in ["model", "image", "encoder", "controller", "mdn", "control", "golden"]:
+        check_keys(m[t], t)
+    for s in m["controller"]["state"]:
+        check_keys(s, "controller.state")
+    for j in m["joints"]:
+        check_keys(j, "joints")
+    for t in m["golden"]["tensors"]:
+        check_keys(t, "golden.tensors")
+
+    assert m["format_version"] == 1
+    assert m["tasks"] == ["pick_place", "push_to_pose", "push_cloth", "close_pliers", "pick_towel"]
+    assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
+    assert m["joints"][-1]["pulse_offset"] == 2400.0 and m["joints"][-1]["pulse_scale"] == -1400.0
+    assert m["controller"]["features"] == ["latent", "task", "prev_joint", "joint_index"]
+    assert m["mdn"] == {"components": 50, "sigma_activation": "exp", "default_bias": 1.0}
+
+    # hashes cover every other file in the bundle
+    assert set(m["files"]) == {p.name for p in d.iterdir() if p.name != "manifest.toml"}
+    for name, h in m["files"].items():
+        assert hashlib.sha256((d / name).read_bytes()).hexdigest() == h, name
+
+    # ONNX graphs: names, static shapes, no external data, supported ops
+    st = m["controller"]["state"]
+    enc = onnx.load(str(d / m["encoder"]["file"]))
+    ctl = onnx.load(str(d / m["controller"]["file"]))
+    for g in (enc, ctl):
+        onnx.checker.check_model(g)
+        assert all(t.data_location != onnx.TensorProto.EXTERNAL for t in g.graph.initializer)
+        assert {n.op_type for n in g.graph.node} <= ALLOWED_OPS
+        assert [o.version for o in g.opset_import if o.domain in ("", "ai.onnx")] == [17]
+    assert io_shapes(enc.graph.input) == [("image", [1, 3, 128, 128])]
+    assert io_shapes(enc.graph.output) == [("mean", [1, 256])]
+    assert io_shapes(ctl.graph.input) == [("features", [1, 268])] + [(s["input"], [1, 100]) for s in st]
+    assert io_shapes(ctl.graph.output) == [(n, [1, 50]) for n in ("mu", "sigma_raw", "alpha_logits")] + [
+        (s["output"], [1, 100]) for s in st
+    ]
+
+    # golden layout: contiguous, in order, filling the file exactly
+    gold = np.fromfile(d / m["golden"]["file"], dtype="<f4")
+    tensors = m["golden"]["tensors"]
+    assert [t["name"] for t in tensors] == expected_golden_names()
+    off = 0
+    G = {}
+    for t in tensors:
+        assert t["offset"] == off
+        n = int(np.prod(t["shape"]))
+        G[t["name"]] = gold[off : off + n].reshape(t["shape"])
+        off += n
+    assert off == gold.size
+    assert all(G[f"encoder.{k}.input"].shape == (1, 3, 128, 128) for k in range(2))
+
+    # replay through onnxruntime
+    tol = m["golden"]["tolerance"]
+    es = ort.InferenceSession(str(d / "encoder.onnx"), providers=["CPUExecutionProvider"])
+    cs = ort.InferenceSession(str(d / "controller.onnx"), providers=["CPUExecutionProvider"])
+    outs = ["mu", "sigma_raw", "alpha_logits"] + [s["output"] for s in st]
+    for k in range(2):
+        (mean,) = es.run(None, {"image": G[f"encoder.{k}.input"]})
+        np.testing.assert_allclose(mean, G[f"encoder.{k}.mean"], atol=tol, rtol=0)
+    for k in range(4):
+        feed = {"features": G[f"step.{k}.features"], **{s["input"]: G[f"step.{k}.{s['input']}"] for s in st}}
+        for name, v in zip(outs, cs.run(outs, feed)):
+            np.testing.assert_allclose(v, G[f"step.{k}.{name}"], atol=tol, rtol=0)
+    state = [np.zeros((1, s["size"]), np.float32) for s in st]
+    prev = 0.0
+    for t in range(24):
+        f = G[f"rollout.{t}.features"]
+        tick, j = divmod(t, 6)
+        latent = G["encoder.0.mean"] if tick < 2 else G["encoder.1.mean"]
+        np.testing.assert_array_equal(f[0, :256], latent[0])
+        np.testing.assert_array_equal(f[0, 256:261], np.eye(5, dtype=np.float32)[1])
+        assert f[0, 261] == np.float32(prev)
+        np.testing.assert_array_equal(f[0, 262:], np.eye(6, dtype=np.float32)[j])
+        res = cs.run(outs, {"features": f, **{s["input"]: x for s, x in zip(st, state)}})
+        for name, v in zip(outs[:3], res[:3]):
+            np.testing.assert_allclose(v, G[f"rollout.{t}.{name}"], atol=tol, rtol=0)
+        prev = float(G[f"rollout.{t}.mu"][0, np.argmax(G[f"rollout.{t}.alpha_logits"][0])])
+        state = res[3:]
+    for s, x in zip(st, state):
+        np.testing.assert_allclose(x, G[f"rollout.final.{s['output']}"], atol=tol, rtol=0)
+    return m
+
+
+def test_export_seeded(tmp_path):
+    res = export_bundle(tmp_path, seed=0, verbose=False)
+    assert max(res["encoder"], res["step"], res["rollout"]) < 1e-5
+    m = check_bundle(tmp_path)
+    assert m["model"]["name"] == "armpilot-default"
+    total = sum(p.stat().st_size for p in tmp_path.iterdir())
+    assert total < 15 * 1024 * 1024
+    # the untrained demo model stays near home: mu in model units ~0.75 (pulse ~1500 us)
+    gold = np.fromfile(tmp_path / "golden.bin", dtype="<f4")
+    for t in m["golden"]["tensors"]:
+        if t["name"].startswith("rollout.") and t["name"].endswith(".mu"):
+            mu = gold[t["offset"] : t["offset"] + 50]
+            assert 0.5 < mu.min() and mu.max() < 1.0
+
+
+def test_export_checkpoint(tmp_path):
+    net = init_seeded(ArmPilotNet(Config()), seed=7)
+    ckpt = tmp_path / "net.pt"
+    torch.save({"state_dict": net.state_dict()}, ckpt)
+    out = tmp_path / "bundle"
+    export_bundle(out, seed=0, checkpoint=str(ckpt), name="ckpt-test", verbose=False)
+    m = check_bundle(out)
+    assert m["model"]["name"] == "ckpt-test" and "net.pt" in m["model"]["description"]
+    # the exported controller computes the checkpoint's network, not the seed-0 one
+    cs = ort.InferenceSession(str(out / "controller.onnx"), providers=["CPUExecutionProvider"])
+    feats = np.random.default_rng(3).standard_normal((1, 268)).astype(np.float32)
+    state = [np.zeros((1, 100), np.float32)] * 6
+    names = [s["input"] for s in m["controller"]["state"]]
+    mu = cs.run(["mu"], {"features": feats, **dict(zip(names, state))})[0]
+    with torch.no_grad():
+        ref = net.controller(torch.from_numpy(feats), *(torch.from_numpy(s) for s in state))[0].numpy()
+    np.testing.assert_allclose(mu, ref, atol=1e-5, rtol=0)
+
+
+@pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.toml").exists(), reason="no models/default")
+def test_committed_default_bundle():
+    check_bundle(DEFAULT_BUNDLE)
