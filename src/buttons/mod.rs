@@ -1,0 +1,202 @@
+//! Buttons and LEDs: the person at the robot picks the task.
+//!
+//! # Operator's manual
+//! - Wiring: one momentary push button per task and one stop button, each between a BCM
+//!   GPIO pin and GND (internal pull-ups, active low). Optional LEDs, each through a 330 Ω
+//!   resistor from a GPIO pin to GND: one per task, or a single status LED with blink codes.
+//! - Device: `/dev/gpiochip0` through rppal; the service user must be in group `gpio`.
+//! - Without GPIO (a laptop, CI): `buttons.backend = "stdin"` reads keys `1`..`5` (task) and
+//!   `s` (stop) from standard input, or `"fifo"` reads the same from a named pipe
+//!   (`echo 2 > /run/armpilot/buttons`).
+//! - States: idle (at home) — running task k — fault. Per-task LEDs: the running task's LED
+//!   is lit, all blink together on fault, all off when idle. Status LED: slow blink idle,
+//!   steady on running, fast blink fault.
+//!
+//! # Layers
+//! - [`TaskButtons`] / [`StatusLeds`]: what the control loop reads and drives (never blocking).
+//! - [`logic::Selector`]: debounce, double presses, stop wins — shared by every backend.
+//! - Backends: [`gpio`] (rppal), [`dev`] (stdin / FIFO), and [`ScriptedButtons`] for tests
+//!   and the simulator.
+
+// pub mod dev;
+// pub mod gpio;
+// pub mod logic;
+
+use serde::Deserialize;
+use std::time::Duration;
+use thiserror::Error;
+
+/// Most task buttons the config may have.
+pub const MAX_TASK_BUTTONS: usize = 8;
+
+/// What the person asked for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ButtonEvent {
+    /// Start (or switch to) task k (0-based, in the model's task order).
+    Task(u8),
+    Stop,
+}
+
+/// What the LEDs show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LedState {
+    Idle,
+    Running(u8),
+    Fault,
+}
+
+/// Task selection as the control loop sees it.
+pub trait TaskButtons: Send {
+    /// The next pending event, if any. Never blocks. `now` is the loop's clock.
+    fn poll(&mut self, now: Duration) -> Option<ButtonEvent>;
+}
+
+/// The LEDs. `update` is called every tick (blink codes advance with `now`).
+pub trait StatusLeds: Send {
+    fn show(&mut self, state: LedState, now: Duration) -> Result<(), ButtonError>;
+}
+
+#[derive(Debug, Error)]
+pub enum ButtonError {
+    #[error("gpio: cannot open the GPIO controller: {0} (on a Raspberry Pi? user in group gpio?)")]
+    Gpio(String),
+    #[error("gpio pin {pin} ({role}): {what}")]
+    Pin { pin: u8, role: String, what: String },
+    #[error("buttons {path}: {what}")]
+    Dev { path: String, what: String },
+}
+
+/// Which backend `[buttons]` selects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ButtonBackend {
+    Gpio,
+    Stdin,
+    Fifo,
+    /// No buttons (the simulator scripts presses).
+    None,
+}
+
+/// `[buttons.leds]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum LedConfig {
+    /// One LED per task, in task order.
+    PerTask { pins: Vec<u8> },
+    /// One status LED with blink codes.
+    Status { pin: u8 },
+}
+
+/// `[buttons]` in the board config.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ButtonsConfig {
+    pub backend: ButtonBackend,
+    /// BCM pins of the task buttons, in task order.
+    #[serde(default)]
+    pub task_pins: Vec<u8>,
+    #[serde(default)]
+    pub stop_pin: Option<u8>,
+    #[serde(default = "default_debounce")]
+    pub debounce_ms: u64,
+    /// Named pipe for `backend = "fifo"`.
+    #[serde(default)]
+    pub fifo: Option<String>,
+    #[serde(default)]
+    pub leds: Option<LedConfig>,
+}
+
+fn default_debounce() -> u64 {
+    30
+}
+
+impl ButtonsConfig {
+    pub fn validate(&self, tasks: usize) -> Result<(), (String, String)> {
+        if self.backend == ButtonBackend::Gpio {
+            if self.task_pins.len() != tasks {
+                return Err(("buttons.task_pins".into(), format!("one pin per task ({tasks})")));
+            }
+            if self.stop_pin.is_none() {
+                return Err(("buttons.stop_pin".into(), "a stop button pin for backend = \"gpio\"".into()));
+            }
+        }
+        if self.task_pins.len() > MAX_TASK_BUTTONS {
+            return Err(("buttons.task_pins".into(), format!("at most {MAX_TASK_BUTTONS} pins")));
+        }
+        let mut pins: Vec<u8> = self.task_pins.clone();
+        pins.extend(self.stop_pin);
+        match &self.leds {
+            Some(LedConfig::PerTask { pins: l }) => {
+                if l.len() != tasks {
+                    return Err(("buttons.leds.pins".into(), format!("one LED pin per task ({tasks})")));
+                }
+                pins.extend(l)
+            }
+            Some(LedConfig::Status { pin }) => pins.push(*pin),
+            None => {}
+        }
+        for (i, p) in pins.iter().enumerate() {
+            if *p > 27 {
+                return Err(("buttons".into(), format!("BCM pins 0..=27, got {p}")));
+            }
+            if pins[..i].contains(p) {
+                return Err(("buttons".into(), format!("each pin used once, pin {p} is used twice")));
+            }
+        }
+        if self.backend == ButtonBackend::Fifo && self.fifo.is_none() {
+            return Err(("buttons.fifo".into(), "a FIFO path for backend = \"fifo\"".into()));
+        }
+        if self.debounce_ms > 1000 {
+            return Err(("buttons.debounce_ms".into(), "0..=1000".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Presses at given times, for tests and the simulator (`armpilot sim --press 2@1.0`).
+#[derive(Debug, Clone, Default)]
+pub struct ScriptedButtons {
+    events: heapless::Deque<(Duration, ButtonEvent), 32>,
+}
+
+impl ScriptedButtons {
+    /// `script` must be in time order; at most 32 events.
+    pub fn new(script: &[(Duration, ButtonEvent)]) -> Result<Self, ButtonError> {
+        let mut events = heapless::Deque::new();
+        for (i, e) in script.iter().enumerate() {
+            if i > 0 && script[i - 1].0 > e.0 {
+                return Err(ButtonError::Dev { path: "script".into(), what: "presses must be in time order".into() });
+            }
+            events
+                .push_back(*e)
+                .map_err(|_| ButtonError::Dev { path: "script".into(), what: "at most 32 scripted presses".into() })?;
+        }
+        Ok(ScriptedButtons { events })
+    }
+}
+
+impl TaskButtons for ScriptedButtons {
+    fn poll(&mut self, now: Duration) -> Option<ButtonEvent> {
+        match self.events.front() {
+            Some((t, _)) if *t <= now => self.events.pop_front().map(|(_, e)| e),
+            _ => None,
+        }
+    }
+}
+
+/// LEDs that remember what they were told (simulator, tests, boards without LEDs).
+#[derive(Debug, Clone, Default)]
+pub struct RecordingLeds {
+    pub last: Option<LedState>,
+    pub changes: u32,
+}
+
+impl StatusLeds for RecordingLeds {
+    fn show(&mut self, state: LedState, _now: Duration) -> Result<(), ButtonError> {
+        if self.last != Some(state) {
+            self.changes += 1;
+            self.last = Some(state);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,204 @@
+//! Servos: the Lynxmotion AL5D arm through its SSC-32U servo controller.
+//!
+//! # Operator's manual
+//! - Device node: the SSC-32U's FTDI USB serial port, `/dev/ttyUSB0`; the udev rule in
+//!   `board/99-armpilot.rules` gives it the stable name `/dev/ssc32`. The service user must
+//!   be in the `dialout` group.
+//! - Baud: the board ships at 9600 (the paper's roboinstruct-2 used it). Use 115200: a group
+//!   move for six servos is ~40 bytes, i.e. ~42 ms on the wire at 9600 (10 bits per byte),
+//!   which alone is a sixth of a 4 Hz tick and more than a 30 Hz one. Set the board's baud
+//!   with its BAUD button (LEDs show the rate) and `serial.baud` to match.
+//! - Power: the servos take their own 6 V supply on VS; never power them from the Pi. See
+//!   `board/WIRING.md` for the VS/VL jumper.
+//!
+//! # Layers
+//! - [`ServoBus`]: the SSC-32U command set (one trait, two backends: [`serial::SerialBus`]
+//!   on a real port, and the emulator [`emulator::SimBus`] for the simulator and tests).
+//! - [`protocol`]: the command grammar, encoded into fixed buffers.
+//! - [`safety::SafetyStage`]: NaN/inf → hold, clamp to limits, limit the per-tick step.
+//!   No model output reaches the bus without passing it.
+//! - [`arm::Arm`]: what the control loop drives: joints by board order, handshake,
+//!   homing, reconnect-and-rehome after a lost link.
+
+// pub mod arm;
+// pub mod emulator;
+// pub mod protocol;
+// pub mod safety;
+// pub mod serial;
+
+use serde::Deserialize;
+use std::time::Duration;
+use thiserror::Error;
+
+/// SSC-32U channels 0..=31.
+pub const CHANNELS: usize = 32;
+/// Most joints an arm config may have (the AL5D has 6).
+pub const MAX_ARM_JOINTS: usize = 8;
+
+/// One servo in a group move.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServoTarget {
+    pub channel: u8,
+    /// Pulse width in µs (500..=2500 on the SSC-32U).
+    pub pulse_us: u16,
+    /// Optional per-servo speed limit in µs per second (`S`).
+    pub speed_us_per_s: Option<u16>,
+}
+
+/// `Q`: is a move still in progress?
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MoveStatus {
+    Done,
+    Moving,
+}
+
+/// The SSC-32U command set. Implementations write whole commands, never partial ones.
+pub trait ServoBus: Send {
+    /// What to name in errors (the port path, or "ssc32-emulator").
+    fn name(&self) -> &str;
+    /// `VER`: the firmware version string (handshake and link check).
+    fn version(&mut self) -> Result<heapless::String<64>, ServoError>;
+    /// Group move `#<ch>P<pw>[S<spd>]…[T<ms>]\r`: all servos arrive together after `time_ms`.
+    fn group_move(&mut self, targets: &[ServoTarget], time_ms: Option<u16>) -> Result<(), ServoError>;
+    /// `Q`.
+    fn move_status(&mut self) -> Result<MoveStatus, ServoError>;
+    /// `QP<ch>`: the pulse width the board is outputting now, in µs (10 µs resolution).
+    fn query_pulse(&mut self, channel: u8) -> Result<u16, ServoError>;
+    /// `STOP <ch>`: stop a moving servo where it is.
+    fn stop(&mut self, channel: u8) -> Result<(), ServoError>;
+    /// `#<ch>P0`: stop sending pulses (the servo goes limp).
+    fn release(&mut self, channel: u8) -> Result<(), ServoError>;
+    /// Close and reopen the link (after a USB re-plug). Does not handshake.
+    fn reconnect(&mut self) -> Result<(), ServoError>;
+}
+
+#[derive(Debug, Error)]
+pub enum ServoError {
+    #[error("servo bus {port}: cannot open: {source} (is the SSC-32U plugged in, and is the user in group dialout?)")]
+    Open { port: String, source: serialport::Error },
+    #[error("servo bus {port}: write of {op} failed: {source} (link lost? check the USB cable)")]
+    Write { port: String, op: &'static str, source: std::io::Error },
+    #[error("servo bus {port}: read of {op} failed: {source}")]
+    Read { port: String, op: &'static str, source: std::io::Error },
+    #[error("servo bus {port}: no answer to {op} within {timeout:?} (wrong baud rate? the SSC-32U must match serial.baud)")]
+    Timeout { port: String, op: &'static str, timeout: Duration },
+    #[error("servo bus {port}: handshake failed: VER answered {answer:?}, expected a version string like \"SSC32-V2.50USB\"")]
+    Handshake { port: String, answer: String },
+    #[error("servo bus {port}: unexpected answer to {op}: {answer:?}")]
+    BadAnswer { port: String, op: &'static str, answer: String },
+    #[error("servo command {op}: {what}")]
+    Invalid { op: &'static str, what: String },
+    #[error("arm: joint {joint:?} is not in the board config")]
+    UnknownJoint { joint: String },
+    #[error("arm: link to {port} is down; reconnecting and re-homing before obeying commands")]
+    LinkDown { port: String },
+}
+
+/// `[serial]` in the board config.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialConfig {
+    /// Device node, e.g. `/dev/ssc32`.
+    pub port: String,
+    /// 9600 (factory), 38400 or 115200 (recommended).
+    pub baud: u32,
+    /// How long to wait for an answer to VER/Q/QP.
+    #[serde(default = "default_timeout_ms")]
+    pub timeout_ms: u64,
+    /// Wait between reconnect attempts when the link is lost.
+    #[serde(default = "default_reconnect_ms")]
+    pub reconnect_interval_ms: u64,
+}
+
+fn default_timeout_ms() -> u64 {
+    200
+}
+fn default_reconnect_ms() -> u64 {
+    1000
+}
+
+/// One joint in `[[arm.joints]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointConfig {
+    /// Must match the model's joint names (base, shoulder, elbow, wrist, wrist_rotate, gripper).
+    pub name: String,
+    pub channel: u8,
+    pub min_us: u16,
+    pub centre_us: u16,
+    pub max_us: u16,
+    pub home_us: u16,
+}
+
+/// `[arm]` in the board config.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    /// Largest change of any joint's pulse within one control tick, in µs.
+    pub max_step_us: u16,
+    /// Speed of homing moves (start-up, stop, shutdown), in µs per second.
+    pub home_speed_us_per_s: u16,
+    /// Release (go limp) after homing at shutdown. Off by default: a limp AL5D drops its arm.
+    #[serde(default)]
+    pub release_on_shutdown: bool,
+    pub joints: Vec<JointConfig>,
+}
+
+const VALID_BAUDS: [u32; 4] = [9600, 38400, 57600, 115200];
+
+impl SerialConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if self.port.is_empty() {
+            return Err(("serial.port".into(), "a device path such as /dev/ssc32".into()));
+        }
+        if !VALID_BAUDS.contains(&self.baud) {
+            return Err(("serial.baud".into(), format!("one of the SSC-32U rates {VALID_BAUDS:?}")));
+        }
+        if self.timeout_ms == 0 || self.timeout_ms > 10_000 {
+            return Err(("serial.timeout_ms".into(), "1..=10000".into()));
+        }
+        Ok(())
+    }
+}
+
+impl ArmConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if self.joints.is_empty() || self.joints.len() > MAX_ARM_JOINTS {
+            return Err(("arm.joints".into(), format!("1..={MAX_ARM_JOINTS} joints")));
+        }
+        if self.max_step_us == 0 {
+            return Err(("arm.max_step_us".into(), "a step > 0 µs".into()));
+        }
+        if self.home_speed_us_per_s == 0 {
+            return Err(("arm.home_speed_us_per_s".into(), "a speed > 0 µs/s".into()));
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            let f = |k: &str| format!("arm.joints[{i}].{k}");
+            if usize::from(j.channel) >= CHANNELS {
+                return Err((f("channel"), format!("0..={}", CHANNELS - 1)));
+            }
+            if !(500 <= j.min_us && j.min_us < j.max_us && j.max_us <= 2500) {
+                return Err((f("min_us"), "500 <= min_us < max_us <= 2500".into()));
+            }
+            if !(j.min_us..=j.max_us).contains(&j.centre_us) {
+                return Err((f("centre_us"), format!("{}..={}", j.min_us, j.max_us)));
+            }
+            if !(j.min_us..=j.max_us).contains(&j.home_us) {
+                return Err((f("home_us"), format!("{}..={}", j.min_us, j.max_us)));
+            }
+            for k in &self.joints[..i] {
+                if k.name == j.name {
+                    return Err((f("name"), "a name not used by another joint".into()));
+                }
+                if k.channel == j.channel {
+                    return Err((f("channel"), "a channel not used by another joint".into()));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+}
