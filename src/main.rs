@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 struct Cli {
     /// Log level: error, warn, info, debug, trace.
     #[arg(long, global = true, default_value = "info")]
-    log: log::LevelFilter,
+    log: String,
     #[command(subcommand)]
     command: Command,
 }
@@ -17,6 +17,6 @@ enum Command {}
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    armpilot::logger::init(cli.log);
+    armpilot::logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
     match cli.command {}
 }
