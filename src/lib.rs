@@ -19,3 +19,5 @@ pub mod config;
 pub mod model;
 pub mod servo;
 pub mod logger;
+pub mod cli;
+pub mod store;

@@ -1,0 +1,4 @@
+//! The subcommands of the `armpilot` binary, one module per group (`src/main.rs` only
+//! parses the command line and dispatches here).
+
+pub mod store;

@@ -1,0 +1,373 @@
+//! `armpilot install | rollback | status | gc | sign | keygen`: the bundle store from the
+//! command line (see `armpilot::store` for what each does and why it is safe).
+
+use crate::config::BoardConfig;
+use crate::store::{InstallOptions, ServiceStatus, Source, Store, sign, verify_bundle_dir};
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime};
+
+/// The board config on the robot (installed by the Debian package as a conffile).
+pub const DEFAULT_CONFIG: &str = "/etc/armpilot/al5d.toml";
+
+/// Where the store is: `--store`, else `store.root` in `--config`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StoreArgs {
+    /// Board config (store.root, store.trusted_keys, joints and limits).
+    #[arg(long, default_value = DEFAULT_CONFIG)]
+    pub config: PathBuf,
+    /// Store root directory, overriding store.root from the config.
+    #[arg(long)]
+    pub store: Option<PathBuf>,
+}
+
+impl StoreArgs {
+    fn board(&self) -> Result<BoardConfig> {
+        Ok(BoardConfig::load(&self.config)?)
+    }
+    /// The store; the config is read only when `--store` is not given.
+    fn open(&self) -> Result<Store> {
+        let root = match &self.store {
+            Some(r) => r.clone(),
+            None => self.board()?.store.root,
+        };
+        Ok(Store::open(&root)?)
+    }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct InstallArgs {
+    #[command(flatten)]
+    pub store: StoreArgs,
+    /// Bundle directory, bundle tar file, or `-` for a tar on stdin.
+    pub source: PathBuf,
+    /// Refuse bundles larger than this many MiB in total.
+    #[arg(long, default_value_t = 512)]
+    pub max_size_mib: u64,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RollbackArgs {
+    #[command(flatten)]
+    pub store: StoreArgs,
+    /// Activate this installed version (a directory name from `armpilot status`)
+    /// instead of `previous`.
+    pub version: Option<String>,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    pub store: StoreArgs,
+    /// Exit non-zero if there is no current bundle, its hashes do not verify, or the
+    /// service reports that loading it failed.
+    #[arg(long)]
+    pub check: bool,
+    /// Wait up to this many seconds for the running service to have loaded `current`
+    /// (implies --check; fails if the service is not running or its reload failed).
+    #[arg(long, value_name = "SECONDS")]
+    pub wait: Option<f64>,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct GcArgs {
+    #[command(flatten)]
+    pub store: StoreArgs,
+    /// Keep this many versions besides current and previous (newest first).
+    #[arg(long, default_value_t = 3)]
+    pub keep: usize,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SignArgs {
+    /// Secret key file written by `armpilot keygen`.
+    #[arg(long)]
+    pub key: PathBuf,
+    /// Bundle directory; `manifest.sig` is written into it.
+    pub bundle: PathBuf,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct KeygenArgs {
+    /// Where to write the secret key (the public key goes to `<out>.pub`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn install(a: InstallArgs) -> Result<()> {
+    let board = a.store.board()?;
+    let root = a
+        .store
+        .store
+        .clone()
+        .unwrap_or_else(|| board.store.root.clone());
+    let store = Store::open(&root)?;
+    let mut opts = InstallOptions::new(board, a.store.config.display().to_string());
+    opts.max_bytes = a.max_size_mib.saturating_mul(1 << 20);
+    let source = Source::from_arg(&a.source)?;
+    let r = store
+        .install(source, &opts)
+        .context("install refused; the active bundle is unchanged")?;
+    let how = if r.activation.changed {
+        "now current"
+    } else {
+        "already current"
+    };
+    let reused = if r.reused {
+        " (same bytes were already installed; re-verified)"
+    } else {
+        ""
+    };
+    println!(
+        "installed {} {} as versions/{}: {how}{reused}",
+        r.model_name, r.model_version, r.dir_name
+    );
+    if let Some(k) = &r.signed_by {
+        println!("  signature: ok (key {}…)", &k[..16]);
+    }
+    let [rx, hash, load, golden] = r.timings.map(|d| d.as_secs_f64());
+    println!(
+        "  received {rx:.2} s, hashes {hash:.2} s, models loaded {load:.2} s, golden vectors {golden:.2} s \
+         (max abs error {:.1e})",
+        r.golden_max_error
+    );
+    if r.cleaned_staging > 0 {
+        println!(
+            "  removed {} stale staging dir(s) left by interrupted installs",
+            r.cleaned_staging
+        );
+    }
+    println!("current:  {}", r.activation.current);
+    println!(
+        "previous: {}",
+        r.activation.previous.as_deref().unwrap_or("-")
+    );
+    println!(
+        "(the service picks it up within seconds, or now with `sudo systemctl reload armpilot`)"
+    );
+    Ok(())
+}
+
+pub fn rollback(a: RollbackArgs) -> Result<()> {
+    let store = a.store.open()?;
+    let act = store.rollback(a.version.as_deref())?;
+    println!("current:  {}", act.current);
+    println!("previous: {}", act.previous.as_deref().unwrap_or("-"));
+    if !act.changed {
+        println!("(already current; nothing changed)");
+    }
+    Ok(())
+}
+
+pub fn gc(a: GcArgs) -> Result<()> {
+    let store = a.store.open()?;
+    let removed = store.gc(a.keep)?;
+    for r in &removed {
+        println!("removed {r}");
+    }
+    println!(
+        "{} version(s) removed; kept current, previous and {} more",
+        removed.len(),
+        a.keep
+    );
+    Ok(())
+}
+
+pub fn sign(a: SignArgs) -> Result<()> {
+    let public = sign::sign_bundle(&a.key, &a.bundle)?;
+    println!("wrote {}", a.bundle.join(sign::SIGNATURE_FILE).display());
+    println!("verifies with public key {public}");
+    Ok(())
+}
+
+pub fn keygen(a: KeygenArgs) -> Result<()> {
+    let public = sign::keygen(&a.out)?;
+    println!(
+        "secret key: {} (keep it secret, off the robots)",
+        a.out.display()
+    );
+    println!("public key: {}.pub", a.out.display());
+    println!("add to each robot's board config:\n[store]\ntrusted_keys = [\"{public}\"]");
+    Ok(())
+}
+
+pub fn status(a: StatusArgs) -> Result<()> {
+    let store = a.store.open()?;
+    let check = a.check || a.wait.is_some();
+    let deadline = a
+        .wait
+        .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
+    print_store(&store)?;
+    let current = store.current();
+    if check {
+        let Some(cur) = &current else {
+            bail!("no current bundle in store {}", store.root().display())
+        };
+        let name = store.link_name("current").unwrap_or_default();
+        verify_bundle_dir(cur, &name).context("current bundle is damaged")?;
+    }
+    loop {
+        let service = ServiceStatus::read(store.root())?;
+        let verdict = judge(service.as_ref(), current.as_deref(), deadline.is_some());
+        if deadline.is_none() || matches!(verdict, Verdict::Loaded | Verdict::Failed(_)) {
+            print_service(service.as_ref());
+            return match verdict {
+                Verdict::Failed(why) if check => bail!("{why}"),
+                Verdict::Waiting(why) if check && deadline.is_some() => bail!("{why}"),
+                _ => Ok(()),
+            };
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            print_service(service.as_ref());
+            let why = match verdict {
+                Verdict::Waiting(w) => w,
+                _ => String::new(),
+            };
+            bail!(
+                "the service has not loaded current within {:.0} s: {why}",
+                a.wait.unwrap_or(0.0)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+enum Verdict {
+    Loaded,
+    Failed(String),
+    Waiting(String),
+}
+
+fn judge(s: Option<&ServiceStatus>, current: Option<&Path>, need_running: bool) -> Verdict {
+    let Some(s) = s else {
+        return Verdict::Waiting(
+            "no service-status.toml: the service has not run with this store".into(),
+        );
+    };
+    if !s.is_alive() {
+        let why = format!(
+            "the service (pid {}) is not running; `systemctl status armpilot`",
+            s.pid
+        );
+        return if need_running {
+            Verdict::Failed(why)
+        } else {
+            Verdict::Waiting(why)
+        };
+    }
+    let Some(cur) = current.map(canonical) else {
+        return Verdict::Waiting("no current bundle".into());
+    };
+    if s.loaded.as_ref().is_some_and(|l| same(&l.path, &cur)) {
+        return Verdict::Loaded;
+    }
+    match &s.last_reload {
+        Some(r) if !r.ok && same(&r.requested, &cur) => Verdict::Failed(format!(
+            "the service failed to load current: {} (it keeps running the old bundle)",
+            r.message
+        )),
+        _ => Verdict::Waiting("the service has not loaded current yet".into()),
+    }
+}
+
+fn canonical(p: &Path) -> String {
+    std::fs::canonicalize(p)
+        .unwrap_or_else(|_| p.to_path_buf())
+        .display()
+        .to_string()
+}
+
+fn same(a: &str, b: &str) -> bool {
+    canonical(Path::new(a)) == b
+}
+
+fn ago(t: SystemTime) -> String {
+    let s = SystemTime::now()
+        .duration_since(t)
+        .unwrap_or_default()
+        .as_secs();
+    match s {
+        0..120 => format!("{s} s ago"),
+        120..7200 => format!("{} min ago", s / 60),
+        7200..172800 => format!("{} h ago", s / 3600),
+        _ => format!("{} days ago", s / 86400),
+    }
+}
+
+fn ago_unix(t: u64) -> String {
+    ago(SystemTime::UNIX_EPOCH + Duration::from_secs(t))
+}
+
+fn print_store(store: &Store) -> Result<()> {
+    println!("store:       {}", store.root().display());
+    let versions = store.versions()?;
+    let describe = |name: Option<String>| match name {
+        None => "-".to_string(),
+        Some(n) => match versions.iter().find(|v| v.dir_name == n) {
+            Some(v) => format!(
+                "{n}  ({} {}, installed {})",
+                v.model_name,
+                v.model_version,
+                ago(v.installed)
+            ),
+            None => format!("{n}  (MISSING from versions/)"),
+        },
+    };
+    println!("current:     {}", describe(store.link_name("current")));
+    println!("previous:    {}", describe(store.link_name("previous")));
+    println!("installed:   {} version(s)", versions.len());
+    for v in &versions {
+        let tag = if v.is_current {
+            "  [current]"
+        } else if v.is_previous {
+            "  [previous]"
+        } else {
+            ""
+        };
+        println!(
+            "  {}  {} {}, {}{tag}",
+            v.dir_name,
+            v.model_name,
+            v.model_version,
+            ago(v.installed)
+        );
+    }
+    Ok(())
+}
+
+fn print_service(s: Option<&ServiceStatus>) {
+    let Some(s) = s else {
+        println!("service:     no status file (not started with this store yet)");
+        return;
+    };
+    let state = if s.is_alive() {
+        "running"
+    } else {
+        "NOT RUNNING (stale status file)"
+    };
+    println!(
+        "service:     {state} (pid {}), started {}",
+        s.pid,
+        ago_unix(s.started_unix)
+    );
+    match &s.loaded {
+        Some(l) => println!(
+            "loaded:      {}  ({} {}, {})",
+            l.path,
+            l.name,
+            l.version,
+            ago_unix(l.loaded_unix)
+        ),
+        None => println!("loaded:      nothing"),
+    }
+    if let Some(r) = &s.last_reload {
+        let ok = if r.ok { "ok" } else { "FAILED" };
+        println!(
+            "last reload: {ok} ({}, {}): {}: {}",
+            r.trigger,
+            ago_unix(r.at_unix),
+            r.requested,
+            r.message
+        );
+    }
+}
