@@ -13,10 +13,30 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Install a model bundle (directory, tar file, or `-` for a tar on stdin), validate it and make it current.
+    Install(armpilot::cli::store::InstallArgs),
+    /// Make the previous (or a named installed) bundle current again.
+    Rollback(armpilot::cli::store::RollbackArgs),
+    /// Show current/previous bundles, installed versions, and what the service has loaded.
+    Status(armpilot::cli::store::StatusArgs),
+    /// Remove old installed bundles (never current or previous).
+    Gc(armpilot::cli::store::GcArgs),
+    /// Sign a bundle directory's manifest with an ed25519 secret key (writes manifest.sig).
+    Sign(armpilot::cli::store::SignArgs),
+    /// Make an ed25519 key pair for signing bundles.
+    Keygen(armpilot::cli::store::KeygenArgs),
+}
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     armpilot::logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
-    match cli.command {}
+    match cli.command {
+        Command::Install(a) => armpilot::cli::store::install(a),
+        Command::Rollback(a) => armpilot::cli::store::rollback(a),
+        Command::Status(a) => armpilot::cli::store::status(a),
+        Command::Gc(a) => armpilot::cli::store::gc(a),
+        Command::Sign(a) => armpilot::cli::store::sign(a),
+        Command::Keygen(a) => armpilot::cli::store::keygen(a),
+    }
 }
