@@ -1,0 +1,83 @@
+//! Counting global allocator, to prove the control tick allocates nothing of its own.
+//!
+//! A binary (the CLI for `bench`, a test) installs it with
+//! `#[global_allocator] static A: armpilot::alloc_probe::CountingAlloc = CountingAlloc;`.
+//! Allocations made while [`in_tract`] is running (tract's per-op outputs, which no tract
+//! API avoids) are counted apart from ours, so a test can demand zero of ours per tick.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+pub struct CountingAlloc;
+
+thread_local! {
+    static IN_TRACT: Cell<u32> = const { Cell::new(0) };
+    static OURS: Cell<u64> = const { Cell::new(0) };
+    static TRACT: Cell<u64> = const { Cell::new(0) };
+    static TRACT_BYTES: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        record(layout.size());
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        record(layout.size());
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        record(new_size);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+fn record(size: usize) {
+    // `try_with`: thread-locals may be gone while a thread exits.
+    let bump = |c: &Cell<u64>, n: u64| c.set(c.get() + n);
+    if IN_TRACT.try_with(|c| c.get()).unwrap_or(0) > 0 {
+        let _ = TRACT.try_with(|c| bump(c, 1));
+        let _ = TRACT_BYTES.try_with(|c| bump(c, size as u64));
+    } else {
+        let _ = OURS.try_with(|c| bump(c, 1));
+    }
+}
+
+/// Run `f` (a call into tract) with its allocations counted as tract's.
+#[inline]
+pub fn in_tract<R>(f: impl FnOnce() -> R) -> R {
+    IN_TRACT.with(|c| c.set(c.get() + 1));
+    let r = f();
+    IN_TRACT.with(|c| c.set(c.get() - 1));
+    r
+}
+
+/// This thread's counts so far (only meaningful where `CountingAlloc` is the global
+/// allocator). Per thread, so capture threads and the test harness do not blur the
+/// control loop's figures.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct AllocCounts {
+    pub ours: u64,
+    pub tract: u64,
+    pub tract_bytes: u64,
+}
+
+impl AllocCounts {
+    pub fn now() -> Self {
+        AllocCounts {
+            ours: OURS.with(Cell::get),
+            tract: TRACT.with(Cell::get),
+            tract_bytes: TRACT_BYTES.with(Cell::get),
+        }
+    }
+    pub fn since(self, earlier: AllocCounts) -> AllocCounts {
+        AllocCounts {
+            ours: self.ours - earlier.ours,
+            tract: self.tract - earlier.tract,
+            tract_bytes: self.tract_bytes - earlier.tract_bytes,
+        }
+    }
+}

@@ -1,0 +1,133 @@
+//! `armpilot check` and `armpilot bench`: is this bundle sound, and how fast is it here?
+
+use crate::alloc_probe::AllocCounts;
+use crate::model::manifest::MAX_JOINTS;
+use crate::model::{Bundle, MdnParams};
+use crate::policy::Policy;
+use anyhow::{Context, Result, bail};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// The bundle shipped with the binary (`models/default` in the source tree, installed
+/// as /usr/share/armpilot/models/default by the Debian package).
+pub fn default_bundle_dir() -> PathBuf {
+    let installed = PathBuf::from("/usr/share/armpilot/models/default");
+    let source = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    if source.join("manifest.toml").exists() { source } else { installed }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CheckArgs {
+    /// Bundle directory (default: the bundled model).
+    pub bundle: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Bundle directory (default: the bundled model).
+    pub bundle: Option<PathBuf>,
+    /// Timed iterations per figure.
+    #[arg(long, default_value_t = 200)]
+    pub iterations: usize,
+}
+
+/// Validate a bundle and replay its golden vectors; an error (exit 1) on any mismatch.
+pub fn check(args: CheckArgs) -> Result<()> {
+    let dir = args.bundle.unwrap_or_else(default_bundle_dir);
+    let t0 = Instant::now();
+    let mut b = Bundle::open(&dir)?;
+    let load = t0.elapsed();
+    let m = b.manifest();
+    println!("bundle {}: {} {} (loaded and optimised in {:.0?})", dir.display(), m.model.name, m.model.version, load);
+    println!(
+        "  {} tasks, {} joints, latent {}, {} features, {} mixture components, sigma {:?}, b = {}",
+        m.tasks.len(),
+        m.joints.len(),
+        m.encoder.latent_size,
+        m.feature_len(),
+        m.mdn.components,
+        m.mdn.sigma_activation,
+        m.mdn.default_bias
+    );
+    println!("  sha256 of {} files verified", m.files.len());
+    let report = crate::model::golden::replay(&mut b)?;
+    println!("  golden vectors (tolerance {:e}):", report.tolerance);
+    for (what, n, err) in &report.rows {
+        let mark = if *err <= report.tolerance { "ok" } else { "MISMATCH" };
+        println!("    {what:<22} {n:>3} cases  max abs error {err:.3e}  {mark}");
+    }
+    if !report.passed() {
+        bail!("bundle {}: golden vectors differ by more than {:e}", dir.display(), report.tolerance);
+    }
+    println!("ok");
+    Ok(())
+}
+
+/// Median and p99 of a set of durations.
+pub fn percentiles(samples: &mut [Duration]) -> (Duration, Duration) {
+    if samples.is_empty() {
+        return (Duration::ZERO, Duration::ZERO);
+    }
+    samples.sort_unstable();
+    let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
+    (at(0.5), at(0.99))
+}
+
+fn time(n: usize, mut f: impl FnMut() -> Result<()>) -> Result<(Duration, Duration)> {
+    let mut v = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = Instant::now();
+        f()?;
+        v.push(t.elapsed());
+    }
+    Ok(percentiles(&mut v))
+}
+
+/// Latency of the encoder, one controller step and a whole policy tick; allocations per tick.
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let dir = args.bundle.unwrap_or_else(default_bundle_dir);
+    let n = args.iterations.max(1);
+    let t0 = Instant::now();
+    let mut b = Bundle::open(&dir)?;
+    println!("bundle {} loaded and optimised in {:.1?}; {n} iterations, one thread", dir.display(), t0.elapsed());
+    let image: Vec<f32> = (0..b.encoder.image_len()).map(|i| ((i % 255) as f32 / 127.5) - 1.0).collect();
+    let mut latent = vec![0.0; b.encoder.latent_len()];
+    let features = vec![0.1; b.controller.feature_len()];
+    let mut params = MdnParams::new(b.controller.components());
+    for _ in 0..5 {
+        b.encoder.encode(&image, &mut latent)?;
+        b.controller.step(&features, &mut params)?;
+    }
+    let (e50, e99) = time(n, || Ok(b.encoder.encode(&image, &mut latent)?))?;
+    let (s50, s99) = time(n, || Ok(b.controller.step(&features, &mut params)?))?;
+    let bias = b.manifest().mdn.default_bias;
+    let mut policy = Policy::new(b, bias, 0);
+    policy.reset(0).context("task 0")?;
+    let mut out = [0.0f32; MAX_JOINTS];
+    policy.tick(&image, &mut out)?;
+    let (t50, t99) = time(n, || Ok(policy.tick(&image, &mut out)?))?;
+    let before = AllocCounts::now();
+    for _ in 0..n {
+        policy.tick(&image, &mut out)?;
+    }
+    let allocs = AllocCounts::now().since(before);
+    println!("encoder            median {:>8.3} ms   p99 {:>8.3} ms", ms(e50), ms(e99));
+    println!("controller step    median {:>8.3} ms   p99 {:>8.3} ms", ms(s50), ms(s99));
+    println!(
+        "policy tick ({} steps) median {:>5.3} ms   p99 {:>8.3} ms",
+        policy.joints(),
+        ms(t50),
+        ms(t99)
+    );
+    println!(
+        "allocations per tick: ours {:.1}, tract {:.1} ({:.0} KiB)",
+        allocs.ours as f64 / n as f64,
+        allocs.tract as f64 / n as f64,
+        allocs.tract_bytes as f64 / n as f64 / 1024.0
+    );
+    Ok(())
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}

@@ -1,0 +1,152 @@
+//! Golden vectors: inputs and onnxruntime outputs written by the exporter, replayed
+//! through tract to prove both runtimes compute the same numbers (`armpilot check`).
+//!
+//! Format: `golden.file` holds raw little-endian f32; each `[[golden.tensors]]` entry names
+//! a tensor, its `offset` (in floats) and `shape`. Names (see tools/README.md):
+//! `encoder.{k}.input|mean`, `step.{k}.<input or output name>`, `rollout.{t}.features|mu|
+//! sigma_raw|alpha_logits` and `rollout.final.<state output name>`.
+
+use super::controller::MdnParams;
+use super::manifest::{GoldenSpec, Manifest};
+use super::{Bundle, BundleError};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The golden file, read and indexed.
+pub struct Golden {
+    file: String,
+    data: Vec<f32>,
+    index: BTreeMap<String, (usize, usize)>,
+}
+
+impl Golden {
+    pub fn read(dir: &Path, spec: &GoldenSpec) -> Result<Golden, BundleError> {
+        let path = dir.join(&spec.file);
+        let file = path.display().to_string();
+        let bytes = std::fs::read(&path).map_err(|e| BundleError::Missing { path: file.clone(), what: e.to_string() })?;
+        if bytes.len() % 4 != 0 {
+            return Err(BundleError::Golden { file, tensor: "-".into(), what: "length is not a multiple of 4 bytes".into() });
+        }
+        let data: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let mut index = BTreeMap::new();
+        for t in &spec.tensors {
+            let end = t.offset.checked_add(t.len()).filter(|e| *e <= data.len());
+            let Some(end) = end else {
+                return Err(BundleError::Golden {
+                    file,
+                    tensor: t.name.clone(),
+                    what: format!("offset {} + {} floats runs past the file's {} floats", t.offset, t.len(), data.len()),
+                });
+            };
+            index.insert(t.name.clone(), (t.offset, end));
+        }
+        Ok(Golden { file, data, index })
+    }
+
+    pub fn get(&self, name: &str) -> Result<&[f32], BundleError> {
+        self.index.get(name).map(|&(a, b)| &self.data[a..b]).ok_or_else(|| BundleError::Golden {
+            file: self.file.clone(),
+            tensor: name.to_string(),
+            what: "not listed in [golden].tensors".into(),
+        })
+    }
+
+    pub fn has(&self, name: &str) -> bool {
+        self.index.contains_key(name)
+    }
+}
+
+/// Max abs error per output group, from a replay.
+#[derive(Debug, Clone, Default)]
+pub struct GoldenReport {
+    pub tolerance: f32,
+    /// (what, cases compared, max abs error)
+    pub rows: Vec<(String, usize, f32)>,
+}
+
+impl GoldenReport {
+    pub fn max_error(&self) -> f32 {
+        self.rows.iter().map(|r| r.2).fold(0.0, f32::max)
+    }
+    pub fn passed(&self) -> bool {
+        !self.rows.is_empty() && self.rows.iter().all(|r| r.1 > 0 && r.2 <= self.tolerance)
+    }
+    fn add(&mut self, what: &str, err: f32) {
+        match self.rows.iter_mut().find(|r| r.0 == what) {
+            Some(r) => {
+                r.1 += 1;
+                r.2 = r.2.max(err);
+            }
+            None => self.rows.push((what.to_string(), 1, err)),
+        }
+    }
+}
+
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    if a.len() != b.len() {
+        return f32::INFINITY;
+    }
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) })
+}
+
+/// Replay every golden case through the bundle's models.
+pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
+    let m: Manifest = bundle.manifest().clone();
+    let Some(spec) = &m.golden else {
+        return Err(BundleError::Field {
+            path: bundle.dir().join("manifest.toml").display().to_string(),
+            field: "golden".into(),
+            expected: "a [golden] table (the bundle has no golden vectors to check)".into(),
+        });
+    };
+    let g = Golden::read(bundle.dir(), spec)?;
+    let mut report = GoldenReport { tolerance: spec.tolerance, rows: vec![] };
+    let mut latent = vec![0.0; m.encoder.latent_size];
+    let mut k = 0;
+    while g.has(&format!("encoder.{k}.input")) {
+        bundle.encoder.encode(g.get(&format!("encoder.{k}.input"))?, &mut latent)?;
+        report.add("encoder mean", max_abs(&latent, g.get(&format!("encoder.{k}.mean"))?));
+        k += 1;
+    }
+    let c = &m.controller;
+    let mut out = MdnParams::new(m.mdn.components);
+    let compare = |report: &mut GoldenReport, what: &str, out: &MdnParams, prefix: &str| -> Result<(), BundleError> {
+        report.add(&format!("{what} mu"), max_abs(out.mu(), g.get(&format!("{prefix}.{}", c.mu))?));
+        report.add(&format!("{what} sigma"), max_abs(out.sigma_raw(), g.get(&format!("{prefix}.{}", c.sigma))?));
+        report.add(&format!("{what} alpha"), max_abs(out.alpha_logits(), g.get(&format!("{prefix}.{}", c.alpha))?));
+        Ok(())
+    };
+    let mut k = 0;
+    while g.has(&format!("step.{k}.features")) {
+        let p = format!("step.{k}");
+        let states: Vec<&[f32]> =
+            c.state.iter().map(|s| g.get(&format!("{p}.{}", s.input))).collect::<Result<_, _>>()?;
+        bundle.controller.set_state(&states)?;
+        bundle.controller.step(g.get(&format!("{p}.features"))?, &mut out)?;
+        compare(&mut report, "step", &out, &p)?;
+        for (i, s) in c.state.iter().enumerate() {
+            let err = max_abs(bundle.controller.state(i)?, g.get(&format!("{p}.{}", s.output))?);
+            report.add("step state", err);
+        }
+        k += 1;
+    }
+    bundle.controller.reset();
+    let mut t = 0;
+    while g.has(&format!("rollout.{t}.features")) {
+        let p = format!("rollout.{t}");
+        bundle.controller.step(g.get(&format!("{p}.features"))?, &mut out)?;
+        compare(&mut report, "rollout", &out, &p)?;
+        t += 1;
+    }
+    if t > 0 {
+        for (i, s) in c.state.iter().enumerate() {
+            let err = max_abs(bundle.controller.state(i)?, g.get(&format!("rollout.final.{}", s.output))?);
+            report.add("rollout final state", err);
+        }
+    }
+    bundle.controller.reset();
+    if report.rows.is_empty() {
+        return Err(BundleError::Golden { file: g.file.clone(), tensor: "-".into(), what: "no golden cases found".into() });
+    }
+    Ok(report)
+}

@@ -1,0 +1,153 @@
+//! One ONNX file loaded by tract with its shapes fixed at load, checked against the
+//! manifest, optimised once, with one reusable state and preallocated input tensors.
+//!
+//! tract addresses inputs and outputs by position; the manifest fixes that order and
+//! [`Net::load`] checks every name, shape and dtype against it. Inputs are `Arc<Tensor>`s
+//! written in place each run (tract drops its references when a run ends, so
+//! `Arc::get_mut` succeeds); feeding an output back as the next input is a refcount bump.
+
+use super::BundleError;
+use crate::alloc_probe::in_tract;
+use std::path::Path;
+use std::sync::Arc;
+use tract_onnx::prelude::*;
+
+type Plan = TypedSimplePlan;
+type State = TypedSimpleState;
+
+/// Expected name and shape of one input or output.
+#[derive(Debug, Clone)]
+pub struct Port {
+    pub name: String,
+    pub shape: Vec<usize>,
+}
+
+impl Port {
+    pub fn new(name: &str, shape: &[usize]) -> Port {
+        Port { name: name.to_string(), shape: shape.to_vec() }
+    }
+}
+
+pub struct Net {
+    file: String,
+    state: State,
+    inputs: Vec<Arc<Tensor>>,
+}
+
+impl std::fmt::Debug for Net {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Net").field("file", &self.file).finish()
+    }
+}
+
+fn onnx_err(file: &str, what: impl std::fmt::Display) -> BundleError {
+    BundleError::Onnx { file: file.to_string(), what: what.to_string() }
+}
+
+fn contract(file: &str, field: String, expected: String, got: String) -> BundleError {
+    BundleError::Contract { file: file.to_string(), field, expected, got }
+}
+
+impl Net {
+    /// Load `path`, fix input shapes, check names/shapes/dtypes, optimise, spawn a state.
+    /// `field` is the manifest table naming this file (for errors), e.g. "encoder".
+    pub fn load(path: &Path, field: &str, inputs: &[Port], outputs: &[Port]) -> Result<Net, BundleError> {
+        let file = path.display().to_string();
+        let mut model = tract_onnx::onnx().model_for_path(path).map_err(|e| onnx_err(&file, format!("{e:#}")))?;
+        let got_in = model.inputs.len();
+        if got_in != inputs.len() {
+            return Err(contract(&file, format!("{field} inputs"), format!("{} inputs", inputs.len()), got_in.to_string()));
+        }
+        let got_out = model.outputs.len();
+        if got_out != outputs.len() {
+            return Err(contract(&file, format!("{field} outputs"), format!("{} outputs", outputs.len()), got_out.to_string()));
+        }
+        for (i, p) in inputs.iter().enumerate() {
+            let name = model.node(model.inputs[i].node).name.clone();
+            if name != p.name {
+                return Err(contract(&file, format!("{field} input {i}"), format!("name {:?}", p.name), format!("{name:?}")));
+            }
+            model = model
+                .with_input_fact(i, f32::fact(&p.shape).into())
+                .map_err(|e| onnx_err(&file, format!("input {:?}: {e:#}", p.name)))?;
+        }
+        for (i, p) in outputs.iter().enumerate() {
+            let outlet = model.outputs[i];
+            let label = model.outlet_label(outlet).map(str::to_string);
+            let name = label.unwrap_or_else(|| model.node(outlet.node).name.clone());
+            if name != p.name {
+                return Err(contract(&file, format!("{field} output {i}"), format!("name {:?}", p.name), format!("{name:?}")));
+            }
+        }
+        let typed = model
+            .into_optimized()
+            .map_err(|e| onnx_err(&file, format!("cannot type/optimise with the manifest's shapes: {e:#}")))?;
+        for (i, p) in outputs.iter().enumerate() {
+            let fact = typed.output_fact(i).map_err(|e| onnx_err(&file, e))?;
+            let shape: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());
+            if fact.datum_type != f32::datum_type() || shape.as_deref() != Some(&p.shape[..]) {
+                return Err(contract(
+                    &file,
+                    format!("{field} output {:?}", p.name),
+                    format!("f32 {:?}", p.shape),
+                    format!("{:?} {:?}", fact.datum_type, fact.shape),
+                ));
+            }
+        }
+        let plan: Arc<Plan> = typed.into_runnable().map_err(|e| onnx_err(&file, e))?;
+        let state = plan.spawn().map_err(|e| onnx_err(&file, e))?;
+        let inputs = inputs
+            .iter()
+            .map(|p| Tensor::zero::<f32>(&p.shape).map(Arc::new))
+            .collect::<TractResult<Vec<_>>>()
+            .map_err(|e| onnx_err(&file, e))?;
+        Ok(Net { file, state, inputs })
+    }
+
+    pub fn file(&self) -> &str {
+        &self.file
+    }
+
+    /// Write input `i` in place. `f` gets the tensor's f32 buffer.
+    pub fn write_input(&mut self, i: usize, f: impl FnOnce(&mut [f32])) -> Result<(), BundleError> {
+        let slot = &mut self.inputs[i];
+        if Arc::get_mut(slot).is_none() {
+            // Someone (a previous run's output) still holds it: make our own once.
+            let fresh = in_tract(|| slot.as_ref().clone());
+            *slot = Arc::new(fresh);
+        }
+        let t = Arc::get_mut(slot).ok_or_else(|| onnx_err(&self.file, "input tensor still shared"))?;
+        let mut view = t.try_as_plain_ram_mut().map_err(|e| onnx_err(&self.file, e))?;
+        let s = view.as_slice_mut::<f32>().map_err(|e| onnx_err(&self.file, e))?;
+        f(s);
+        Ok(())
+    }
+
+    /// Run with the written inputs, input `k` for k in `fed` replaced by `fed_values[k]`
+    /// (state fed back from the previous run). Returns tract's outputs.
+    pub fn run(&mut self, first: usize, fed: &[TValue]) -> Result<TVec<TValue>, BundleError> {
+        let file = &self.file;
+        let inputs = &self.inputs;
+        let state = &mut self.state;
+        in_tract(|| {
+            let mut v: TVec<TValue> = TVec::with_capacity(first + fed.len());
+            for t in &inputs[..first] {
+                v.push(TValue::from_const(t.clone()));
+            }
+            v.extend(fed.iter().cloned());
+            state.run(v)
+        })
+        .map_err(|e| BundleError::Run { file: file.clone(), what: format!("{e:#}") })
+    }
+
+    /// A zero tensor of `shape`, as a value to feed.
+    pub fn zeros(&self, shape: &[usize]) -> Result<TValue, BundleError> {
+        Tensor::zero::<f32>(shape).map(|t| t.into_tvalue()).map_err(|e| onnx_err(&self.file, e))
+    }
+}
+
+/// The f32 contents of an output.
+pub fn as_f32<'a>(file: &str, v: &'a TValue) -> Result<&'a [f32], BundleError> {
+    let t: &'a Tensor = v;
+    t.try_as_plain_ram().and_then(|view| view.as_slice::<f32>()).map_err(|e| onnx_err(file, e))
+}

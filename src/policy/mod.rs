@@ -1,0 +1,184 @@
+//! The policy: what the network decides in one control tick.
+//!
+//! One encoder pass on the newest image, then one controller step per joint, in the
+//! manifest's joint order. Each step sees the features the manifest lists (latent, task
+//! one-hot, the previously sampled joint value, the joint-index one-hot), predicts a
+//! mixture for its joint, and a value is sampled with bias *b* ([`mdn`]) and fed to the
+//! next step. The LSTM state and the previous joint value carry across steps and ticks;
+//! [`Policy::reset`] (a task change) clears both. The RNG is seeded: a run is reproducible.
+//!
+//! All buffers are sized in [`Policy::new`]; [`Policy::tick`] allocates nothing itself
+//! (tract allocates inside its runs; see `alloc_probe`).
+
+pub mod mdn;
+pub mod rng;
+
+use crate::model::manifest::{FeatureBlock, MAX_JOINTS, SigmaActivation};
+use crate::model::{Bundle, BundleError, MdnParams};
+use mdn::{Mixture, SampleError};
+use rng::Rng;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum PolicyError {
+    #[error(transparent)]
+    Model(#[from] BundleError),
+    #[error("joint {joint}: {source}")]
+    Sample { joint: &'static str, source: SampleError },
+    #[error("task {task} does not exist: the model has {tasks} tasks")]
+    NoTask { task: usize, tasks: usize },
+    #[error("no task selected (call reset(task) first)")]
+    Idle,
+}
+
+/// Where each feature block starts in the feature vector.
+#[derive(Debug, Clone, Copy, Default)]
+struct Layout {
+    latent: Option<usize>,
+    task: Option<usize>,
+    prev: Option<usize>,
+    joint: Option<usize>,
+}
+
+pub struct Policy {
+    bundle: Bundle,
+    layout: Layout,
+    latent: Vec<f32>,
+    features: Vec<f32>,
+    params: MdnParams,
+    mixture: Mixture,
+    activation: SigmaActivation,
+    bias: f32,
+    rng: Rng,
+    joints: usize,
+    tasks: usize,
+    task: Option<usize>,
+    prev: f32,
+}
+
+impl Policy {
+    /// Wrap a loaded bundle. `bias` is the paper's b (0..=10).
+    pub fn new(bundle: Bundle, bias: f32, seed: u64) -> Policy {
+        let m = bundle.manifest();
+        let mut layout = Layout::default();
+        let mut at = 0;
+        for b in &m.controller.features {
+            let (slot, len) = match b {
+                FeatureBlock::Latent => (&mut layout.latent, m.encoder.latent_size),
+                FeatureBlock::Task => (&mut layout.task, m.tasks.len()),
+                FeatureBlock::PrevJoint => (&mut layout.prev, 1),
+                FeatureBlock::JointIndex => (&mut layout.joint, m.joints.len()),
+            };
+            *slot = Some(at);
+            at += len;
+        }
+        Policy {
+            layout,
+            latent: vec![0.0; m.encoder.latent_size],
+            features: vec![0.0; at],
+            params: MdnParams::new(m.mdn.components),
+            mixture: Mixture::default(),
+            activation: m.mdn.sigma_activation,
+            bias: bias.clamp(0.0, 10.0),
+            rng: Rng::new(seed),
+            joints: m.joints.len(),
+            tasks: m.tasks.len(),
+            task: None,
+            prev: 0.0,
+            bundle,
+        }
+    }
+
+    pub fn bundle(&self) -> &Bundle {
+        &self.bundle
+    }
+    pub fn into_bundle(self) -> Bundle {
+        self.bundle
+    }
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+    pub fn image_len(&self) -> usize {
+        self.bundle.encoder.image_len()
+    }
+    pub fn task(&self) -> Option<usize> {
+        self.task
+    }
+    pub fn set_bias(&mut self, b: f32) {
+        self.bias = b.clamp(0.0, 10.0);
+    }
+
+    /// Start (or restart) `task`: zero the LSTM state and the previous joint value.
+    pub fn reset(&mut self, task: usize) -> Result<(), PolicyError> {
+        if task >= self.tasks {
+            return Err(PolicyError::NoTask { task, tasks: self.tasks });
+        }
+        self.bundle.controller.reset();
+        self.prev = 0.0;
+        self.task = Some(task);
+        if let Some(at) = self.layout.task {
+            let onehot = &mut self.features[at..at + self.tasks];
+            onehot.fill(0.0);
+            onehot[task] = 1.0;
+        }
+        Ok(())
+    }
+
+    /// Forget the task (Idle).
+    pub fn clear(&mut self) {
+        self.task = None;
+    }
+
+    /// Encode a normalised CHW image into the latent used by the next [`decide`](Self::decide).
+    pub fn encode(&mut self, image: &[f32]) -> Result<(), PolicyError> {
+        self.bundle.encoder.encode(image, &mut self.latent)?;
+        if let Some(at) = self.layout.latent {
+            let n = self.latent.len();
+            self.features[at..at + n].copy_from_slice(&self.latent);
+        }
+        Ok(())
+    }
+
+    /// Predict every joint, one at a time: `out[j]` is joint j's model value (manifest order).
+    pub fn decide(&mut self, out: &mut [f32; MAX_JOINTS]) -> Result<(), PolicyError> {
+        if self.task.is_none() {
+            return Err(PolicyError::Idle);
+        }
+        for j in 0..self.joints {
+            if let Some(at) = self.layout.prev {
+                self.features[at] = self.prev;
+            }
+            if let Some(at) = self.layout.joint {
+                let onehot = &mut self.features[at..at + self.joints];
+                onehot.fill(0.0);
+                onehot[j] = 1.0;
+            }
+            self.bundle.controller.step(&self.features, &mut self.params)?;
+            let joint = joint_name(j);
+            Mixture::from_params(&self.params, self.activation, self.bias, &mut self.mixture)
+                .map_err(|source| PolicyError::Sample { joint, source })?;
+            let y = self.mixture.sample(&mut self.rng);
+            if !y.is_finite() {
+                return Err(PolicyError::Sample {
+                    joint,
+                    source: SampleError::NonFinite { what: "sample", index: j, value: y },
+                });
+            }
+            out[j] = y;
+            self.prev = y;
+        }
+        Ok(())
+    }
+
+    /// One whole tick: encode, then decide.
+    pub fn tick(&mut self, image: &[f32], out: &mut [f32; MAX_JOINTS]) -> Result<(), PolicyError> {
+        self.encode(image)?;
+        self.decide(out)
+    }
+}
+
+/// Static names for errors (no allocation on the tick path).
+fn joint_name(j: usize) -> &'static str {
+    const NAMES: [&str; MAX_JOINTS] = ["joint 0", "joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6", "joint 7"];
+    NAMES[j.min(MAX_JOINTS - 1)]
+}
