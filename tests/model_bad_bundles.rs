@@ -1,0 +1,162 @@
+//! Bad bundles: each gives a clear error naming the file and field, never a panic.
+
+use armpilot::model::hash::sha256_file;
+use armpilot::model::{Bundle, BundleError};
+use std::path::{Path, PathBuf};
+
+fn copy_default() -> (tempfile::TempDir, PathBuf) {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bundle");
+    std::fs::create_dir(&dir).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+    }
+    (tmp, dir)
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(String) -> String) {
+    let p = dir.join("manifest.toml");
+    let s = std::fs::read_to_string(&p).unwrap();
+    let t = f(s.clone());
+    assert_ne!(s, t, "the edit must change the manifest");
+    std::fs::write(p, t).unwrap();
+}
+
+/// Re-hash `file` into the manifest, so a test gets past the hash check on purpose.
+fn rehash(dir: &Path, file: &str) {
+    let h = sha256_file(&dir.join(file)).unwrap();
+    edit_manifest(dir, |s| {
+        s.lines()
+            .map(|l| if l.starts_with(&format!("\"{file}\" = ")) { format!("\"{file}\" = \"{h}\"") } else { l.to_string() })
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+}
+
+fn open_err(dir: &Path) -> (BundleError, String) {
+    let e = Bundle::open(dir).expect_err("a bad bundle must be refused");
+    let msg = e.to_string();
+    (e, msg)
+}
+
+#[test]
+fn the_default_bundle_opens() {
+    let (_t, dir) = copy_default();
+    Bundle::open(&dir).unwrap();
+}
+
+#[test]
+fn missing_file() {
+    let (_t, dir) = copy_default();
+    std::fs::remove_file(dir.join("controller.onnx")).unwrap();
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Missing { .. }), "{msg}");
+    assert!(msg.contains("controller.onnx"), "{msg}");
+}
+
+#[test]
+fn missing_manifest() {
+    let (_t, dir) = copy_default();
+    std::fs::remove_file(dir.join("manifest.toml")).unwrap();
+    let (_, msg) = open_err(&dir);
+    assert!(msg.contains("manifest.toml"), "{msg}");
+}
+
+#[test]
+fn hash_mismatch() {
+    let (_t, dir) = copy_default();
+    let p = dir.join("encoder.onnx");
+    let mut bytes = std::fs::read(&p).unwrap();
+    let n = bytes.len();
+    bytes[n / 2] ^= 0x55;
+    std::fs::write(&p, bytes).unwrap();
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Hash { .. }), "{msg}");
+    assert!(msg.contains("encoder.onnx") && msg.contains("sha256"), "{msg}");
+}
+
+#[test]
+fn truncated_onnx() {
+    let (_t, dir) = copy_default();
+    let p = dir.join("controller.onnx");
+    let bytes = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &bytes[..bytes.len() / 3]).unwrap();
+    rehash(&dir, "controller.onnx");
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Onnx { .. }), "{msg}");
+    assert!(msg.contains("controller.onnx"), "{msg}");
+}
+
+#[test]
+fn garbage_onnx() {
+    let (_t, dir) = copy_default();
+    std::fs::write(dir.join("encoder.onnx"), b"this is not protobuf \xff\xfe\x00\x01").unwrap();
+    rehash(&dir, "encoder.onnx");
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Onnx { .. }), "{msg}");
+    assert!(msg.contains("encoder.onnx"), "{msg}");
+}
+
+#[test]
+fn latent_size_disagrees_with_the_onnx() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| s.replace("latent_size = 256", "latent_size = 128"));
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Contract { .. } | BundleError::Onnx { .. }), "{msg}");
+    assert!(msg.contains("encoder.onnx"), "{msg}");
+}
+
+#[test]
+fn components_disagree_with_the_onnx() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| s.replace("components = 50", "components = 40"));
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Contract { .. }), "{msg}");
+    assert!(msg.contains("controller.onnx") && msg.contains("mu"), "{msg}");
+}
+
+#[test]
+fn input_name_disagrees_with_the_onnx() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| s.replace("input = \"image\"", "input = \"pixels\""));
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Contract { .. }), "{msg}");
+    assert!(msg.contains("pixels") && msg.contains("image"), "{msg}");
+}
+
+#[test]
+fn unknown_manifest_key() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| s.replace("[mdn]\n", "[mdn]\ntemperature = 0.5\n"));
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Parse { .. }), "{msg}");
+    assert!(msg.contains("manifest.toml") && msg.contains("temperature"), "{msg}");
+}
+
+#[test]
+fn wrong_format_version() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| s.replace("format_version = 1", "format_version = 2"));
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Field { ref field, .. } if field == "format_version"), "{msg}");
+    assert!(msg.contains("manifest.toml"), "{msg}");
+}
+
+#[test]
+fn golden_mismatch_is_reported_by_check() {
+    let (_t, dir) = copy_default();
+    let p = dir.join("golden.bin");
+    let mut bytes = std::fs::read(&p).unwrap();
+    // First float of encoder.0.mean sits after the 1x3x128x128 input.
+    let at = 3 * 128 * 128 * 4;
+    let v = f32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) + 0.5;
+    bytes[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    std::fs::write(&p, bytes).unwrap();
+    rehash(&dir, "golden.bin");
+    let mut b = Bundle::open(&dir).unwrap();
+    let e = b.check_golden().expect_err("a golden mismatch must fail the check");
+    assert!(matches!(e, BundleError::Mismatch { .. }), "{e}");
+    assert!(e.to_string().contains("encoder mean"), "{e}");
+}
