@@ -5,7 +5,7 @@
 //!   GPIO pin and GND (internal pull-ups, active low). Optional LEDs, each through a 330 Ω
 //!   resistor from a GPIO pin to GND: one per task, or a single status LED with blink codes.
 //! - Device: `/dev/gpiochip0` through rppal; the service user must be in group `gpio`.
-//! - Without GPIO (a laptop, CI): `buttons.backend = "stdin"` reads keys `1`..`5` (task) and
+//! - Without GPIO (a laptop, CI): `buttons.backend = "stdin"` reads keys `1`..`9` (task) and
 //!   `s` (stop) from standard input, or `"fifo"` reads the same from a named pipe
 //!   (`echo 2 > /run/armpilot/buttons`).
 //! - States: idle (at home) — running task k — fault. Per-task LEDs: the running task's LED
@@ -16,11 +16,11 @@
 //! - [`TaskButtons`] / [`StatusLeds`]: what the control loop reads and drives (never blocking).
 //! - [`logic::Selector`]: debounce, double presses, stop wins — shared by every backend.
 //! - Backends: [`gpio`] (rppal), [`dev`] (stdin / FIFO), and [`ScriptedButtons`] for tests
-//!   and the simulator.
+//!   and the simulator; [`open`] makes the configured buttons and LEDs.
 
-// pub mod dev;
-// pub mod gpio;
-// pub mod logic;
+pub mod dev;
+pub mod gpio;
+pub mod logic;
 
 use serde::Deserialize;
 use std::time::Duration;
@@ -114,21 +114,33 @@ impl ButtonsConfig {
     pub fn validate(&self, tasks: usize) -> Result<(), (String, String)> {
         if self.backend == ButtonBackend::Gpio {
             if self.task_pins.len() != tasks {
-                return Err(("buttons.task_pins".into(), format!("one pin per task ({tasks})")));
+                return Err((
+                    "buttons.task_pins".into(),
+                    format!("one pin per task ({tasks})"),
+                ));
             }
             if self.stop_pin.is_none() {
-                return Err(("buttons.stop_pin".into(), "a stop button pin for backend = \"gpio\"".into()));
+                return Err((
+                    "buttons.stop_pin".into(),
+                    "a stop button pin for backend = \"gpio\"".into(),
+                ));
             }
         }
         if self.task_pins.len() > MAX_TASK_BUTTONS {
-            return Err(("buttons.task_pins".into(), format!("at most {MAX_TASK_BUTTONS} pins")));
+            return Err((
+                "buttons.task_pins".into(),
+                format!("at most {MAX_TASK_BUTTONS} pins"),
+            ));
         }
         let mut pins: Vec<u8> = self.task_pins.clone();
         pins.extend(self.stop_pin);
         match &self.leds {
             Some(LedConfig::PerTask { pins: l }) => {
                 if l.len() != tasks {
-                    return Err(("buttons.leds.pins".into(), format!("one LED pin per task ({tasks})")));
+                    return Err((
+                        "buttons.leds.pins".into(),
+                        format!("one LED pin per task ({tasks})"),
+                    ));
                 }
                 pins.extend(l)
             }
@@ -140,11 +152,17 @@ impl ButtonsConfig {
                 return Err(("buttons".into(), format!("BCM pins 0..=27, got {p}")));
             }
             if pins[..i].contains(p) {
-                return Err(("buttons".into(), format!("each pin used once, pin {p} is used twice")));
+                return Err((
+                    "buttons".into(),
+                    format!("each pin used once, pin {p} is used twice"),
+                ));
             }
         }
         if self.backend == ButtonBackend::Fifo && self.fifo.is_none() {
-            return Err(("buttons.fifo".into(), "a FIFO path for backend = \"fifo\"".into()));
+            return Err((
+                "buttons.fifo".into(),
+                "a FIFO path for backend = \"fifo\"".into(),
+            ));
         }
         if self.debounce_ms > 1000 {
             return Err(("buttons.debounce_ms".into(), "0..=1000".into()));
@@ -165,11 +183,15 @@ impl ScriptedButtons {
         let mut events = heapless::Deque::new();
         for (i, e) in script.iter().enumerate() {
             if i > 0 && script[i - 1].0 > e.0 {
-                return Err(ButtonError::Dev { path: "script".into(), what: "presses must be in time order".into() });
+                return Err(ButtonError::Dev {
+                    path: "script".into(),
+                    what: "presses must be in time order".into(),
+                });
             }
-            events
-                .push_back(*e)
-                .map_err(|_| ButtonError::Dev { path: "script".into(), what: "at most 32 scripted presses".into() })?;
+            events.push_back(*e).map_err(|_| ButtonError::Dev {
+                path: "script".into(),
+                what: "at most 32 scripted presses".into(),
+            })?;
         }
         Ok(ScriptedButtons { events })
     }
@@ -199,4 +221,55 @@ impl StatusLeds for RecordingLeds {
         }
         Ok(())
     }
+}
+
+/// Buttons that never fire (`backend = "none"`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoButtons;
+
+impl TaskButtons for NoButtons {
+    fn poll(&mut self, _now: Duration) -> Option<ButtonEvent> {
+        None
+    }
+}
+
+/// LEDs written to the log (development backends without `[buttons.leds]`).
+#[derive(Debug, Clone, Default)]
+pub struct LogLeds {
+    last: Option<LedState>,
+}
+
+impl StatusLeds for LogLeds {
+    fn show(&mut self, state: LedState, _now: Duration) -> Result<(), ButtonError> {
+        if self.last != Some(state) {
+            log::info!("LEDs: {state:?}");
+            self.last = Some(state);
+        }
+        Ok(())
+    }
+}
+
+/// What [`open`] makes: the task buttons and the LEDs.
+pub type ButtonsAndLeds = (Box<dyn TaskButtons>, Box<dyn StatusLeds>);
+
+/// The buttons and LEDs `[buttons]` selects.
+///
+/// - `gpio`: [`gpio::GpioButtons`]; LEDs on GPIO if `[buttons.leds]` is set, else none.
+/// - `stdin` / `fifo`: [`dev::DevButtons`]; LEDs on GPIO if configured, else the log.
+/// - `none`: [`NoButtons`] and [`RecordingLeds`] (the simulator scripts its presses).
+pub fn open(cfg: &ButtonsConfig) -> Result<ButtonsAndLeds, ButtonError> {
+    let buttons: Box<dyn TaskButtons> = match cfg.backend {
+        ButtonBackend::Gpio => Box::new(gpio::GpioButtons::open(cfg)?),
+        ButtonBackend::Stdin => Box::new(dev::DevButtons::stdin(cfg)?),
+        ButtonBackend::Fifo => Box::new(dev::DevButtons::fifo(cfg)?),
+        ButtonBackend::None => {
+            return Ok((Box::new(NoButtons), Box::new(RecordingLeds::default())));
+        }
+    };
+    let leds: Box<dyn StatusLeds> = match (&cfg.leds, cfg.backend) {
+        (Some(l), _) => Box::new(gpio::GpioLeds::open(l)?),
+        (None, ButtonBackend::Gpio) => Box::new(RecordingLeds::default()),
+        (None, _) => Box::new(LogLeds::default()),
+    };
+    Ok((buttons, leds))
 }

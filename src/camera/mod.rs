@@ -15,14 +15,18 @@
 //! - [`Camera`]: the trait the control loop reads (newest frame, non-blocking).
 //! - [`preprocess::Preprocessor`]: crop → resize → RGB → normalised CHW f32 (preallocated).
 //! - Backends: `v4l2` (feature), [`replay::ReplayCamera`], and the simulator's camera
-//!   (`crate::sim`).
+//!   (`crate::sim`); [`open`] makes the configured one.
+//! - [`convert`]: YUYV→RGB (BT.601 limited range), MJPEG decoding, [`convert::to_rgb_image`].
 
-// pub mod preprocess;
-// pub mod replay;
-// #[cfg(feature = "v4l2")]
-// pub mod v4l2;
+pub mod convert;
+pub mod preprocess;
+pub mod replay;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
 
+use crate::clock::Clock;
 use serde::Deserialize;
+use std::sync::Arc;
 use std::time::Duration;
 use thiserror::Error;
 
@@ -61,7 +65,11 @@ pub struct FrameBuf {
 impl FrameBuf {
     /// A buffer that holds frames of up to `capacity` bytes.
     pub fn with_capacity(capacity: usize) -> Self {
-        FrameBuf { data: vec![0; capacity], len: 0, meta: None }
+        FrameBuf {
+            data: vec![0; capacity],
+            len: 0,
+            meta: None,
+        }
     }
     pub fn capacity(&self) -> usize {
         self.data.len()
@@ -73,7 +81,10 @@ impl FrameBuf {
     /// Copy `src` in; errors (without touching the old frame) if it does not fit.
     pub fn fill(&mut self, src: &[u8], meta: FrameMeta) -> Result<(), CameraError> {
         if src.len() > self.data.len() {
-            return Err(CameraError::FrameTooLarge { len: src.len(), capacity: self.data.len() });
+            return Err(CameraError::FrameTooLarge {
+                len: src.len(),
+                capacity: self.data.len(),
+            });
         }
         self.data[..src.len()].copy_from_slice(src);
         self.len = src.len();
@@ -117,12 +128,27 @@ pub trait Camera: Send {
 
 #[derive(Debug, Error)]
 pub enum CameraError {
-    #[error("camera {device}: cannot open: {source} (is it plugged in, and is the user in group video?)")]
-    Open { device: String, source: std::io::Error },
+    #[error(
+        "camera {device}: cannot open: {source} (is it plugged in, and is the user in group video?)"
+    )]
+    Open {
+        device: String,
+        source: std::io::Error,
+    },
     #[error("camera {device}: {op} failed: {source}")]
-    Io { device: String, op: &'static str, source: std::io::Error },
-    #[error("camera {device}: driver granted {got}, but {wanted} was configured (change camera.* in the board config)")]
-    Negotiation { device: String, wanted: String, got: String },
+    Io {
+        device: String,
+        op: &'static str,
+        source: std::io::Error,
+    },
+    #[error(
+        "camera {device}: driver granted {got}, but {wanted} was configured (change camera.* in the board config)"
+    )]
+    Negotiation {
+        device: String,
+        wanted: String,
+        got: String,
+    },
     #[error("camera {device}: no frame for {since:?} (stalled or unplugged); reopening")]
     Stalled { device: String, since: Duration },
     #[error("camera {device}: device lost ({what}); reopening with backoff")]
@@ -130,13 +156,44 @@ pub enum CameraError {
     #[error("camera: frame of {len} bytes does not fit the {capacity}-byte buffer")]
     FrameTooLarge { len: usize, capacity: usize },
     #[error("camera: frame is {got} bytes, a {width}x{height} {format:?} frame needs {need}")]
-    ShortFrame { width: u32, height: u32, format: PixelFormat, got: usize, need: usize },
+    ShortFrame {
+        width: u32,
+        height: u32,
+        format: PixelFormat,
+        got: usize,
+        need: usize,
+    },
     #[error("camera: cannot decode {format:?} frame: {what}")]
     Decode { format: PixelFormat, what: String },
     #[error("camera replay {path}: {what}")]
     Replay { path: String, what: String },
     #[error("camera: backend {0:?} is not built in (rebuild with --features v4l2)")]
     NotBuilt(&'static str),
+    /// Preprocessor set-up, or a frame that does not match it.
+    #[error("camera preprocessing: {0}")]
+    Preprocess(String),
+    #[error(
+        "camera: backend \"sim\" is the simulator's camera (made by armpilot::sim), not by camera::open"
+    )]
+    SimOnly,
+}
+
+/// Make the camera `[camera]` selects (not started: call [`Camera::start`]).
+///
+/// - `v4l2`: [`v4l2::V4l2Camera`] on `camera.device`; `CameraError::NotBuilt` in a build
+///   without the `v4l2` feature. Its frame ages come from the kernel's `CLOCK_MONOTONIC`
+///   timestamps, so it does not use `clock`.
+/// - `replay`: [`replay::ReplayCamera`] on `camera.replay_dir`, paced by `clock`.
+/// - `sim`: `CameraError::SimOnly` (the simulator builds its camera with its scene).
+pub fn open(cfg: &CameraConfig, clock: Arc<dyn Clock>) -> Result<Box<dyn Camera>, CameraError> {
+    match cfg.backend {
+        #[cfg(feature = "v4l2")]
+        CameraBackend::V4l2 => Ok(Box::new(v4l2::V4l2Camera::new(cfg))),
+        #[cfg(not(feature = "v4l2"))]
+        CameraBackend::V4l2 => Err(CameraError::NotBuilt("v4l2")),
+        CameraBackend::Replay => Ok(Box::new(replay::ReplayCamera::from_config(cfg, clock)?)),
+        CameraBackend::Sim => Err(CameraError::SimOnly),
+    }
 }
 
 /// Which backend `[camera]` selects.
@@ -183,9 +240,12 @@ fn default_buffers() -> u32 {
 impl CameraConfig {
     pub fn validate(&self) -> Result<(), (String, String)> {
         if !(16..=4096).contains(&self.width) || !(16..=4096).contains(&self.height) {
-            return Err(("camera.width".into(), "16..=4096 by 16..=4096 pixels".into()));
+            return Err((
+                "camera.width".into(),
+                "16..=4096 by 16..=4096 pixels".into(),
+            ));
         }
-        if self.format == PixelFormat::Yuyv && self.width % 2 != 0 {
+        if self.format == PixelFormat::Yuyv && !self.width.is_multiple_of(2) {
             return Err(("camera.width".into(), "an even width for YUYV".into()));
         }
         if !(1..=240).contains(&self.fps) {
@@ -198,12 +258,18 @@ impl CameraConfig {
             return Err(("camera.max_age_ms".into(), "a positive age".into()));
         }
         if self.backend == CameraBackend::Replay && self.replay_dir.is_none() {
-            return Err(("camera.replay_dir".into(), "a folder of frames for backend = \"replay\"".into()));
+            return Err((
+                "camera.replay_dir".into(),
+                "a folder of frames for backend = \"replay\"".into(),
+            ));
         }
         if let Some([x0, y0, x1, y1]) = self.crop
             && !(0.0 <= x0 && x0 < x1 && x1 <= 1.0 && 0.0 <= y0 && y0 < y1 && y1 <= 1.0)
         {
-            return Err(("camera.crop".into(), "[x0, y0, x1, y1] fractions, 0 <= x0 < x1 <= 1".into()));
+            return Err((
+                "camera.crop".into(),
+                "[x0, y0, x1, y1] fractions, 0 <= x0 < x1 <= 1".into(),
+            ));
         }
         Ok(())
     }

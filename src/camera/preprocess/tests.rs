@@ -1,0 +1,293 @@
+use super::*;
+use crate::camera::FrameMeta;
+use crate::model::manifest::Layout;
+use std::time::Duration;
+
+fn spec(w: usize, h: usize, order: ChannelOrder, mean: [f32; 3], std: [f32; 3]) -> ImageSpec {
+    ImageSpec {
+        width: w,
+        height: h,
+        channel_order: order,
+        layout: Layout::Nchw,
+        mean,
+        std,
+        crop: [0.0, 0.0, 1.0, 1.0],
+    }
+}
+
+fn half() -> ImageSpec {
+    spec(8, 6, ChannelOrder::Rgb, [0.5; 3], [0.5; 3])
+}
+
+fn frame(bytes: &[u8], w: u32, h: u32, format: PixelFormat) -> FrameBuf {
+    let mut f = FrameBuf::with_capacity(bytes.len().max(1));
+    f.fill(
+        bytes,
+        FrameMeta {
+            sequence: 1,
+            age: Duration::ZERO,
+            width: w,
+            height: h,
+            format,
+        },
+    )
+    .unwrap();
+    f
+}
+
+fn yuyv_const(w: u32, h: u32, y: u8, u: u8, v: u8) -> FrameBuf {
+    frame(
+        &[y, u, y, v].repeat((w * h / 2) as usize),
+        w,
+        h,
+        PixelFormat::Yuyv,
+    )
+}
+
+/// Channel means of a CHW output.
+fn plane_means(out: &[f32]) -> [f32; 3] {
+    let n = out.len() / 3;
+    [0, 1, 2].map(|c| out[c * n..(c + 1) * n].iter().sum::<f32>() / n as f32)
+}
+
+fn all_near(out: &[f32], want: [f32; 3], tol: f32) {
+    let n = out.len() / 3;
+    for c in 0..3 {
+        for (i, v) in out[c * n..(c + 1) * n].iter().enumerate() {
+            assert!(
+                (v - want[c]).abs() <= tol,
+                "channel {c} pixel {i}: {v}, want {}",
+                want[c]
+            );
+        }
+    }
+}
+
+#[test]
+fn yuyv_white_black_and_primaries() {
+    let mut p = Preprocessor::new(&half(), None, 64, 48).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    // (pixel/255 - 0.5)/0.5: 255 → 1, 0 → -1; ±2 codes is ±0.016.
+    let tol = 2.0 / 127.5;
+    p.run(&yuyv_const(64, 48, 235, 128, 128), &mut out).unwrap();
+    all_near(&out, [1.0; 3], 1e-6);
+    p.run(&yuyv_const(64, 48, 16, 128, 128), &mut out).unwrap();
+    all_near(&out, [-1.0; 3], 1e-6);
+    p.run(&yuyv_const(64, 48, 81, 90, 240), &mut out).unwrap();
+    all_near(&out, [1.0, -1.0, -1.0], tol);
+    p.run(&yuyv_const(64, 48, 145, 54, 34), &mut out).unwrap();
+    all_near(&out, [-1.0, 1.0, -1.0], tol);
+    p.run(&yuyv_const(64, 48, 41, 240, 110), &mut out).unwrap();
+    all_near(&out, [-1.0, -1.0, 1.0], tol);
+}
+
+#[test]
+fn bgr_order_swaps_planes() {
+    let s = spec(8, 6, ChannelOrder::Bgr, [0.5; 3], [0.5; 3]);
+    let mut p = Preprocessor::new(&s, None, 64, 48).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    p.run(&yuyv_const(64, 48, 81, 90, 240), &mut out).unwrap();
+    all_near(&out, [-1.0, -1.0, 1.0], 2.0 / 127.5); // red lands in the last plane
+}
+
+#[test]
+fn normalisation_uses_per_channel_mean_and_std() {
+    let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
+    let mut p = Preprocessor::new(&spec(4, 4, ChannelOrder::Rgb, mean, std), None, 16, 16).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    p.run(
+        &frame(&[51, 102, 204].repeat(256), 16, 16, PixelFormat::Rgb24),
+        &mut out,
+    )
+    .unwrap();
+    let want = [0, 1, 2].map(|c| ([51.0, 102.0, 204.0][c] / 255.0 - mean[c]) / std[c]);
+    all_near(&out, want, 1e-4);
+    assert!((want[0] - (-1.2437)).abs() < 1e-3, "{want:?}");
+}
+
+#[test]
+fn crop_then_area_average() {
+    // R = x, G = y: the average over each output's box is known exactly.
+    let (w, h) = (64u32, 64u32);
+    let mut bytes = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            bytes.extend([x as u8, y as u8, 7]);
+        }
+    }
+    let s = spec(8, 8, ChannelOrder::Rgb, [0.0; 3], [1.0; 3]);
+    let mut p = Preprocessor::new(&s, Some([0.25, 0.5, 0.75, 1.0]), w, h).unwrap();
+    assert_eq!(p.crop(), [0.25, 0.5, 0.75, 1.0]);
+    let mut out = vec![0.0; p.output_len()];
+    p.run(&frame(&bytes, w, h, PixelFormat::Rgb24), &mut out)
+        .unwrap();
+    for oy in 0..8 {
+        for ox in 0..8 {
+            let r = out[oy * 8 + ox] * 255.0;
+            let g = out[64 + oy * 8 + ox] * 255.0;
+            let b = out[128 + oy * 8 + ox] * 255.0;
+            // x ∈ 16 + 4·ox ..= 16 + 4·ox + 3, y ∈ 32 + 4·oy ..= +3.
+            assert!(
+                (r - (17.5 + 4.0 * ox as f32)).abs() < 0.01,
+                "r at {ox},{oy}: {r}"
+            );
+            assert!(
+                (g - (33.5 + 4.0 * oy as f32)).abs() < 0.01,
+                "g at {ox},{oy}: {g}"
+            );
+            assert!((b - 7.0).abs() < 0.01, "b: {b}");
+        }
+    }
+}
+
+#[test]
+fn area_average_keeps_the_mean_at_fractional_ratios() {
+    // 640×480 → 128×128 is 5 × 3.75 source pixels per output: fractional rows.
+    let (w, h) = (640u32, 480u32);
+    let mut seed = 12345u32;
+    let bytes: Vec<u8> = (0..w * h * 3)
+        .map(|_| {
+            seed = seed.wrapping_mul(1_103_515_245).wrapping_add(12345);
+            (seed >> 24) as u8
+        })
+        .collect();
+    let src_mean = [0, 1, 2].map(|c| {
+        bytes
+            .iter()
+            .skip(c)
+            .step_by(3)
+            .map(|b| *b as f64)
+            .sum::<f64>()
+            / (w * h) as f64
+    });
+    let s = spec(128, 128, ChannelOrder::Rgb, [0.0; 3], [1.0; 3]);
+    let mut p = Preprocessor::new(&s, None, w, h).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    p.run(&frame(&bytes, w, h, PixelFormat::Rgb24), &mut out)
+        .unwrap();
+    let m = plane_means(&out);
+    for c in 0..3 {
+        assert!(
+            (m[c] as f64 * 255.0 - src_mean[c]).abs() < 0.05,
+            "channel {c}: {} vs {}",
+            m[c] * 255.0,
+            src_mean[c]
+        );
+    }
+    // And each output is a box average, not a point sample: noise is strongly reduced.
+    let var = out[..128 * 128]
+        .iter()
+        .map(|v| (v * 255.0 - src_mean[0] as f32).powi(2))
+        .sum::<f32>()
+        / 16384.0;
+    assert!(
+        var.sqrt() < 25.0,
+        "std of outputs {} (a point sample would give ~74)",
+        var.sqrt()
+    );
+}
+
+#[test]
+fn mjpeg_frames_are_decoded_then_resized() {
+    let img = image::RgbImage::from_fn(64, 48, |x, _| {
+        if x < 32 {
+            image::Rgb([255, 0, 0])
+        } else {
+            image::Rgb([0, 0, 255])
+        }
+    });
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+        .encode_image(&img)
+        .unwrap();
+    let mut p = Preprocessor::new(&half(), None, 64, 48).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    p.run(&frame(&jpeg, 64, 48, PixelFormat::Mjpeg), &mut out)
+        .unwrap();
+    let px = |c: usize, x: usize, y: usize| out[c * 48 + y * 8 + x];
+    assert!(
+        px(0, 1, 3) > 0.8 && px(2, 1, 3) < -0.8,
+        "left red: {} {}",
+        px(0, 1, 3),
+        px(2, 1, 3)
+    );
+    assert!(
+        px(2, 6, 3) > 0.8 && px(0, 6, 3) < -0.8,
+        "right blue: {} {}",
+        px(2, 6, 3),
+        px(0, 6, 3)
+    );
+    let mut q = Preprocessor::new(&half(), None, 640, 480).unwrap();
+    let e = q
+        .run(
+            &frame(&jpeg, 640, 480, PixelFormat::Mjpeg),
+            &mut vec![0.0; 144],
+        )
+        .unwrap_err();
+    assert!(
+        matches!(e, CameraError::Decode { .. }) && e.to_string().contains("64x48"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_frames_are_errors_not_panics() {
+    let mut p = Preprocessor::new(&half(), None, 64, 48).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    let short = frame(&vec![16; 64 * 48 * 2 - 1], 64, 48, PixelFormat::Yuyv);
+    let e = p.run(&short, &mut out).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            CameraError::ShortFrame {
+                need: 6144,
+                got: 6143,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let short_rgb = frame(&vec![16; 64 * 48 * 2], 64, 48, PixelFormat::Rgb24);
+    assert!(matches!(
+        p.run(&short_rgb, &mut out),
+        Err(CameraError::ShortFrame { need: 9216, .. })
+    ));
+    let other = yuyv_const(32, 48, 16, 128, 128);
+    assert!(
+        p.run(&other, &mut out)
+            .unwrap_err()
+            .to_string()
+            .contains("32x48")
+    );
+    assert!(p.run(&FrameBuf::with_capacity(10), &mut out).is_err());
+    assert!(
+        p.run(&yuyv_const(64, 48, 16, 128, 128), &mut out[1..])
+            .is_err()
+    );
+    let garbage = frame(&[0xff, 0xd8, 1, 2, 3], 64, 48, PixelFormat::Mjpeg);
+    assert!(matches!(
+        p.run(&garbage, &mut out),
+        Err(CameraError::Decode { .. })
+    ));
+}
+
+#[test]
+fn setup_is_checked() {
+    assert!(Preprocessor::new(&half(), Some([0.5, 0.0, 0.5, 1.0]), 64, 48).is_err());
+    assert!(Preprocessor::new(&half(), Some([0.0, 0.0, 1.1, 1.0]), 64, 48).is_err());
+    assert!(Preprocessor::new(&half(), None, 0, 48).is_err());
+    assert!(
+        Preprocessor::new(
+            &spec(8, 6, ChannelOrder::Rgb, [0.5; 3], [0.0; 3]),
+            None,
+            64,
+            48
+        )
+        .is_err()
+    );
+    // A crop narrower than the output upsamples and still fills every pixel.
+    let mut p = Preprocessor::new(&half(), Some([0.5, 0.5, 0.52, 0.52]), 64, 48).unwrap();
+    let mut out = vec![9.0; p.output_len()];
+    p.run(&yuyv_const(64, 48, 235, 128, 128), &mut out).unwrap();
+    all_near(&out, [1.0; 3], 1e-6);
+}
