@@ -26,6 +26,8 @@ enum Command {
     Sign(armpilot::cli::store::SignArgs),
     /// Make an ed25519 key pair for signing bundles.
     Keygen(armpilot::cli::store::KeygenArgs),
+    /// Camera bring-up: `snapshot OUT.png` saves the raw frame and the network's view, for aiming.
+    Camera(armpilot::cli::camera::CameraArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -38,5 +40,6 @@ fn main() -> anyhow::Result<()> {
         Command::Gc(a) => armpilot::cli::store::gc(a),
         Command::Sign(a) => armpilot::cli::store::sign(a),
         Command::Keygen(a) => armpilot::cli::store::keygen(a),
+        Command::Camera(a) => armpilot::cli::camera::run(a),
     }
 }

@@ -2,3 +2,4 @@
 //! parses the command line and dispatches here).
 
 pub mod store;
+pub mod camera;
