@@ -26,6 +26,8 @@ enum Command {
     Sign(armpilot::cli::store::SignArgs),
     /// Make an ed25519 key pair for signing bundles.
     Keygen(armpilot::cli::store::KeygenArgs),
+    /// Bring-up of the arm: jog a joint, home, release, query the SSC-32U.
+    Servo(armpilot::cli::servo::ServoArgs),
     /// Camera bring-up: `snapshot OUT.png` saves the raw frame and the network's view, for aiming.
     Camera(armpilot::cli::camera::CameraArgs),
 }
@@ -40,6 +42,7 @@ fn main() -> anyhow::Result<()> {
         Command::Gc(a) => armpilot::cli::store::gc(a),
         Command::Sign(a) => armpilot::cli::store::sign(a),
         Command::Keygen(a) => armpilot::cli::store::keygen(a),
+        Command::Servo(a) => armpilot::cli::servo::run(a),
         Command::Camera(a) => armpilot::cli::camera::run(a),
     }
 }

@@ -2,4 +2,5 @@
 //! parses the command line and dispatches here).
 
 pub mod store;
+pub mod servo;
 pub mod camera;

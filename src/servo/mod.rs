@@ -20,11 +20,11 @@
 //! - [`arm::Arm`]: what the control loop drives: joints by board order, handshake,
 //!   homing, reconnect-and-rehome after a lost link.
 
-// pub mod arm;
-// pub mod emulator;
-// pub mod protocol;
-// pub mod safety;
-// pub mod serial;
+pub mod arm;
+pub mod emulator;
+pub mod protocol;
+pub mod safety;
+pub mod serial;
 
 use serde::Deserialize;
 use std::time::Duration;
@@ -59,7 +59,11 @@ pub trait ServoBus: Send {
     /// `VER`: the firmware version string (handshake and link check).
     fn version(&mut self) -> Result<heapless::String<64>, ServoError>;
     /// Group move `#<ch>P<pw>[S<spd>]…[T<ms>]\r`: all servos arrive together after `time_ms`.
-    fn group_move(&mut self, targets: &[ServoTarget], time_ms: Option<u16>) -> Result<(), ServoError>;
+    fn group_move(
+        &mut self,
+        targets: &[ServoTarget],
+        time_ms: Option<u16>,
+    ) -> Result<(), ServoError>;
     /// `Q`.
     fn move_status(&mut self) -> Result<MoveStatus, ServoError>;
     /// `QP<ch>`: the pulse width the board is outputting now, in µs (10 µs resolution).
@@ -74,24 +78,73 @@ pub trait ServoBus: Send {
 
 #[derive(Debug, Error)]
 pub enum ServoError {
-    #[error("servo bus {port}: cannot open: {source} (is the SSC-32U plugged in, and is the user in group dialout?)")]
-    Open { port: String, source: serialport::Error },
+    #[error(
+        "servo bus {port}: cannot open: {source} (is the SSC-32U plugged in, and is the user in group dialout?)"
+    )]
+    Open {
+        port: String,
+        source: serialport::Error,
+    },
     #[error("servo bus {port}: write of {op} failed: {source} (link lost? check the USB cable)")]
-    Write { port: String, op: &'static str, source: std::io::Error },
+    Write {
+        port: String,
+        op: &'static str,
+        source: std::io::Error,
+    },
     #[error("servo bus {port}: read of {op} failed: {source}")]
-    Read { port: String, op: &'static str, source: std::io::Error },
-    #[error("servo bus {port}: no answer to {op} within {timeout:?} (wrong baud rate? the SSC-32U must match serial.baud)")]
-    Timeout { port: String, op: &'static str, timeout: Duration },
-    #[error("servo bus {port}: handshake failed: VER answered {answer:?}, expected a version string like \"SSC32-V2.50USB\"")]
+    Read {
+        port: String,
+        op: &'static str,
+        source: std::io::Error,
+    },
+    #[error(
+        "servo bus {port}: no answer to {op} within {timeout:?} (wrong baud rate? the SSC-32U must match serial.baud)"
+    )]
+    Timeout {
+        port: String,
+        op: &'static str,
+        timeout: Duration,
+    },
+    #[error(
+        "servo bus {port}: handshake failed: VER answered {answer:?}, expected a version string like \"SSC32-V2.50USB\""
+    )]
     Handshake { port: String, answer: String },
     #[error("servo bus {port}: unexpected answer to {op}: {answer:?}")]
-    BadAnswer { port: String, op: &'static str, answer: String },
+    BadAnswer {
+        port: String,
+        op: &'static str,
+        answer: String,
+    },
     #[error("servo command {op}: {what}")]
     Invalid { op: &'static str, what: String },
     #[error("arm: joint {joint:?} is not in the board config")]
     UnknownJoint { joint: String },
     #[error("arm: link to {port} is down; reconnecting and re-homing before obeying commands")]
     LinkDown { port: String },
+    #[error(
+        "arm on {port}: {op} did not finish within {waited:?} (Q still answered \"moving\"; a stalled servo?)"
+    )]
+    MoveTimeout {
+        port: String,
+        op: &'static str,
+        waited: Duration,
+    },
+    #[error("arm on {port}: not started; the handshake and home move must run before {op}")]
+    NotStarted { port: String, op: &'static str },
+}
+
+impl ServoError {
+    /// A failure of the link itself (write, read, timeout, open): the arm marks the link down
+    /// and reconnects. Other errors (bad input, a wrong answer) leave the link as it is.
+    pub fn is_link_failure(&self) -> bool {
+        matches!(
+            self,
+            ServoError::Open { .. }
+                | ServoError::Write { .. }
+                | ServoError::Read { .. }
+                | ServoError::Timeout { .. }
+        )
+    }
 }
 
 /// `[serial]` in the board config.
@@ -149,10 +202,16 @@ const VALID_BAUDS: [u32; 4] = [9600, 38400, 57600, 115200];
 impl SerialConfig {
     pub fn validate(&self) -> Result<(), (String, String)> {
         if self.port.is_empty() {
-            return Err(("serial.port".into(), "a device path such as /dev/ssc32".into()));
+            return Err((
+                "serial.port".into(),
+                "a device path such as /dev/ssc32".into(),
+            ));
         }
         if !VALID_BAUDS.contains(&self.baud) {
-            return Err(("serial.baud".into(), format!("one of the SSC-32U rates {VALID_BAUDS:?}")));
+            return Err((
+                "serial.baud".into(),
+                format!("one of the SSC-32U rates {VALID_BAUDS:?}"),
+            ));
         }
         if self.timeout_ms == 0 || self.timeout_ms > 10_000 {
             return Err(("serial.timeout_ms".into(), "1..=10000".into()));

@@ -1,0 +1,431 @@
+//! The SSC-32U command grammar, both ways: encoding into a fixed buffer (for the drivers) and
+//! parsing one line (for the emulator).
+//!
+//! # Operator's manual
+//! Every command is plain ASCII ending in a carriage return (`\r`); the board ignores a line
+//! it cannot parse. What armpilot sends:
+//!
+//! | command              | meaning                                    | answer                     |
+//! |----------------------|--------------------------------------------|----------------------------|
+//! | `#0P1500S300#1P900T250\r` | group move: all servos arrive together after T ms; `S` caps one servo's speed (µs/s) | none |
+//! | `Q\r`                | is a move still running?                   | `+` moving, `.` done       |
+//! | `QP0\r`              | pulse on channel 0 now                     | one byte: pulse / 10       |
+//! | `VER\r`              | firmware version                           | e.g. `SSC32-V2.50USB\r`    |
+//! | `STOP 0\r`           | stop channel 0 where it is                 | none                       |
+//! | `#0P0\r`             | release channel 0 (no pulses: servo limp)  | none                       |
+//!
+//! To try a command by hand: `picocom -b 115200 --omap crlf /dev/ssc32`, type `VER`, Enter.
+//!
+//! # For maintainers
+//! Encoding never allocates: commands go into a [`Command`] (a `heapless::Vec`) with
+//! integers formatted by hand. Ranges are checked here (channel 0..=31, pulse 500..=2500,
+//! speed ≥ 1), so no driver can put an out-of-range number on the wire.
+
+use super::{CHANNELS, ServoError, ServoTarget};
+
+/// Room for the longest command: a group move of all 32 channels with speeds and a time.
+pub const COMMAND_CAPACITY: usize = 512;
+/// One encoded command.
+pub type Command = heapless::Vec<u8, COMMAND_CAPACITY>;
+
+/// Narrowest and widest pulse the SSC-32U outputs, in µs.
+pub const PULSE_MIN_US: u16 = 500;
+pub const PULSE_MAX_US: u16 = 2500;
+
+/// One parsed line (what the board would execute).
+// Lives on the stack for one line; boxing the big variant would allocate per command.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Request {
+    /// A group move; a target with `pulse_us == 0` releases its channel.
+    GroupMove {
+        targets: heapless::Vec<ServoTarget, CHANNELS>,
+        time_ms: Option<u16>,
+    },
+    Query,
+    QueryPulse(u8),
+    Version,
+    Stop(u8),
+}
+
+fn invalid(op: &'static str, what: String) -> ServoError {
+    ServoError::Invalid { op, what }
+}
+
+fn push(out: &mut Command, bytes: &[u8], op: &'static str) -> Result<(), ServoError> {
+    out.extend_from_slice(bytes)
+        .map_err(|_| invalid(op, format!("command longer than {COMMAND_CAPACITY} bytes")))
+}
+
+/// Append `n` in decimal, no allocation.
+fn push_uint(out: &mut Command, mut n: u32, op: &'static str) -> Result<(), ServoError> {
+    let mut digits = [0u8; 10];
+    let mut i = digits.len();
+    loop {
+        i -= 1;
+        digits[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    push(out, &digits[i..], op)
+}
+
+fn check_channel(channel: u8, op: &'static str) -> Result<(), ServoError> {
+    if usize::from(channel) >= CHANNELS {
+        return Err(invalid(
+            op,
+            format!("channel {channel} is not in 0..={}", CHANNELS - 1),
+        ));
+    }
+    Ok(())
+}
+
+/// `#<ch>P<pw>[S<spd>]…[T<ms>]\r`. Pulses must be 500..=2500 (release with [`encode_release`]).
+pub fn encode_group_move(
+    targets: &[ServoTarget],
+    time_ms: Option<u16>,
+    out: &mut Command,
+) -> Result<(), ServoError> {
+    const OP: &str = "group move";
+    out.clear();
+    if targets.is_empty() {
+        return Err(invalid(OP, "no servos in the move".into()));
+    }
+    for t in targets {
+        check_channel(t.channel, OP)?;
+        if !(PULSE_MIN_US..=PULSE_MAX_US).contains(&t.pulse_us) {
+            return Err(invalid(
+                OP,
+                format!(
+                    "channel {}: pulse {} µs is not in {PULSE_MIN_US}..={PULSE_MAX_US}",
+                    t.channel, t.pulse_us
+                ),
+            ));
+        }
+        push(out, b"#", OP)?;
+        push_uint(out, t.channel.into(), OP)?;
+        push(out, b"P", OP)?;
+        push_uint(out, t.pulse_us.into(), OP)?;
+        if let Some(s) = t.speed_us_per_s {
+            if s == 0 {
+                return Err(invalid(
+                    OP,
+                    format!("channel {}: speed 0 µs/s would never arrive", t.channel),
+                ));
+            }
+            push(out, b"S", OP)?;
+            push_uint(out, s.into(), OP)?;
+        }
+    }
+    if let Some(t) = time_ms {
+        push(out, b"T", OP)?;
+        push_uint(out, t.into(), OP)?;
+    }
+    push(out, b"\r", OP)
+}
+
+/// `Q\r`.
+pub fn encode_query_status(out: &mut Command) {
+    out.clear();
+    let _ = out.extend_from_slice(b"Q\r");
+}
+
+/// `VER\r`.
+pub fn encode_version(out: &mut Command) {
+    out.clear();
+    let _ = out.extend_from_slice(b"VER\r");
+}
+
+/// `QP<ch>\r`.
+pub fn encode_query_pulse(channel: u8, out: &mut Command) -> Result<(), ServoError> {
+    out.clear();
+    check_channel(channel, "QP")?;
+    push(out, b"QP", "QP")?;
+    push_uint(out, channel.into(), "QP")?;
+    push(out, b"\r", "QP")
+}
+
+/// `STOP <ch>\r`.
+pub fn encode_stop(channel: u8, out: &mut Command) -> Result<(), ServoError> {
+    out.clear();
+    check_channel(channel, "STOP")?;
+    push(out, b"STOP ", "STOP")?;
+    push_uint(out, channel.into(), "STOP")?;
+    push(out, b"\r", "STOP")
+}
+
+/// `#<ch>P0\r`.
+pub fn encode_release(channel: u8, out: &mut Command) -> Result<(), ServoError> {
+    out.clear();
+    check_channel(channel, "release")?;
+    push(out, b"#", "release")?;
+    push_uint(out, channel.into(), "release")?;
+    push(out, b"P0\r", "release")
+}
+
+/// Decode the one-byte answer to `QP` (pulse / 10) into µs.
+pub fn decode_pulse_byte(b: u8) -> u16 {
+    u16::from(b) * 10
+}
+
+/// Decode the answer to `Q`.
+pub fn decode_move_status(b: u8) -> Option<super::MoveStatus> {
+    match b {
+        b'.' => Some(super::MoveStatus::Done),
+        b'+' => Some(super::MoveStatus::Moving),
+        _ => None,
+    }
+}
+
+/// A cursor over one line, case-insensitive, skipping spaces between tokens.
+struct Cursor<'a> {
+    s: &'a [u8],
+    i: usize,
+}
+
+impl Cursor<'_> {
+    fn skip_spaces(&mut self) {
+        while self
+            .s
+            .get(self.i)
+            .is_some_and(|b| *b == b' ' || *b == b'\t')
+        {
+            self.i += 1;
+        }
+    }
+    fn peek(&mut self) -> Option<u8> {
+        self.skip_spaces();
+        self.s.get(self.i).map(|b| b.to_ascii_uppercase())
+    }
+    fn eat(&mut self, c: u8) -> bool {
+        if self.peek() == Some(c) {
+            self.i += 1;
+            true
+        } else {
+            false
+        }
+    }
+    fn eat_word(&mut self, w: &[u8]) -> bool {
+        self.skip_spaces();
+        let end = self.i + w.len();
+        if self.s.len() >= end && self.s[self.i..end].eq_ignore_ascii_case(w) {
+            self.i = end;
+            true
+        } else {
+            false
+        }
+    }
+    fn number(&mut self) -> Option<u32> {
+        self.skip_spaces();
+        let start = self.i;
+        let mut n: u32 = 0;
+        while let Some(d) = self.s.get(self.i).filter(|b| b.is_ascii_digit()) {
+            n = n.checked_mul(10)?.checked_add(u32::from(d - b'0'))?;
+            self.i += 1;
+        }
+        (self.i > start).then_some(n)
+    }
+    fn done(&mut self) -> bool {
+        self.peek().is_none()
+    }
+}
+
+/// Parse one line (without its `\r`). `None` for anything the board would ignore: unknown
+/// words, out-of-range numbers (pulse other than 0 or 500..=2500, channel > 31), trailing junk.
+pub fn parse_line(line: &[u8]) -> Option<Request> {
+    let mut c = Cursor { s: line, i: 0 };
+    let req = if c.peek() == Some(b'#') {
+        let mut targets = heapless::Vec::new();
+        while c.eat(b'#') {
+            let channel = u8::try_from(c.number()?)
+                .ok()
+                .filter(|ch| usize::from(*ch) < CHANNELS)?;
+            if !c.eat(b'P') {
+                return None;
+            }
+            let pulse = u16::try_from(c.number()?).ok()?;
+            if pulse != 0 && !(PULSE_MIN_US..=PULSE_MAX_US).contains(&pulse) {
+                return None;
+            }
+            let speed = if c.eat(b'S') {
+                Some(u16::try_from(c.number()?).ok()?)
+            } else {
+                None
+            };
+            targets
+                .push(ServoTarget {
+                    channel,
+                    pulse_us: pulse,
+                    speed_us_per_s: speed,
+                })
+                .ok()?;
+        }
+        let time_ms = if c.eat(b'T') {
+            Some(u16::try_from(c.number()?).ok()?)
+        } else {
+            None
+        };
+        Request::GroupMove { targets, time_ms }
+    } else if c.eat_word(b"VER") {
+        Request::Version
+    } else if c.eat_word(b"STOP") {
+        Request::Stop(
+            u8::try_from(c.number()?)
+                .ok()
+                .filter(|ch| usize::from(*ch) < CHANNELS)?,
+        )
+    } else if c.eat_word(b"QP") {
+        Request::QueryPulse(
+            u8::try_from(c.number()?)
+                .ok()
+                .filter(|ch| usize::from(*ch) < CHANNELS)?,
+        )
+    } else if c.eat_word(b"Q") {
+        Request::Query
+    } else {
+        return None;
+    };
+    c.done().then_some(req)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(channel: u8, pulse_us: u16, speed: Option<u16>) -> ServoTarget {
+        ServoTarget {
+            channel,
+            pulse_us,
+            speed_us_per_s: speed,
+        }
+    }
+
+    #[test]
+    fn group_move_bytes() {
+        let mut out = Command::new();
+        encode_group_move(
+            &[t(0, 1500, None), t(31, 2500, Some(300)), t(5, 500, None)],
+            Some(250),
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out.as_slice(), b"#0P1500#31P2500S300#5P500T250\r");
+        encode_group_move(&[t(3, 1000, Some(65535))], None, &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"#3P1000S65535\r");
+        encode_group_move(&[t(1, 1234, None)], Some(0), &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"#1P1234T0\r");
+        encode_group_move(&[t(1, 1234, None)], Some(65535), &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"#1P1234T65535\r");
+    }
+
+    #[test]
+    fn longest_group_move_fits() {
+        let all: heapless::Vec<ServoTarget, 32> =
+            (0..32).map(|c| t(c, 2500, Some(65535))).collect();
+        let mut out = Command::new();
+        encode_group_move(&all, Some(65535), &mut out).unwrap();
+        assert!(out.ends_with(b"#31P2500S65535T65535\r"));
+    }
+
+    #[test]
+    fn other_commands_bytes() {
+        let mut out = Command::new();
+        encode_query_status(&mut out);
+        assert_eq!(out.as_slice(), b"Q\r");
+        encode_version(&mut out);
+        assert_eq!(out.as_slice(), b"VER\r");
+        encode_query_pulse(17, &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"QP17\r");
+        encode_stop(4, &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"STOP 4\r");
+        encode_release(30, &mut out).unwrap();
+        assert_eq!(out.as_slice(), b"#30P0\r");
+    }
+
+    #[test]
+    fn out_of_range_is_invalid_and_names_the_problem() {
+        let mut out = Command::new();
+        let e = encode_group_move(&[t(32, 1500, None)], None, &mut out)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("channel 32"), "{e}");
+        let e = encode_group_move(&[t(2, 499, None)], None, &mut out)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("499"), "{e}");
+        assert!(encode_group_move(&[t(2, 2501, None)], None, &mut out).is_err());
+        assert!(encode_group_move(&[t(2, 0, None)], None, &mut out).is_err());
+        assert!(encode_group_move(&[t(2, 1500, Some(0))], None, &mut out).is_err());
+        assert!(encode_group_move(&[], Some(10), &mut out).is_err());
+        assert!(matches!(
+            encode_query_pulse(40, &mut out),
+            Err(ServoError::Invalid { .. })
+        ));
+        assert!(encode_stop(32, &mut out).is_err());
+        assert!(encode_release(255, &mut out).is_err());
+    }
+
+    #[test]
+    fn parse_round_trips_encoded_moves() {
+        let targets = [t(0, 1500, None), t(31, 2500, Some(300))];
+        let mut out = Command::new();
+        encode_group_move(&targets, Some(250), &mut out).unwrap();
+        let line = &out[..out.len() - 1];
+        let Some(Request::GroupMove {
+            targets: got,
+            time_ms,
+        }) = parse_line(line)
+        else {
+            panic!()
+        };
+        assert_eq!(got.as_slice(), &targets);
+        assert_eq!(time_ms, Some(250));
+    }
+
+    #[test]
+    fn parse_accepts_what_the_board_accepts() {
+        assert_eq!(parse_line(b"ver"), Some(Request::Version));
+        assert_eq!(parse_line(b"Q"), Some(Request::Query));
+        assert_eq!(parse_line(b"QP 7"), Some(Request::QueryPulse(7)));
+        assert_eq!(parse_line(b"STOP 3"), Some(Request::Stop(3)));
+        assert!(matches!(
+            parse_line(b"#4 P0"),
+            Some(Request::GroupMove { .. })
+        ));
+        assert!(matches!(
+            parse_line(b"#1P1500 #2P900 T1000"),
+            Some(Request::GroupMove {
+                time_ms: Some(1000),
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn parse_rejects_junk() {
+        for line in [
+            &b""[..],
+            b"HELLO",
+            b"#1",
+            b"#1P",
+            b"#1P400",
+            b"#32P1500",
+            b"#1P1500X",
+            b"#1P1500T70000",
+            b"QP",
+            b"QP99",
+            b"VERX",
+            b"#1P99999999999999",
+            b"STOP",
+        ] {
+            assert_eq!(
+                parse_line(line),
+                None,
+                "{:?}",
+                String::from_utf8_lossy(line)
+            );
+        }
+    }
+}

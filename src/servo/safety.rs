@@ -1,0 +1,199 @@
+//! The safety stage: the last word before a pulse reaches the SSC-32U.
+//!
+//! # Operator's manual
+//! Every tick, for each joint (board order, as in `[[arm.joints]]`):
+//! 1. a desired pulse that is NaN or ±∞ (a broken model output) holds the last commanded one;
+//! 2. it is clamped to the joint's `min_us..=max_us`;
+//! 3. its change from the last commanded pulse is limited to `arm.max_step_us`.
+//!
+//! So a joint never leaves its calibrated range and never jumps by more than `max_step_us`
+//! in one tick, whatever the model says. Calibrate the limits with `armpilot servo jog` first:
+//! the stage trusts them.
+//!
+//! # For maintainers
+//! [`SafetyStage::apply`] is allocation-free and cannot panic; the returned [`SafetyReport`]
+//! counts what it had to correct, for the loop's log line.
+
+use super::{ArmConfig, MAX_ARM_JOINTS, ServoError};
+
+/// What the stage had to correct in one tick (counts of joints).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SafetyReport {
+    /// NaN or ±∞: held the last pulse.
+    pub non_finite: u8,
+    /// Outside `min_us..=max_us`: clamped.
+    pub clamped: u8,
+    /// Change larger than `max_step_us`: limited.
+    pub rate_limited: u8,
+}
+
+impl SafetyReport {
+    pub fn any(&self) -> bool {
+        self.non_finite + self.clamped + self.rate_limited > 0
+    }
+}
+
+/// Limits of every joint, copied from the [`ArmConfig`].
+#[derive(Debug, Clone)]
+pub struct SafetyStage {
+    joints: usize,
+    min: [u16; MAX_ARM_JOINTS],
+    max: [u16; MAX_ARM_JOINTS],
+    max_step: u16,
+}
+
+impl SafetyStage {
+    /// Fails (`Invalid`) on a config that [`ArmConfig::validate`] would reject.
+    pub fn new(cfg: &ArmConfig) -> Result<SafetyStage, ServoError> {
+        cfg.validate()
+            .map_err(|(field, expected)| ServoError::Invalid {
+                op: "arm config",
+                what: format!("{field}: expected {expected}"),
+            })?;
+        let mut s = SafetyStage {
+            joints: cfg.joints.len(),
+            min: [0; MAX_ARM_JOINTS],
+            max: [0; MAX_ARM_JOINTS],
+            max_step: cfg.max_step_us,
+        };
+        for (i, j) in cfg.joints.iter().enumerate() {
+            s.min[i] = j.min_us;
+            s.max[i] = j.max_us;
+        }
+        Ok(s)
+    }
+
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+
+    /// `(min_us, max_us)` of joint `i`.
+    pub fn limits(&self, i: usize) -> Option<(u16, u16)> {
+        (i < self.joints).then(|| (self.min[i], self.max[i]))
+    }
+
+    pub fn max_step_us(&self) -> u16 {
+        self.max_step
+    }
+
+    /// Compute this tick's pulses into `out` from `desired` and `last` (all of length
+    /// [`joints`](Self::joints)). `last` outside a joint's limits is first brought inside them.
+    pub fn apply(
+        &self,
+        desired: &[f32],
+        last: &[u16],
+        out: &mut [u16],
+    ) -> Result<SafetyReport, ServoError> {
+        let n = self.joints;
+        if desired.len() != n || last.len() != n || out.len() != n {
+            return Err(ServoError::Invalid {
+                op: "safety stage",
+                what: format!(
+                    "expected {n} joints, got desired {} / last {} / out {}",
+                    desired.len(),
+                    last.len(),
+                    out.len()
+                ),
+            });
+        }
+        let mut report = SafetyReport::default();
+        let step = f32::from(self.max_step);
+        for i in 0..n {
+            let (lo, hi) = (f32::from(self.min[i]), f32::from(self.max[i]));
+            let prev = f32::from(last[i]).clamp(lo, hi);
+            let d = desired[i];
+            let target = if !d.is_finite() {
+                report.non_finite += 1;
+                prev
+            } else if d < lo || d > hi {
+                report.clamped += 1;
+                d.clamp(lo, hi)
+            } else {
+                d
+            };
+            let delta = target - prev;
+            let limited = if delta.abs() > step {
+                report.rate_limited += 1;
+                prev + step.copysign(delta)
+            } else {
+                target
+            };
+            // `limited` is finite and inside [lo, hi], which are integers, so rounding stays
+            // inside too; the cast cannot saturate.
+            out[i] = limited.round().clamp(lo, hi) as u16;
+        }
+        Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::servo::JointConfig;
+
+    fn cfg() -> ArmConfig {
+        let j = |name: &str, channel| JointConfig {
+            name: name.into(),
+            channel,
+            min_us: 600,
+            centre_us: 1500,
+            max_us: 2400,
+            home_us: 1500,
+        };
+        ArmConfig {
+            max_step_us: 100,
+            home_speed_us_per_s: 300,
+            release_on_shutdown: false,
+            joints: vec![j("a", 0), j("b", 1), j("c", 2)],
+        }
+    }
+
+    #[test]
+    fn nan_holds_clamp_and_step_limit() {
+        let s = SafetyStage::new(&cfg()).unwrap();
+        let mut out = [0u16; 3];
+        let r = s
+            .apply(&[f32::NAN, 5000.0, 1450.4], &[1500, 2350, 1500], &mut out)
+            .unwrap();
+        assert_eq!(out, [1500, 2400, 1450]);
+        assert_eq!(
+            r,
+            SafetyReport {
+                non_finite: 1,
+                clamped: 1,
+                rate_limited: 0
+            }
+        );
+        let r = s
+            .apply(
+                &[f32::NEG_INFINITY, -1e30, 1800.0],
+                &[1500, 1500, 1500],
+                &mut out,
+            )
+            .unwrap();
+        assert_eq!(out, [1500, 1400, 1600]);
+        assert_eq!(
+            r,
+            SafetyReport {
+                non_finite: 1,
+                clamped: 1,
+                rate_limited: 2
+            }
+        );
+    }
+
+    #[test]
+    fn wrong_lengths_are_an_error_not_a_panic() {
+        let s = SafetyStage::new(&cfg()).unwrap();
+        let mut out = [0u16; 3];
+        assert!(s.apply(&[1500.0; 2], &[1500; 3], &mut out).is_err());
+        assert!(s.apply(&[1500.0; 3], &[1500; 3], &mut out[..1]).is_err());
+    }
+
+    #[test]
+    fn bad_config_is_refused() {
+        let mut c = cfg();
+        c.joints[0].min_us = 3000;
+        assert!(SafetyStage::new(&c).is_err());
+    }
+}
