@@ -172,3 +172,19 @@ pub(crate) fn touch(path: &Path) {
         unsafe { libc::utimes(c.as_ptr(), std::ptr::null()) };
     }
 }
+
+/// Test hook for `tests/store_crash.rs`: when `ARMPILOT_STORE_PAUSE_MS` is set, sleep that
+/// long at each named step of an install or rollback, so that a SIGKILL can land between
+/// any two of them. Unset (always, in production) it costs one cached lookup.
+pub(crate) fn pause_point(step: &str) {
+    static PAUSE: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
+    let pause = PAUSE.get_or_init(|| {
+        std::env::var("ARMPILOT_STORE_PAUSE_MS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+    });
+    if let Some(ms) = pause {
+        eprintln!("armpilot store: pause at step {step}");
+        std::thread::sleep(std::time::Duration::from_millis(*ms));
+    }
+}

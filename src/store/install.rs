@@ -1,6 +1,6 @@
 //! `armpilot install`: receive, validate, activate (see the module docs of `store`).
 
-use super::fsio::{StoreLock, fsync_dir, io_err, random_name, remove_tree, touch};
+use super::fsio::{StoreLock, fsync_dir, io_err, pause_point, random_name, remove_tree, touch};
 use super::unpack::{copy_dir, unpack_tar};
 use super::{Activation, Store, StoreError, sign, verify_bundle_dir};
 use crate::config::BoardConfig;
@@ -128,6 +128,7 @@ impl Store {
             }
         }
         fsync_dir(stage)?;
+        pause_point("received");
         let t1 = Instant::now();
         // Everything below reads what is on disk now, not what was received.
         let manifest = verify_bundle_dir(&bundle, &label)?;
@@ -152,6 +153,7 @@ impl Store {
             .map_err(model_err("the golden-vector check"))?;
         drop(loaded);
         let t4 = Instant::now();
+        pause_point("validated");
         compat::check(&manifest, &opts.board).map_err(|e| StoreError::Compat {
             bundle: label.clone(),
             config: opts.config_path.clone(),
@@ -190,6 +192,7 @@ impl Store {
             fsync_dir(&self.versions_dir())?;
             fsync_dir(stage)?;
         }
+        pause_point("in versions/");
         let activation = self.activate_locked(&name)?;
         Ok(InstallReport {
             dir_name: name,
