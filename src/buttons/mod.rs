@@ -258,18 +258,20 @@ pub type ButtonsAndLeds = (Box<dyn TaskButtons>, Box<dyn StatusLeds>);
 /// - `stdin` / `fifo`: [`dev::DevButtons`]; LEDs on GPIO if configured, else the log.
 /// - `none`: [`NoButtons`] and [`RecordingLeds`] (the simulator scripts its presses).
 pub fn open(cfg: &ButtonsConfig) -> Result<ButtonsAndLeds, ButtonError> {
-    let buttons: Box<dyn TaskButtons> = match cfg.backend {
-        ButtonBackend::Gpio => Box::new(gpio::GpioButtons::open(cfg)?),
-        ButtonBackend::Stdin => Box::new(dev::DevButtons::stdin(cfg)?),
-        ButtonBackend::Fifo => Box::new(dev::DevButtons::fifo(cfg)?),
-        ButtonBackend::None => {
-            return Ok((Box::new(NoButtons), Box::new(RecordingLeds::default())));
-        }
-    };
+    if cfg.backend == ButtonBackend::None {
+        return Ok((Box::new(NoButtons), Box::new(RecordingLeds::default())));
+    }
+    // LEDs first: a failure then leaves no button reader thread behind.
     let leds: Box<dyn StatusLeds> = match (&cfg.leds, cfg.backend) {
         (Some(l), _) => Box::new(gpio::GpioLeds::open(l)?),
         (None, ButtonBackend::Gpio) => Box::new(RecordingLeds::default()),
         (None, _) => Box::new(LogLeds::default()),
+    };
+    let buttons: Box<dyn TaskButtons> = match cfg.backend {
+        ButtonBackend::Gpio => Box::new(gpio::GpioButtons::open(cfg)?),
+        ButtonBackend::Stdin => Box::new(dev::DevButtons::stdin(cfg)?),
+        ButtonBackend::Fifo => Box::new(dev::DevButtons::fifo(cfg)?),
+        ButtonBackend::None => Box::new(NoButtons),
     };
     Ok((buttons, leds))
 }

@@ -7,9 +7,10 @@
 //! - At start the format is negotiated and what the driver granted is checked: a different
 //!   size or pixel format is a start-up error (`CameraError::Negotiation`); a different
 //!   frame rate only a warning (many webcams lower it in dim light).
-//! - Unplugged or stalled (no frame for `max(2 s, 8 frame periods)`): `latest()` reports
-//!   `Lost`/`Stalled` while the capture thread closes the device and reopens it with
-//!   exponential backoff (0.1 s doubling to 5 s); `stats().reopens` counts the reopens.
+//! - Unplugged or stalled (no frame for `max(2 s, 8 frame periods)`; the first frame after
+//!   opening may take 3 s more): `latest()` reports `Lost`/`Stalled` while the capture
+//!   thread closes the device and reopens it with exponential backoff (0.1 s doubling to
+//!   5 s); `stats().reopens` counts the reopens, `stats().errors` failed attempts.
 //!
 //! # How it works
 //! A capture thread owns the device. It dequeues every frame, skips a frame at once when
@@ -42,6 +43,8 @@ use capture::{capture_thread, open};
 
 const BACKOFF_START: Duration = Duration::from_millis(100);
 const BACKOFF_MAX: Duration = Duration::from_secs(5);
+/// Extra time the first frame after (re)opening may take before it counts as a stall.
+const FIRST_FRAME_GRACE: Duration = Duration::from_secs(3);
 /// Poll timeout of one dequeue: how quickly `stop` is noticed.
 const POLL: Duration = Duration::from_millis(100);
 
@@ -149,7 +152,7 @@ impl Camera for V4l2Camera {
                 sequence: 0,
                 captured: Duration::ZERO,
                 fresh: false,
-                last_activity: monotonic_now(),
+                last_activity: monotonic_now() + FIRST_FRAME_GRACE,
                 down: None,
             }),
             stop: AtomicBool::new(false),

@@ -1,7 +1,7 @@
 //! The capture thread and the device handling under it: open and negotiate, stream,
 //! close safely, reopen with backoff (see the parent module's docs).
 
-use super::{BACKOFF_MAX, BACKOFF_START, POLL, Shared, Want, monotonic_now};
+use super::{BACKOFF_MAX, BACKOFF_START, FIRST_FRAME_GRACE, POLL, Shared, Want, monotonic_now};
 use crate::camera::{CameraError, PixelFormat};
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -139,7 +139,7 @@ pub(super) fn capture_thread(shared: &Shared, want: &Want, first: Opened) {
                     log::info!("camera {}: reopened", want.device);
                     let mut f = shared.front();
                     f.down = None;
-                    f.last_activity = monotonic_now();
+                    f.last_activity = monotonic_now() + FIRST_FRAME_GRACE;
                     o
                 }
                 Err(e) => {
@@ -181,7 +181,8 @@ fn stream_frames(
     let handle = o.stream.handle();
     let (rows, row_bytes) = (want.height as usize, want.width as usize * 2);
     let mut last_seq: Option<u32> = None;
-    let mut last_frame = monotonic_now();
+    // Webcams take a moment to deliver the first frame after STREAMON.
+    let mut last_frame = monotonic_now() + FIRST_FRAME_GRACE;
     // After a timeout of `next()` its buffer stays queued: dequeue directly first.
     let mut requeued = false;
     while !shared.stop.load(Ordering::Relaxed) {
