@@ -6,6 +6,7 @@ use armpilot::servo::arm::Arm;
 use armpilot::servo::emulator::{Emulator, PtyServer, VERSION};
 use armpilot::servo::serial::SerialBus;
 use armpilot::servo::{MoveStatus, ServoBus, ServoError, ServoTarget};
+use std::os::fd::FromRawFd;
 use std::path::Path;
 use std::process::{Command, Output};
 use std::sync::{Arc, Mutex};
@@ -164,6 +165,20 @@ fn pty_handshake_move_and_queries() {
     bus.stop(0).unwrap();
     bus.release(1).unwrap();
     assert_eq!(bus.query_pulse(1).unwrap(), 0);
+}
+
+#[test]
+fn pty_driver_from_an_open_port() {
+    let (master, slave) = serialport::TTYPort::pair().unwrap();
+    let master =
+        unsafe { std::os::fd::OwnedFd::from_raw_fd(std::os::fd::IntoRawFd::into_raw_fd(master)) };
+    let emu = Emulator::shared(Arc::new(MonotonicClock::new()));
+    let _server = PtyServer::serve(master, "paired-pty".into(), emu.clone()).unwrap();
+    let mut bus = SerialBus::from_port(slave, "paired-pty", 115200, TIMEOUT);
+    assert_eq!(bus.name(), "paired-pty");
+    bus.group_move(&[target(7, 2210)], None).unwrap();
+    assert_eq!(bus.query_pulse(7).unwrap(), 2210);
+    assert_eq!(emu.lock().unwrap().pulse_at(7), Some(2210.0));
 }
 
 #[test]

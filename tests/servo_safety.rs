@@ -258,6 +258,24 @@ fn deaf_board_fails_handshake_with_a_timeout_naming_the_port() {
     assert!(matches!(e, ServoError::Timeout { op: "VER", .. }), "{e}");
     assert!(e.to_string().contains("ssc32-emulator"), "{e}");
     assert_eq!(arm.state(), ArmState::Disconnected);
+    assert!(!arm.try_recover(&clock).unwrap(), "still deaf");
+    emu.lock().unwrap().set_deaf(false);
+    clock.advance(Duration::from_secs(1));
+    assert!(
+        arm.try_recover(&clock).unwrap(),
+        "a failed start is retried"
+    );
+    arm.command(&[1500.0; 6], 250).unwrap();
+}
+
+#[test]
+fn try_recover_homes_a_released_arm() {
+    let (clock, emu, mut arm) = sim();
+    arm.start(&clock).unwrap();
+    arm.release().unwrap();
+    assert!(arm.try_recover(&clock).unwrap());
+    assert_eq!(emu.lock().unwrap().pulse_at(5), Some(1600.0));
+    assert!(arm.is_ready());
 }
 
 #[test]

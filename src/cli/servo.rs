@@ -71,6 +71,11 @@ pub fn run(args: ServoArgs) -> Result<()> {
     match args.action {
         ServoAction::Jog { joint, .. } => {
             let (i, p) = jog.context("jog was checked")?;
+            if arm.last_commanded()[i] == 0 {
+                log::warn!(
+                    "{joint} has no pulse yet: the SSC-32U moves it to {p} µs at full speed"
+                );
+            }
             let got = arm.jog(i, p, &clock)?;
             println!("{joint}: {got} µs");
         }

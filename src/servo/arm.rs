@@ -187,14 +187,14 @@ impl<B: ServoBus> Arm<B> {
         Ok(())
     }
 
-    /// After a link failure: reconnect (at most once per reconnect interval), handshake and
-    /// home. `Ok(true)`: the arm obeys commands again; `Ok(false)`: not yet, call again.
-    /// `Err`: the board answered but wrongly (another device on the port, a stalled home).
+    /// Bring a not-ready arm back to [`ArmState::Ready`], at most one attempt per reconnect
+    /// interval: after a link failure (or a failed start) reconnect, handshake and home; when
+    /// connected but not homed (released), home. `Ok(true)`: the arm obeys commands (again);
+    /// `Ok(false)`: the link is not back yet, call again later. `Err`: the board answered,
+    /// but wrongly (another device on the port, a stalled home move).
     pub fn try_recover(&mut self, clock: &dyn Clock) -> Result<bool, ServoError> {
-        match self.state {
-            ArmState::Ready => return Ok(true),
-            ArmState::LinkDown => {}
-            _ => return Ok(false),
+        if self.state == ArmState::Ready {
+            return Ok(true);
         }
         let now = clock.now();
         if self
@@ -204,24 +204,31 @@ impl<B: ServoBus> Arm<B> {
             return Ok(false);
         }
         self.last_attempt = Some(now);
-        let result = self
-            .bus
-            .reconnect()
-            .and_then(|()| self.connect())
-            .and_then(|()| self.home(clock));
+        let before = self.state;
+        let result = match before {
+            ArmState::Connected => self.home(clock),
+            _ => self
+                .bus
+                .reconnect()
+                .and_then(|()| self.connect())
+                .and_then(|()| self.home(clock)),
+        };
         match result {
             Ok(()) => {
-                log::info!("servo bus {}: link back, arm re-homed", self.bus.name());
+                log::info!("servo bus {}: arm connected and homed", self.bus.name());
                 Ok(true)
             }
-            Err(e) if e.is_link_failure() => {
-                self.state = ArmState::LinkDown;
-                log::debug!("servo bus {}: still down: {e}", self.bus.name());
-                Ok(false)
-            }
             Err(e) => {
-                self.state = ArmState::LinkDown;
-                Err(e)
+                self.last_attempt = Some(now);
+                if before == ArmState::LinkDown {
+                    self.state = ArmState::LinkDown;
+                }
+                if e.is_link_failure() {
+                    log::debug!("servo bus {}: not back yet: {e}", self.bus.name());
+                    Ok(false)
+                } else {
+                    Err(e)
+                }
             }
         }
     }
@@ -299,6 +306,7 @@ impl<B: ServoBus> Arm<B> {
     fn fail(&mut self, e: ServoError) -> ServoError {
         if e.is_link_failure() && self.state != ArmState::Disconnected {
             if self.state != ArmState::LinkDown {
+                self.last_attempt = None;
                 log::warn!("{e}; commands are refused until the link is back and the arm re-homed");
             }
             self.state = ArmState::LinkDown;

@@ -19,6 +19,15 @@
 //!   No model output reaches the bus without passing it.
 //! - [`arm::Arm`]: what the control loop drives: joints by board order, handshake,
 //!   homing, reconnect-and-rehome after a lost link.
+//!
+//! # Bring-up
+//! `armpilot servo query | jog <joint> <µs> | home | release` (see `crate::cli::servo`)
+//! talks to the board through the same [`arm::Arm`], so what works there works in the loop.
+//!
+//! # Errors
+//! Every [`ServoError`] names the port (or `ssc32-emulator`) and the command. Link failures
+//! ([`ServoError::is_link_failure`]: open, write, read, timeout) make the arm refuse commands
+//! with [`ServoError::LinkDown`] until [`arm::Arm::try_recover`] has reconnected and re-homed.
 
 pub mod arm;
 pub mod emulator;
