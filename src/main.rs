@@ -2,6 +2,9 @@
 
 use clap::{Parser, Subcommand};
 
+#[global_allocator]
+static ALLOC: armpilot::alloc_probe::CountingAlloc = armpilot::alloc_probe::CountingAlloc;
+
 #[derive(Parser)]
 #[command(name = "armpilot", version, about = "On-robot runtime for learned manipulation on an AL5D arm")]
 struct Cli {
@@ -14,6 +17,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
+    Run(armpilot::cli::run::RunArgs),
+    /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
+    Check(armpilot::cli::model::CheckArgs),
+    /// Latency of the encoder, a controller step and a policy tick; allocations per tick.
+    Bench(armpilot::cli::model::BenchArgs),
     /// Install a model bundle (directory, tar file, or `-` for a tar on stdin), validate it and make it current.
     Install(armpilot::cli::store::InstallArgs),
     /// Make the previous (or a named installed) bundle current again.
@@ -36,6 +45,9 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     armpilot::logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
     match cli.command {
+        Command::Run(a) => armpilot::cli::run::run(a),
+        Command::Check(a) => armpilot::cli::model::check(a),
+        Command::Bench(a) => armpilot::cli::model::bench(a),
         Command::Install(a) => armpilot::cli::store::install(a),
         Command::Rollback(a) => armpilot::cli::store::rollback(a),
         Command::Status(a) => armpilot::cli::store::status(a),

@@ -1,6 +1,8 @@
 //! The subcommands of the `armpilot` binary, one module per group (`src/main.rs` only
 //! parses the command line and dispatches here).
 
+pub mod model;
+pub mod run;
 pub mod store;
 pub mod servo;
 pub mod camera;

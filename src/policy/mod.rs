@@ -182,3 +182,9 @@ fn joint_name(j: usize) -> &'static str {
     const NAMES: [&str; MAX_JOINTS] = ["joint 0", "joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6", "joint 7"];
     NAMES[j.min(MAX_JOINTS - 1)]
 }
+
+/// A policy moves between threads (live reload loads it off the control thread).
+const _: () = {
+    const fn is_send<T: Send>() {}
+    is_send::<Policy>();
+};

@@ -1,0 +1,181 @@
+//! Live reload: new bundles are loaded and validated off the control thread, and swapped in
+//! at a tick boundary.
+//!
+//! A housekeeping thread watches the store's `current` link (once per `poll`) and a
+//! SIGHUP flag (`systemctl reload armpilot`). On either it opens the bundle, checks its
+//! hashes and golden vectors and its fit to the board, and builds everything the loop
+//! needs (policy, preprocessor, buffers). The loop takes it with a non-blocking
+//! `try_recv` at the start of a tick; if a task is running, the new policy starts it
+//! afresh (LSTM state reset). The old bundle is handed back and dropped on the
+//! housekeeping thread, so no tick pays for freeing it. A bundle that fails any check is
+//! reported (log + `service-status.toml`) and the old one keeps running.
+
+use super::{JointMap, LoopSettings, Runtime};
+use crate::camera::preprocess::Preprocessor;
+use crate::config::BoardConfig;
+use crate::model::{Bundle, compat};
+use crate::policy::Policy;
+use crate::store::{ServiceStatus, Store, Watcher};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Everything the loop swaps in at once.
+pub struct Prepared {
+    dir: PathBuf,
+    trigger: &'static str,
+    policy: Policy,
+    map: JointMap,
+    pre: Preprocessor,
+    image: Vec<f32>,
+}
+
+/// The result of the last reload attempt, for tests and `status`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LastReload {
+    None,
+    Loaded(PathBuf),
+    Failed(PathBuf, String),
+}
+
+pub struct Reloader {
+    rx: Receiver<Prepared>,
+    back: SyncSender<Prepared>,
+    stop: Arc<AtomicBool>,
+    last: Arc<Mutex<LastReload>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Reloader {
+    /// Watch `store_root` (and `hup`, set by the SIGHUP handler) every `poll`. `running`
+    /// is the bundle directory the loop runs now (reported in the status file).
+    pub fn spawn(
+        board: BoardConfig,
+        settings: LoopSettings,
+        store_root: PathBuf,
+        running: &Bundle,
+        hup: Arc<AtomicBool>,
+        poll: Duration,
+    ) -> Reloader {
+        let (tx, rx) = sync_channel::<Prepared>(1);
+        let (back, back_rx) = sync_channel::<Prepared>(1);
+        let stop = Arc::new(AtomicBool::new(false));
+        let last = Arc::new(Mutex::new(LastReload::None));
+        let mut status = ServiceStatus::new();
+        status.record_loaded(running.dir(), running.manifest(), "startup", "loaded at start-up");
+        write_status(&status, &store_root);
+        let (stop2, last2) = (stop.clone(), last.clone());
+        let store = Store::open(&store_root).ok();
+        let mut watcher = store.as_ref().map(Watcher::new);
+        let thread = std::thread::Builder::new()
+            .name("armpilot-reload".into())
+            .spawn(move || {
+                while !stop2.load(Ordering::Relaxed) {
+                    // The loop hands back what it replaced: drop it here, record the swap.
+                    while let Ok(old) = back_rx.try_recv() {
+                        drop(old);
+                    }
+                    let want = if hup.swap(false, Ordering::SeqCst) {
+                        current_dir(&store_root).map(|d| (d, "sighup"))
+                    } else {
+                        watcher.as_mut().and_then(Watcher::poll).map(|d| (d, "current-changed"))
+                    };
+                    if let Some((dir, trigger)) = want {
+                        match prepare(&board, &settings, &dir, trigger) {
+                            Ok(p) => {
+                                let msg = format!("loaded {} {}", p.policy.bundle().manifest().model.name, p.policy.bundle().manifest().model.version);
+                                status.record_loaded(&dir, p.policy.bundle().manifest(), trigger, msg.clone());
+                                log::info!("reload ({trigger}): {msg} from {}; swapping in at the next tick", dir.display());
+                                if tx.send(p).is_err() {
+                                    return;
+                                }
+                                *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Loaded(dir);
+                            }
+                            Err(e) => {
+                                log::error!("reload ({trigger}) of {} refused, the old bundle keeps running: {e}", dir.display());
+                                status.record_failure(&dir, trigger, e.clone());
+                                *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Failed(dir, e);
+                            }
+                        }
+                        write_status(&status, &store_root);
+                    }
+                    std::thread::sleep(poll);
+                }
+            })
+            .ok();
+        Reloader { rx, back, stop, last, thread }
+    }
+
+    pub fn last(&self) -> LastReload {
+        self.last.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+impl Drop for Reloader {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Unblock a pending send, then wait for the thread.
+        while self.rx.try_recv().is_ok() {}
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn current_dir(root: &Path) -> Option<PathBuf> {
+    let target = std::fs::read_link(root.join("current")).ok()?;
+    Some(root.join(target))
+}
+
+fn write_status(s: &ServiceStatus, root: &Path) {
+    if let Err(e) = s.write(root) {
+        log::warn!("cannot write the service status: {e}");
+    }
+}
+
+/// Open, verify and check `dir` against the board, and build what the loop swaps in.
+fn prepare(board: &BoardConfig, s: &LoopSettings, dir: &Path, trigger: &'static str) -> Result<Prepared, String> {
+    let mut bundle = Bundle::open(dir).map_err(|e| e.to_string())?;
+    bundle.check_golden().map_err(|e| e.to_string())?;
+    compat::check(bundle.manifest(), board).map_err(|e| format!("bundle does not fit this board: {e}"))?;
+    let c = &board.camera;
+    let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height).map_err(|e| e.to_string())?;
+    let map = JointMap::new(board, &bundle);
+    let mut policy = Policy::new(bundle, s.bias, s.seed);
+    let image = vec![0.0; policy.image_len()];
+    // Warm up here, not on the control thread.
+    let mut y = [0.0; crate::model::manifest::MAX_JOINTS];
+    policy.reset(0).map_err(|e| e.to_string())?;
+    policy.tick(&image, &mut y).map_err(|e| e.to_string())?;
+    policy.clear();
+    Ok(Prepared { dir: dir.to_path_buf(), trigger, policy, map, pre, image })
+}
+
+impl Runtime {
+    /// At a tick boundary: swap in a prepared bundle if one is waiting.
+    pub(super) fn poll_reload(&mut self) {
+        let Some(r) = self.reload.as_ref() else { return };
+        let mut p = match r.rx.try_recv() {
+            Ok(p) => p,
+            Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
+        };
+        std::mem::swap(&mut self.policy, &mut p.policy);
+        std::mem::swap(&mut self.map, &mut p.map);
+        std::mem::swap(&mut self.image, &mut p.image);
+        if let Some(pre) = self.pre.as_mut() {
+            std::mem::swap(pre, &mut p.pre);
+        }
+        if let Some(task) = self.state.running_task()
+            && self.policy.reset(usize::from(task)).is_err()
+        {
+            self.state = super::state::TaskState::Idle;
+        }
+        self.stats.counters.reloads += 1;
+        log::info!("bundle from {} ({}) swapped in", p.dir.display(), p.trigger);
+        // Hand the old one back to be dropped off the control thread.
+        let _ = r.back.try_send(p);
+    }
+}

@@ -1,0 +1,194 @@
+//! One tick of the control loop. No allocation, no formatting, no blocking I/O beyond the
+//! devices' own (one serial write; homing after a stop, which is a deliberate slow move).
+
+use super::state::{Action, FaultKind, StopReason, TaskState};
+use super::stats::Stage;
+use super::{Runtime, RuntimeError};
+use crate::servo::ServoError;
+use std::time::{Duration, Instant};
+
+/// What a tick did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TickOutcome {
+    /// Idle (or in a model fault): nothing commanded.
+    Idle,
+    /// A model command went to the arm.
+    Commanded,
+    /// Running, but no fresh frame: the arm holds.
+    Held,
+    /// The servo link is down; recovery is under way.
+    LinkDown,
+    /// The task ended this tick (stop, time limit, fault); the arm homed.
+    Stopped(StopReason),
+}
+
+impl Runtime {
+    /// One tick (does not sleep; [`Runtime::run`] sleeps to the next deadline).
+    pub fn tick(&mut self) -> Result<TickOutcome, RuntimeError> {
+        let t0 = Instant::now();
+        let clock = self.dev.clock.clone();
+        let now = clock.now();
+        self.stats.counters.ticks += 1;
+        let outcome = self.tick_inner(now)?;
+        let _ = self.dev.leds.show(self.state.leds(), now);
+        let took = t0.elapsed();
+        self.stats.record(Stage::Tick, took);
+        self.schedule(now, took);
+        if now >= self.next_summary {
+            self.next_summary = now + self.settings.stats_interval;
+            log::info!("{}", self.stats.summary(&mut self.scratch));
+        }
+        Ok(outcome)
+    }
+
+    /// Next deadline on the grid `start + k·period`, skipping missed slots (no catch-up).
+    fn schedule(&mut self, now: Duration, took: Duration) {
+        let p = self.settings.period;
+        self.next_deadline += p;
+        let end = self.dev.clock.now().max(now + took);
+        if self.next_deadline < end {
+            self.stats.counters.overruns += 1;
+            let behind = end - self.next_deadline;
+            let skip = (behind.as_nanos() / p.as_nanos()) as u32 + 1;
+            self.stats.counters.skipped += u64::from(skip);
+            self.next_deadline += p * skip;
+        }
+    }
+
+    fn tick_inner(&mut self, now: Duration) -> Result<TickOutcome, RuntimeError> {
+        self.poll_reload();
+        if self.state == TaskState::Fault(FaultKind::Link) {
+            return Ok(self.recover_link());
+        }
+        let tasks = self.policy.bundle().manifest().tasks.len();
+        while let Some(e) = self.dev.buttons.poll(now) {
+            match self.state.on_event(e, now, tasks) {
+                Action::Start(k) => {
+                    self.policy.reset(usize::from(k))?;
+                    log::info!("task {k} started");
+                }
+                Action::Home => return Ok(self.end_task(StopReason::Button)),
+                Action::None => {}
+            }
+        }
+        if self.state.on_time(now, self.settings.task_time_limit) == Action::Home {
+            return Ok(self.end_task(StopReason::TimeLimit));
+        }
+        if self.state.running_task().is_none() {
+            return Ok(TickOutcome::Idle);
+        }
+        self.act()
+    }
+
+    /// Frame → network → arm, for a running task.
+    fn act(&mut self) -> Result<TickOutcome, RuntimeError> {
+        let t = Instant::now();
+        let got = self.dev.camera.latest(&mut self.frame);
+        self.stats.record(Stage::Frame, t.elapsed());
+        let fresh = match got {
+            Ok(Some(meta)) => {
+                if !self.camera_ok {
+                    self.camera_ok = true;
+                    log::info!("camera {}: frames again", self.dev.camera.name());
+                }
+                meta.age <= self.settings.max_frame_age
+            }
+            Ok(None) => false,
+            Err(e) => {
+                self.stats.counters.camera_errors += 1;
+                if self.camera_ok {
+                    self.camera_ok = false;
+                    log::warn!("{e}; holding the arm until frames return");
+                }
+                false
+            }
+        };
+        if !fresh {
+            self.stats.counters.stale += 1;
+            return Ok(TickOutcome::Held);
+        }
+        let t = Instant::now();
+        if let Some(pre) = self.pre.as_mut()
+            && let Err(e) = pre.run(&self.frame, &mut self.image)
+        {
+            self.stats.counters.camera_errors += 1;
+            self.stats.counters.stale += 1;
+            if self.camera_ok {
+                self.camera_ok = false;
+                log::warn!("{e}; holding the arm");
+            }
+            return Ok(TickOutcome::Held);
+        }
+        self.stats.record(Stage::Preprocess, t.elapsed());
+        let t = Instant::now();
+        let encoded = self.policy.encode(&self.image);
+        self.stats.record(Stage::Encoder, t.elapsed());
+        let t = Instant::now();
+        let decided = encoded.and_then(|()| self.policy.decide(&mut self.y));
+        self.stats.record(Stage::Controller, t.elapsed());
+        if let Err(e) = decided {
+            self.stats.counters.model_faults += 1;
+            log::error!("model fault, stopping the task: {e}");
+            if self.state.on_fault(FaultKind::Model) == Action::Home {
+                self.home();
+            }
+            return Ok(TickOutcome::Stopped(StopReason::Fault));
+        }
+        let m = &self.map;
+        for j in 0..m.n {
+            self.desired[m.board[j]] = m.offset[j] + m.scale[j] * self.y[j];
+        }
+        let t = Instant::now();
+        let period_ms = self.settings.period.as_millis().min(u128::from(u16::MAX)) as u16;
+        let n = self.dev.arm.joints().len();
+        let sent = self.dev.arm.command(&self.desired[..n], period_ms);
+        self.stats.record(Stage::Servo, t.elapsed());
+        match sent {
+            Ok(()) => {
+                self.stats.counters.commands += 1;
+                let r = self.dev.arm.last_safety_report();
+                if r.non_finite + r.clamped + r.rate_limited > 0 {
+                    self.stats.counters.safety_corrections += 1;
+                }
+                Ok(TickOutcome::Commanded)
+            }
+            Err(e) => Ok(self.link_lost(e)),
+        }
+    }
+
+    fn end_task(&mut self, why: StopReason) -> TickOutcome {
+        log::info!("task stopped ({why:?}); homing");
+        self.policy.clear();
+        self.home();
+        TickOutcome::Stopped(why)
+    }
+
+    /// Home at the homing speed; a link failure while homing becomes a link fault.
+    fn home(&mut self) {
+        if let Err(e) = self.dev.arm.home(self.dev.clock.as_ref()) {
+            self.link_lost(e);
+        }
+    }
+
+    fn link_lost(&mut self, e: ServoError) -> TickOutcome {
+        self.stats.counters.link_faults += 1;
+        log::error!("{e}; stopping the task, reconnecting");
+        self.policy.clear();
+        self.state.on_fault(FaultKind::Link);
+        TickOutcome::LinkDown
+    }
+
+    fn recover_link(&mut self) -> TickOutcome {
+        match self.dev.arm.try_recover(self.dev.clock.as_ref()) {
+            Ok(true) => {
+                self.state.on_link_recovered();
+                TickOutcome::Idle
+            }
+            Ok(false) => TickOutcome::LinkDown,
+            Err(e) => {
+                log::error!("servo link recovery: {e}");
+                TickOutcome::LinkDown
+            }
+        }
+    }
+}
