@@ -20,6 +20,8 @@
 //! Everything (tap tables, row cache, YUV tables, decode buffer) is allocated in
 //! [`Preprocessor::new`]; [`Preprocessor::run`] allocates nothing for YUYV and RGB24.
 
+/// The whole raw frame as RGB (for snapshots; allocates). See [`super::convert`].
+pub use super::convert::to_rgb_image;
 use super::convert::{YuvTables, check_len, decode_jpeg_into};
 use super::{CameraError, FrameBuf, PixelFormat};
 use crate::model::manifest::{ChannelOrder, ImageSpec};
