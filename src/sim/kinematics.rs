@@ -1,0 +1,381 @@
+//! AL5D forward kinematics: servo pulses → joint angles → 3-D points of the links.
+//!
+//! # Frame and units
+//! Millimetres and radians. The origin is the centre of the base's footprint on the table;
+//! `+x` is forward (where the arm reaches with the base at its centre pulse), `+y` is the
+//! arm's left, `+z` is up.
+//!
+//! # Dimensions (approximations)
+//! The link lengths are Lynxmotion's AL5D numbers as used by the widely copied AL5D
+//! inverse-kinematics sketches (circuits@home, "Robotic arm inverse kinematics on
+//! Arduino": base height 2.65 in ≈ 67 mm, humerus 5.75 in ≈ 146 mm, ulna 7.375 in ≈
+//! 187 mm). Wrist axis → fingertip is taken as 86 mm for the standard gripper (the
+//! sketches use ~100 mm, measured to a different point; the simulator only needs a
+//! plausible length). The shoulder axis is put straight above the base centre; the real
+//! one sits a few mm off it, which the simulator ignores.
+//!
+//! # Pulse → angle
+//! Every joint turns [`RAD_PER_US`] (π/2000, i.e. 0.09°/µs, 2000 µs ≈ 180°) away from the
+//! pose it has at its `centre_us` in the board config:
+//!
+//! | joint        | angle at `centre_us` (the zero pose)           | more µs →                 |
+//! |--------------|------------------------------------------------|---------------------------|
+//! | base         | 0: facing `+x`                                 | turns left (`+x` → `+y`)  |
+//! | shoulder     | humerus straight up (elevation π/2)            | leans forward, down       |
+//! | elbow        | forearm at −π/2 to the humerus (horizontal)    | straightens (forearm up)  |
+//! | wrist        | gripper in line with the forearm               | tilts the gripper up      |
+//! | wrist_rotate | 0: the fingers open sideways (along ±y at base 0) | rolls the gripper      |
+//! | gripper      | opening `(p − min)/(max − min)` · 32 mm, clamped | opens                  |
+//!
+//! So the centre pose is an upright "Γ": humerus vertical, forearm and gripper level and
+//! pointing forward, the fingertips ≈ 273 mm out and ≈ 213 mm up. The directions are the
+//! simulator's convention; on a real arm they depend on how each servo horn is mounted
+//! (check with `armpilot servo jog`). What matters here is that the mapping is fixed,
+//! monotone, and centred where the board config says.
+//!
+//! A joint missing from the config sits at its zero pose; a channel with no pulse (never
+//! commanded, or released) is drawn at its `centre_us`.
+
+use crate::servo::ArmConfig;
+use std::f32::consts::{FRAC_PI_2, PI};
+
+/// A point or direction in the world frame, millimetres.
+pub type Vec3 = [f32; 3];
+
+/// Table to shoulder axis.
+pub const BASE_HEIGHT_MM: f32 = 67.0;
+/// Shoulder axis to elbow axis.
+pub const HUMERUS_MM: f32 = 146.0;
+/// Elbow axis to wrist axis.
+pub const ULNA_MM: f32 = 187.0;
+/// Wrist axis to the fingertips.
+pub const GRIPPER_MM: f32 = 86.0;
+/// Wrist axis to where the fingers leave the gripper body (drawing only).
+pub const PALM_MM: f32 = 38.0;
+/// Finger half thickness: the fingers' centre lines sit this far outside the gap.
+pub const FINGER_HALF_MM: f32 = 4.0;
+/// Gripper opening at `max_us`.
+pub const MAX_OPENING_MM: f32 = 32.0;
+/// 0.09°/µs.
+pub const RAD_PER_US: f32 = PI / 2000.0;
+
+/// Joints in the order [`ArmModel`] keeps them (the model's joint names).
+pub const JOINT_NAMES: [&str; 6] = [
+    "base",
+    "shoulder",
+    "elbow",
+    "wrist",
+    "wrist_rotate",
+    "gripper",
+];
+
+/// Joint angles (see the module table for their meaning).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointAngles {
+    /// Yaw of the whole arm about `+z`.
+    pub base: f32,
+    /// Elevation of the humerus above the horizontal.
+    pub shoulder: f32,
+    /// Forearm relative to the humerus (0 = straight, negative = bent forward/down).
+    pub elbow: f32,
+    /// Gripper axis relative to the forearm.
+    pub wrist: f32,
+    /// Roll of the gripper about its own axis.
+    pub wrist_rotate: f32,
+    /// Gap between the fingers, mm.
+    pub gripper_mm: f32,
+}
+
+/// The zero pose (every joint at its `centre_us`).
+pub const CENTRE_POSE: JointAngles = JointAngles {
+    base: 0.0,
+    shoulder: FRAC_PI_2,
+    elbow: -FRAC_PI_2,
+    wrist: 0.0,
+    wrist_rotate: 0.0,
+    gripper_mm: 0.0,
+};
+
+/// Where the arm's parts are, world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmPoints {
+    /// Base centre on the table.
+    pub base: Vec3,
+    pub shoulder: Vec3,
+    pub elbow: Vec3,
+    pub wrist: Vec3,
+    /// On the gripper axis where the fingers start.
+    pub palm: Vec3,
+    /// On the gripper axis between the fingertips.
+    pub tip: Vec3,
+    /// The fingers' centre lines: root and tip of each.
+    pub finger_roots: [Vec3; 2],
+    pub finger_tips: [Vec3; 2],
+    /// Unit direction from finger 1 to finger 0.
+    pub open_axis: Vec3,
+    pub opening_mm: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Cal {
+    channel: u8,
+    min: f32,
+    centre: f32,
+    max: f32,
+}
+
+/// The pulse → angle calibration of one arm, from its board config.
+#[derive(Debug, Clone)]
+pub struct ArmModel {
+    joints: [Option<Cal>; 6],
+}
+
+impl ArmModel {
+    /// Finds the six AL5D joints by name; joints with other names are ignored.
+    pub fn new(arm: &ArmConfig) -> ArmModel {
+        let mut joints = [None; 6];
+        for (slot, name) in joints.iter_mut().zip(JOINT_NAMES) {
+            *slot = arm.joints.iter().find(|j| j.name == name).map(|j| Cal {
+                channel: j.channel,
+                min: f32::from(j.min_us),
+                centre: f32::from(j.centre_us),
+                max: f32::from(j.max_us),
+            });
+        }
+        ArmModel { joints }
+    }
+
+    /// The SSC-32U channel of joint `i` (in [`JOINT_NAMES`] order), if configured.
+    pub fn channel(&self, i: usize) -> Option<u8> {
+        self.joints.get(i).copied().flatten().map(|c| c.channel)
+    }
+
+    /// Angles for the pulses `pulse(channel)` returns (µs).
+    pub fn angles(&self, pulse: impl Fn(u8) -> Option<f32>) -> JointAngles {
+        // Offset from centre in radians; 0 for a missing joint or a silent channel.
+        let d = |i: usize| {
+            self.joints[i].map_or(0.0, |c| match pulse(c.channel) {
+                Some(p) if p.is_finite() => (p - c.centre) * RAD_PER_US,
+                _ => 0.0,
+            })
+        };
+        let gripper_mm = self.joints[5].map_or(0.0, |c| {
+            let p = pulse(c.channel)
+                .filter(|p| p.is_finite())
+                .unwrap_or(c.centre);
+            ((p - c.min) / (c.max - c.min)).clamp(0.0, 1.0) * MAX_OPENING_MM
+        });
+        JointAngles {
+            base: CENTRE_POSE.base + d(0),
+            shoulder: CENTRE_POSE.shoulder - d(1),
+            elbow: CENTRE_POSE.elbow + d(2),
+            wrist: CENTRE_POSE.wrist + d(3),
+            wrist_rotate: CENTRE_POSE.wrist_rotate + d(4),
+            gripper_mm,
+        }
+    }
+}
+
+/// Forward kinematics.
+pub fn forward(a: &JointAngles) -> ArmPoints {
+    let (sy, cy) = a.base.sin_cos();
+    // A point (r, z) in the arm's vertical plane, and a direction in it.
+    let at = |r: f32, z: f32| [r * cy, r * sy, z];
+    let shoulder = [0.0, 0.0, BASE_HEIGHT_MM];
+    let a1 = a.shoulder;
+    let a2 = a1 + a.elbow;
+    let a3 = a2 + a.wrist;
+    let elbow = add(shoulder, at(HUMERUS_MM * a1.cos(), HUMERUS_MM * a1.sin()));
+    let wrist = add(elbow, at(ULNA_MM * a2.cos(), ULNA_MM * a2.sin()));
+    let axis = at(a3.cos(), a3.sin());
+    let lateral = [-sy, cy, 0.0];
+    let normal = at(-a3.sin(), a3.cos());
+    let (sr, cr) = a.wrist_rotate.sin_cos();
+    let open_axis = add(scale(lateral, cr), scale(normal, sr));
+    let palm = add(wrist, scale(axis, PALM_MM));
+    let tip = add(wrist, scale(axis, GRIPPER_MM));
+    let off = scale(open_axis, a.gripper_mm / 2.0 + FINGER_HALF_MM);
+    ArmPoints {
+        base: [0.0; 3],
+        shoulder,
+        elbow,
+        wrist,
+        palm,
+        tip,
+        finger_roots: [add(palm, off), sub(palm, off)],
+        finger_tips: [add(tip, off), sub(tip, off)],
+        open_axis,
+        opening_mm: a.gripper_mm,
+    }
+}
+
+pub fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+pub fn scale(a: Vec3, k: f32) -> Vec3 {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+pub fn dot(a: Vec3, b: Vec3) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+pub fn norm(a: Vec3) -> f32 {
+    dot(a, a).sqrt()
+}
+/// `a` scaled to length 1 (`a` itself if it is zero).
+pub fn unit(a: Vec3) -> Vec3 {
+    let n = norm(a);
+    if n > 0.0 { scale(a, 1.0 / n) } else { a }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::servo::JointConfig;
+
+    fn arm() -> ArmConfig {
+        let j = |name: &str, channel, centre_us| JointConfig {
+            name: name.into(),
+            channel,
+            min_us: 600,
+            centre_us,
+            max_us: 2400,
+            home_us: centre_us,
+        };
+        ArmConfig {
+            max_step_us: 120,
+            home_speed_us_per_s: 300,
+            release_on_shutdown: false,
+            joints: vec![
+                j("base", 0, 1500),
+                j("shoulder", 1, 1500),
+                j("elbow", 2, 1250),
+                j("wrist", 3, 1500),
+                j("wrist_rotate", 4, 1350),
+                j("gripper", 5, 1600),
+            ],
+        }
+    }
+
+    fn pose(pulses: [f32; 6]) -> ArmPoints {
+        forward(&ArmModel::new(&arm()).angles(|ch| pulses.get(usize::from(ch)).copied()))
+    }
+
+    const CENTRE: [f32; 6] = [1500.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0];
+
+    fn close(a: Vec3, b: Vec3) -> bool {
+        norm(sub(a, b)) < 1e-3
+    }
+
+    #[test]
+    fn centre_pose_is_an_upright_gamma() {
+        let p = pose(CENTRE);
+        assert!(close(p.shoulder, [0.0, 0.0, 67.0]));
+        assert!(
+            close(p.elbow, [0.0, 0.0, 213.0]),
+            "humerus vertical: {:?}",
+            p.elbow
+        );
+        assert!(
+            close(p.wrist, [187.0, 0.0, 213.0]),
+            "forearm level, forward: {:?}",
+            p.wrist
+        );
+        assert!(close(p.tip, [273.0, 0.0, 213.0]), "{:?}", p.tip);
+        // Plausible for a desk arm: reach under 45 cm, height under 30 cm, above the table.
+        let reach = p.tip[0].hypot(p.tip[1]);
+        assert!((200.0..450.0).contains(&reach) && (100.0..300.0).contains(&p.tip[2]));
+    }
+
+    #[test]
+    fn silent_channels_and_missing_joints_sit_at_centre() {
+        let m = ArmModel::new(&arm());
+        assert_eq!(
+            m.angles(|_| None),
+            ArmModel::new(&arm()).angles(|ch| CENTRE.get(usize::from(ch)).copied())
+        );
+        let mut few = arm();
+        few.joints.retain(|j| j.name != "wrist_rotate");
+        let a = ArmModel::new(&few).angles(|_| Some(2000.0));
+        assert_eq!(a.wrist_rotate, 0.0);
+        assert_eq!(ArmModel::new(&few).channel(4), None);
+        assert_eq!(ArmModel::new(&few).channel(5), Some(5));
+    }
+
+    #[test]
+    fn base_rotation_turns_the_wrist_about_z() {
+        let c = pose(CENTRE);
+        for (us, deg) in [(2500.0, 90.0f32), (1000.0, -45.0), (1833.3334, 30.0)] {
+            let mut q = CENTRE;
+            q[0] = us;
+            let p = pose(q);
+            let (s, co) = deg.to_radians().sin_cos();
+            let want = [
+                c.wrist[0] * co - c.wrist[1] * s,
+                c.wrist[0] * s + c.wrist[1] * co,
+                c.wrist[2],
+            ];
+            assert!(close(p.wrist, want), "{us} µs: {:?} vs {:?}", p.wrist, want);
+            assert!((norm(p.wrist) - norm(c.wrist)).abs() < 1e-3);
+        }
+    }
+
+    #[test]
+    fn shoulder_and_elbow_move_the_wrist_the_documented_way() {
+        let c = pose(CENTRE);
+        let mut q = CENTRE;
+        q[1] = 1800.0; // shoulder forward
+        let p = pose(q);
+        assert!(p.elbow[0] > c.elbow[0] && p.elbow[2] < c.elbow[2]);
+        assert!((norm(sub(p.elbow, p.shoulder)) - HUMERUS_MM).abs() < 1e-3);
+        let mut q = CENTRE;
+        q[2] = 1600.0; // elbow straightens: forearm rises
+        assert!(pose(q).wrist[2] > c.wrist[2]);
+        let mut q = CENTRE;
+        q[3] = 1000.0; // wrist down
+        let p = pose(q);
+        assert!(p.tip[2] < c.tip[2] && close(p.wrist, c.wrist));
+        assert!((norm(sub(p.tip, p.wrist)) - GRIPPER_MM).abs() < 1e-3);
+    }
+
+    #[test]
+    fn gripper_opening_is_monotone_and_clamped() {
+        let mut last = -1.0;
+        for us in (500..=2500).step_by(50) {
+            let mut q = CENTRE;
+            q[5] = us as f32;
+            let p = pose(q);
+            assert!(p.opening_mm >= last, "{us}");
+            let gap = norm(sub(p.finger_tips[0], p.finger_tips[1])) - 2.0 * FINGER_HALF_MM;
+            assert!((gap - p.opening_mm).abs() < 1e-3);
+            last = p.opening_mm;
+        }
+        let mut q = CENTRE;
+        q[5] = 600.0;
+        assert_eq!(pose(q).opening_mm, 0.0);
+        q[5] = 2400.0;
+        assert_eq!(pose(q).opening_mm, MAX_OPENING_MM);
+        q[5] = 1500.0;
+        assert!((pose(q).opening_mm - 16.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn wrist_rotate_turns_the_finger_axis() {
+        let c = pose(CENTRE);
+        assert!(close(c.open_axis, [0.0, 1.0, 0.0]));
+        let mut q = CENTRE;
+        q[4] = 1350.0 + 1000.0; // +90°
+        let p = pose(q);
+        assert!(close(p.open_axis, [0.0, 0.0, 1.0]), "{:?}", p.open_axis);
+        assert!(close(p.tip, c.tip));
+    }
+}

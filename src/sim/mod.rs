@@ -1,0 +1,60 @@
+//! The simulated board's camera: AL5D kinematics and a rendered webcam, so `armpilot sim`
+//! runs the real preprocessing path (YUYV → RGB → crop/resize → network) on frames that
+//! look like a webcam's.
+//!
+//! # Maintainer's manual
+//! ```text
+//!  SSC-32U emulator ──pulse_at(ch)──▶ PulseSource ──▶ ArmModel::angles ──▶ forward()
+//!  (servo::emulator)                  (camera.rs)     (kinematics.rs)     ArmPoints
+//!                                                                            │
+//!  Scene (scene.rs) ──▶ Renderer (render.rs): background cache + arm ◀───────┘
+//!                        │ tiny-skia RGBA pixmap (draw.rs)
+//!                        ▼
+//!                       yuv.rs: RGBA → YUYV, BT.601 limited, sensor noise + vignette
+//!                        ▼
+//!  SimCamera (camera.rs): Camera trait, frame slots on the shared clock, faults
+//!                        ▼
+//!  FrameBuf ──▶ camera::preprocess (the real path)      contact.rs: PNG contact sheets
+//! ```
+//! - [`kinematics`]: AL5D link lengths, pulse → angle per joint from the board config,
+//!   forward kinematics to 3-D points (mm, base at the origin, z up).
+//! - [`render`]: the fixed webcam [`render::View`] and the [`render::Renderer`], which
+//!   owns every buffer a frame needs (no allocation per frame beyond tiny-skia's
+//!   `fill_path` edge lists).
+//! - [`scene`]: the table and objects (red cube, blue disc, green towel, pliers).
+//! - [`camera`]: [`SimCamera`], [`PulseSource`] (implemented for the emulator's shared
+//!   `Arc<Mutex<Emulator>>` and for a plain `Arc<Mutex<[Option<f32>; 32]>>`), and
+//!   [`SimCameraHandle`] for stalls and unplugs.
+//! - [`contact`]: [`ContactSheet`], thumbnails plus joint-pulse bars in a grid PNG.
+//!
+//! # Using it
+//! ```no_run
+//! # use std::sync::Arc;
+//! # use armpilot::{camera::Camera, clock::{Clock, SteppedClock}, servo::emulator::Emulator};
+//! # use armpilot::sim::{SimCamera, scene::Scene};
+//! # let board = armpilot::config::BoardConfig::load("board/sim.toml".as_ref()).unwrap();
+//! let clock: Arc<dyn Clock> = Arc::new(SteppedClock::new());
+//! let emulator = Emulator::shared(clock.clone()); // the same one the SimBus drives
+//! let mut cam = SimCamera::new(&board.camera, &board.arm, Scene::default(), clock, Box::new(emulator))?;
+//! cam.start()?;
+//! # Ok::<(), armpilot::camera::CameraError>(())
+//! ```
+//!
+//! # Limits
+//! - Painter's algorithm: the arm is always drawn over the objects, and its parts are
+//!   sorted by the depth of their middles; a gripper *behind* an object still shows.
+//! - Objects never move (no contact physics); the pose is the servos' *commanded*
+//!   (interpolated) pulse, not a loaded servo's real position.
+//! - One frame is rendered per returned frame: ~1–3 ms at 640×480 (see the
+//!   `render_time` printout of `cargo test --test sim_render -- --nocapture`).
+
+pub mod camera;
+pub mod contact;
+pub mod draw;
+pub mod kinematics;
+pub mod render;
+pub mod scene;
+pub mod yuv;
+
+pub use camera::{PulseSource, SimCamera, SimCameraHandle};
+pub use contact::ContactSheet;
