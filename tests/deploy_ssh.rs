@@ -9,6 +9,7 @@
 //! Skipped, with a message, where sshd cannot start (not installed, no /run/sshd and not
 //! root, ...); set `ARMPILOT_REQUIRE_SSHD=1` (CI does) to make that a failure instead.
 
+mod common;
 mod store_util;
 
 use armpilot::store::{ServiceStatus, Store, Watcher, read_manifest};
@@ -188,6 +189,11 @@ fn fake_service(root: PathBuf, stop: Arc<AtomicBool>) -> std::thread::JoinHandle
 
 #[test]
 fn deploy_over_real_ssh() {
+    if common::emulated() {
+        // sshd would start the remote `armpilot`, a foreign-architecture binary.
+        println!("SKIPPED deploy_ssh: running under an emulator (ARMPILOT_RUNNER)");
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let bindir = tmp.path().join("bin");
     fs::create_dir_all(&bindir).unwrap();

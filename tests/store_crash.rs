@@ -8,6 +8,7 @@
 //!
 //! Reproduce a run with `STORE_CRASH_SEED=<seed printed by the test>`.
 
+mod common;
 mod store_util;
 
 use std::io::{BufRead, BufReader};
@@ -35,7 +36,7 @@ impl Rng {
 }
 
 fn armpilot(root: &Path, args: &[&str], src: Option<&Path>) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_armpilot"));
+    let mut c = common::armpilot();
     c.args(args)
         .arg("--config")
         .arg(repo().join("board/sim.toml"))

@@ -1,6 +1,7 @@
 //! Install, activate, rollback and gc in temporary stores; the runtime's Watcher and
 //! ServiceStatus; and the CLI (`install -` from stdin, `status --check/--wait`).
 
+mod common;
 mod store_util;
 
 use armpilot::store::{ServiceStatus, Source, Store, Watcher};
@@ -11,7 +12,7 @@ use std::process::{Command, Stdio};
 use store_util::*;
 
 fn armpilot() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_armpilot"))
+    common::armpilot()
 }
 
 fn cli_store_args(root: &Path) -> Vec<String> {
@@ -372,4 +373,22 @@ fn cli_install_from_stdin_then_rollback_and_gc() {
         String::from_utf8_lossy(&out.stderr).contains("active bundle is unchanged"),
         "{out:?}"
     );
+}
+
+#[test]
+fn a_group_writable_store_stays_group_writable() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("store");
+    fs::create_dir(&root).unwrap();
+    fs::set_permissions(&root, fs::Permissions::from_mode(0o2775)).unwrap();
+    let store = Store::open(&root).unwrap();
+    store
+        .install(Source::Dir(default_bundle()), &opts(&root))
+        .unwrap();
+    let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o7777;
+    assert_eq!(mode(&root.join("versions")), 0o2775);
+    assert_eq!(mode(&root.join("staging")), 0o2775);
+    assert_eq!(mode(&store.current().unwrap()), 0o2775);
+    assert_eq!(mode(&root.join("lock")), 0o664);
 }

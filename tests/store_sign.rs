@@ -1,12 +1,12 @@
 //! ed25519 signatures: keygen and sign (library and CLI), and install refusing unsigned
 //! and wrongly signed bundles once `store.trusted_keys` is set.
 
+mod common;
 mod store_util;
 
 use armpilot::store::{Source, Store, sign};
 use std::fs;
 use std::path::Path;
-use std::process::Command;
 use store_util::*;
 
 fn signed_store(tmp: &Path, keys: Vec<String>) -> (Store, armpilot::store::InstallOptions) {
@@ -132,8 +132,7 @@ fn without_trusted_keys_signatures_are_not_required() {
 fn cli_keygen_and_sign() {
     let tmp = tempfile::tempdir().unwrap();
     let key = tmp.path().join("release.key");
-    let bin = env!("CARGO_BIN_EXE_armpilot");
-    let out = Command::new(bin)
+    let out = common::armpilot()
         .args(["keygen", "--out"])
         .arg(&key)
         .output()
@@ -150,7 +149,7 @@ fn cli_keygen_and_sign() {
     );
 
     let b = variant(tmp.path(), "b", "0.2.0");
-    let out = Command::new(bin)
+    let out = common::armpilot()
         .args(["sign", "--key"])
         .arg(&key)
         .arg(&b)
@@ -161,7 +160,7 @@ fn cli_keygen_and_sign() {
 
     // Signing refuses a bundle whose files do not match its manifest.
     fs::write(b.join("golden.bin"), b"oops").unwrap();
-    let out = Command::new(bin)
+    let out = common::armpilot()
         .args(["sign", "--key"])
         .arg(&key)
         .arg(&b)

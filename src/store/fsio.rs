@@ -120,9 +120,15 @@ impl StoreLock {
             .create(true)
             .truncate(false)
             .write(true)
-            .mode(0o644)
+            .mode(0o664) // group-writable: a store may be shared by a group (see Store::share)
             .open(&path)
             .map_err(io_err("open lock file", &path))?;
+        if fs::metadata(root)
+            .is_ok_and(|m| std::os::unix::fs::PermissionsExt::mode(&m.permissions()) & 0o020 != 0)
+        {
+            // umask strips the group bit from `mode` above; a shared store needs it.
+            let _ = file.set_permissions(std::os::unix::fs::PermissionsExt::from_mode(0o664));
+        }
         let fd = file.as_raw_fd();
         // SAFETY: flock on a descriptor we own; no memory is passed.
         if unsafe { libc::flock(fd, libc::LOCK_EX | libc::LOCK_NB) } != 0 {

@@ -104,6 +104,7 @@ impl Store {
         let cleaned_staging = store.clean_staging()?;
         let stage = store.staging_dir().join(random_name());
         fs::create_dir(&stage).map_err(io_err("create directory", &stage))?;
+        store.share(&stage);
         fsync_dir(&store.staging_dir())?;
         let result = store.install_staged(source, &stage, opts, cleaned_staging);
         // Leftovers are harmless (the next install removes them); try to tidy now.
@@ -127,6 +128,7 @@ impl Store {
                 unpack_tar(&mut reader, stage, &bundle, &label, opts.max_bytes)?
             }
         }
+        self.share(&bundle);
         fsync_dir(stage)?;
         pause_point("received");
         let t1 = Instant::now();

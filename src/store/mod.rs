@@ -131,12 +131,27 @@ impl Store {
         ] {
             if !d.is_dir() {
                 fs::create_dir_all(&d).map_err(io_err("create directory", &d))?;
+                store.share(&d);
                 if let Some(p) = d.parent().filter(|p| !p.as_os_str().is_empty()) {
                     fsync_dir(p)?;
                 }
             }
         }
         Ok(store)
+    }
+
+    /// A store shared by a group (root directory group-writable, e.g. `2775
+    /// armpilot:armpilot`: the service user and the deploy users in group `armpilot`):
+    /// give `dir` the root's mode, so every member can install, roll back and gc.
+    pub(crate) fn share(&self, dir: &Path) {
+        use std::os::unix::fs::PermissionsExt;
+        let Ok(md) = fs::metadata(&self.root) else {
+            return;
+        };
+        let mode = md.permissions().mode() & 0o7777;
+        if mode & 0o020 != 0 && dir != self.root {
+            let _ = fs::set_permissions(dir, fs::Permissions::from_mode(mode));
+        }
     }
 
     pub fn root(&self) -> &Path {
@@ -315,8 +330,13 @@ impl Store {
         let mut n = 0;
         if let Ok(entries) = fs::read_dir(&dir) {
             for e in entries.flatten() {
-                remove_tree(&e.path())?;
-                n += 1;
+                // Never let an undeletable leftover (another user's, say) block installs.
+                match remove_tree(&e.path()) {
+                    Ok(()) => n += 1,
+                    Err(err) => {
+                        log::warn!("store: cannot remove stale {}: {err}", e.path().display())
+                    }
+                }
             }
         }
         Ok(n)
