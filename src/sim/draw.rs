@@ -47,8 +47,10 @@ pub struct Canvas<'a> {
 impl<'a> Canvas<'a> {
     /// `pb` is the caller's reused builder (`None` the first time).
     pub fn new(pixmap: &'a mut Pixmap, pb: &'a mut Option<PathBuilder>) -> Canvas<'a> {
-        let mut paint = Paint::default();
-        paint.anti_alias = true;
+        let paint = Paint {
+            anti_alias: true,
+            ..Default::default()
+        };
         Canvas { pixmap, pb, paint }
     }
 

@@ -85,7 +85,7 @@ impl View {
     pub fn project(&self, p: Vec3) -> Option<Pt> {
         let d = sub(p, self.eye);
         let z = dot(d, self.fwd);
-        if !(z >= NEAR_MM) {
+        if z.is_nan() || z < NEAR_MM {
             return None;
         }
         let k = self.f_px / z;
@@ -122,7 +122,7 @@ impl Renderer {
                 "sim camera: cannot render a {width}x{height} frame"
             ))
         };
-        if width % 2 != 0 {
+        if !width.is_multiple_of(2) {
             return Err(size_err());
         }
         Ok(Renderer {

@@ -130,7 +130,7 @@ impl Packer {
     #[inline]
     fn luma(&self, y: u8, px: usize, row: usize, gy: u32, frame: u32) -> u8 {
         let g = u32::from(self.gx[px]) * gy; // 16.16
-        let mut v = 16 + ((i32::from(y) - 16) * g as i32 >> 16);
+        let mut v = 16 + (((i32::from(y) - 16) * g as i32) >> 16);
         if self.look.noise > 0 {
             let a = i32::from(self.look.noise);
             let h = hash(px as u32, row as u32, frame) >> 16; // 0..65536
