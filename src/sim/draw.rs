@@ -8,8 +8,10 @@
 //!
 //! Allocation: the `PathBuilder`'s verb and point vectors are kept across calls
 //! (`finish()` → fill → `Path::clear()` → builder again) and only grow. tiny-skia's
-//! `fill_path` itself still allocates its edge list (and the raster pipeline's scratch)
-//! per call; that is the only per-frame allocation of the renderer.
+//! `fill_path` itself still allocates per call — its edge list (`Vec<Edge>`, 64 to start)
+//! and the anti-aliasing run buffers (two `Vec`s as wide as the shape's bounds): ~3
+//! allocations a fill, freed before it returns. tiny-skia offers no way to keep them;
+//! that is the only per-frame allocation of the renderer.
 
 use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Transform};
 

@@ -20,7 +20,7 @@
 //!   forward kinematics to 3-D points (mm, base at the origin, z up).
 //! - [`render`]: the fixed webcam [`render::View`] and the [`render::Renderer`], which
 //!   owns every buffer a frame needs (no allocation per frame beyond tiny-skia's
-//!   `fill_path` edge lists).
+//!   per-fill scratch, ~3 small buffers for each of the 22 fills; `tests/sim_alloc.rs`).
 //! - [`scene`]: the table and objects (red cube, blue disc, green towel, pliers).
 //! - [`camera`]: [`SimCamera`], [`PulseSource`] (implemented for the emulator's shared
 //!   `Arc<Mutex<Emulator>>` and for a plain `Arc<Mutex<[Option<f32>; 32]>>`), and
@@ -45,8 +45,14 @@
 //!   sorted by the depth of their middles; a gripper *behind* an object still shows.
 //! - Objects never move (no contact physics); the pose is the servos' *commanded*
 //!   (interpolated) pulse, not a loaded servo's real position.
-//! - One frame is rendered per returned frame: ~1–3 ms at 640×480 (see the
-//!   `render_time` printout of `cargo test --test sim_render -- --nocapture`).
+//! - Only returned frames are rendered (dropped slots cost nothing): 2.6–4.9 ms a
+//!   640×480 YUYV frame in the dev/test profile on a shared x86 core, about half drawing
+//!   and half packing (see the `render_time` printout of
+//!   `cargo test --test sim_render -- --nocapture`). Well inside a 33 ms frame period.
+//! - The kinematics' joint directions and zero pose are the simulator's convention
+//!   (documented in [`kinematics`]); they are not calibrated against a real AL5D.
+//! - No lens distortion, motion blur, auto-exposure or MJPEG; the sensor look is luma
+//!   noise and a vignette ([`yuv::Look`]).
 
 pub mod camera;
 pub mod contact;

@@ -18,8 +18,9 @@
 //!    caller's [`FrameBuf`].
 //!
 //! Allocation per frame: none here (pixmaps, the path builder and the vignette tables
-//! are made in [`Renderer::new`]); tiny-skia's `fill_path` allocates its edge list per
-//! shape (~15 shapes a frame). See [`super::draw`].
+//! are made in [`Renderer::new`]). The arm is 22 fills, and each tiny-skia `fill_path`
+//! allocates ~3 small scratch buffers of its own: ≈ 67 short-lived allocations a frame,
+//! checked by `tests/sim_alloc.rs`. See [`super::draw`].
 
 use super::draw::{Canvas, Pt, rgb, shade, with_alpha};
 use super::kinematics::{ArmPoints, Vec3, add, cross, dot, scale, sub, unit};
