@@ -314,12 +314,14 @@ fn deploy_over_real_ssh() {
     );
     assert_eq!(version(&store), "0.3.0");
     let t = Instant::now();
-    while !ServiceStatus::read(&root)
-        .unwrap()
-        .unwrap()
-        .loaded
-        .is_some_and(|l| l.version == "0.3.0")
-    {
+    let running = || {
+        ServiceStatus::read(&root)
+            .unwrap()
+            .unwrap()
+            .loaded
+            .map(|l| l.version)
+    };
+    while running().as_deref() != Some("0.3.0") {
         assert!(
             t.elapsed() < Duration::from_secs(10),
             "the service should be back on 0.3.0"

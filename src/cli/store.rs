@@ -7,6 +7,15 @@ use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
+/// `println!` that ignores a closed stdout: the result has happened either way (e.g. the
+/// ssh connection went away after the install activated), so it must not turn into a panic.
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
 /// The board config on the robot (installed by the Debian package as a conffile).
 pub const DEFAULT_CONFIG: &str = "/etc/armpilot/al5d.toml";
 
@@ -118,43 +127,43 @@ pub fn install(a: InstallArgs) -> Result<()> {
     } else {
         ""
     };
-    println!(
+    say!(
         "installed {} {} as versions/{}: {how}{reused}",
-        r.model_name, r.model_version, r.dir_name
+        r.model_name,
+        r.model_version,
+        r.dir_name
     );
     if let Some(k) = &r.signed_by {
-        println!("  signature: ok (key {}…)", &k[..16]);
+        say!("  signature: ok (key {}…)", &k[..16]);
     }
     let [rx, hash, load, golden] = r.timings.map(|d| d.as_secs_f64());
-    println!(
+    say!(
         "  received {rx:.2} s, hashes {hash:.2} s, models loaded {load:.2} s, golden vectors {golden:.2} s \
          (max abs error {:.1e})",
         r.golden_max_error
     );
     if r.cleaned_staging > 0 {
-        println!(
+        say!(
             "  removed {} stale staging dir(s) left by interrupted installs",
             r.cleaned_staging
         );
     }
-    println!("current:  {}", r.activation.current);
-    println!(
+    say!("current:  {}", r.activation.current);
+    say!(
         "previous: {}",
         r.activation.previous.as_deref().unwrap_or("-")
     );
-    println!(
-        "(the service picks it up within seconds, or now with `sudo systemctl reload armpilot`)"
-    );
+    say!("(the service picks it up within seconds, or now with `sudo systemctl reload armpilot`)");
     Ok(())
 }
 
 pub fn rollback(a: RollbackArgs) -> Result<()> {
     let store = a.store.open()?;
     let act = store.rollback(a.version.as_deref())?;
-    println!("current:  {}", act.current);
-    println!("previous: {}", act.previous.as_deref().unwrap_or("-"));
+    say!("current:  {}", act.current);
+    say!("previous: {}", act.previous.as_deref().unwrap_or("-"));
     if !act.changed {
-        println!("(already current; nothing changed)");
+        say!("(already current; nothing changed)");
     }
     Ok(())
 }
@@ -163,9 +172,9 @@ pub fn gc(a: GcArgs) -> Result<()> {
     let store = a.store.open()?;
     let removed = store.gc(a.keep)?;
     for r in &removed {
-        println!("removed {r}");
+        say!("removed {r}");
     }
-    println!(
+    say!(
         "{} version(s) removed; kept current, previous and {} more",
         removed.len(),
         a.keep
@@ -175,19 +184,19 @@ pub fn gc(a: GcArgs) -> Result<()> {
 
 pub fn sign(a: SignArgs) -> Result<()> {
     let public = sign::sign_bundle(&a.key, &a.bundle)?;
-    println!("wrote {}", a.bundle.join(sign::SIGNATURE_FILE).display());
-    println!("verifies with public key {public}");
+    say!("wrote {}", a.bundle.join(sign::SIGNATURE_FILE).display());
+    say!("verifies with public key {public}");
     Ok(())
 }
 
 pub fn keygen(a: KeygenArgs) -> Result<()> {
     let public = sign::keygen(&a.out)?;
-    println!(
+    say!(
         "secret key: {} (keep it secret, off the robots)",
         a.out.display()
     );
-    println!("public key: {}.pub", a.out.display());
-    println!("add to each robot's board config:\n[store]\ntrusted_keys = [\"{public}\"]");
+    say!("public key: {}.pub", a.out.display());
+    say!("add to each robot's board config:\n[store]\ntrusted_keys = [\"{public}\"]");
     Ok(())
 }
 
@@ -299,7 +308,7 @@ fn ago_unix(t: u64) -> String {
 }
 
 fn print_store(store: &Store) -> Result<()> {
-    println!("store:       {}", store.root().display());
+    say!("store:       {}", store.root().display());
     let versions = store.versions()?;
     let describe = |name: Option<String>| match name {
         None => "-".to_string(),
@@ -313,9 +322,9 @@ fn print_store(store: &Store) -> Result<()> {
             None => format!("{n}  (MISSING from versions/)"),
         },
     };
-    println!("current:     {}", describe(store.link_name("current")));
-    println!("previous:    {}", describe(store.link_name("previous")));
-    println!("installed:   {} version(s)", versions.len());
+    say!("current:     {}", describe(store.link_name("current")));
+    say!("previous:    {}", describe(store.link_name("previous")));
+    say!("installed:   {} version(s)", versions.len());
     for v in &versions {
         let tag = if v.is_current {
             "  [current]"
@@ -324,7 +333,7 @@ fn print_store(store: &Store) -> Result<()> {
         } else {
             ""
         };
-        println!(
+        say!(
             "  {}  {} {}, {}{tag}",
             v.dir_name,
             v.model_name,
@@ -337,7 +346,7 @@ fn print_store(store: &Store) -> Result<()> {
 
 fn print_service(s: Option<&ServiceStatus>) {
     let Some(s) = s else {
-        println!("service:     no status file (not started with this store yet)");
+        say!("service:     no status file (not started with this store yet)");
         return;
     };
     let state = if s.is_alive() {
@@ -345,24 +354,24 @@ fn print_service(s: Option<&ServiceStatus>) {
     } else {
         "NOT RUNNING (stale status file)"
     };
-    println!(
+    say!(
         "service:     {state} (pid {}), started {}",
         s.pid,
         ago_unix(s.started_unix)
     );
     match &s.loaded {
-        Some(l) => println!(
+        Some(l) => say!(
             "loaded:      {}  ({} {}, {})",
             l.path,
             l.name,
             l.version,
             ago_unix(l.loaded_unix)
         ),
-        None => println!("loaded:      nothing"),
+        None => say!("loaded:      nothing"),
     }
     if let Some(r) = &s.last_reload {
         let ok = if r.ok { "ok" } else { "FAILED" };
-        println!(
+        say!(
             "last reload: {ok} ({}, {}): {}: {}",
             r.trigger,
             ago_unix(r.at_unix),
