@@ -3,7 +3,8 @@
 //! A binary (the CLI for `bench`, a test) installs it with
 //! `#[global_allocator] static A: armpilot::alloc_probe::CountingAlloc = CountingAlloc;`.
 //! Allocations made while [`in_tract`] is running (tract's per-op outputs, which no tract
-//! API avoids) are counted apart from ours, so a test can demand zero of ours per tick.
+//! API avoids) and inside [`in_device`] (a device's own work) are counted apart from ours,
+//! so a test can demand zero of ours per tick.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -15,6 +16,8 @@ thread_local! {
     static OURS: Cell<u64> = const { Cell::new(0) };
     static TRACT: Cell<u64> = const { Cell::new(0) };
     static TRACT_BYTES: Cell<u64> = const { Cell::new(0) };
+    static IN_DEVICE: Cell<u32> = const { Cell::new(0) };
+    static DEVICE: Cell<u64> = const { Cell::new(0) };
 }
 
 unsafe impl GlobalAlloc for CountingAlloc {
@@ -41,6 +44,8 @@ fn record(size: usize) {
     if IN_TRACT.try_with(|c| c.get()).unwrap_or(0) > 0 {
         let _ = TRACT.try_with(|c| bump(c, 1));
         let _ = TRACT_BYTES.try_with(|c| bump(c, size as u64));
+    } else if IN_DEVICE.try_with(|c| c.get()).unwrap_or(0) > 0 {
+        let _ = DEVICE.try_with(|c| bump(c, 1));
     } else {
         let _ = OURS.try_with(|c| bump(c, 1));
     }
@@ -55,6 +60,16 @@ pub fn in_tract<R>(f: impl FnOnce() -> R) -> R {
     r
 }
 
+/// Run `f` (a device call: a camera's `latest`, a serial write) with its allocations
+/// counted as the device's (e.g. the MJPEG decoder's, or the simulated camera's renderer).
+#[inline]
+pub fn in_device<R>(f: impl FnOnce() -> R) -> R {
+    IN_DEVICE.with(|c| c.set(c.get() + 1));
+    let r = f();
+    IN_DEVICE.with(|c| c.set(c.get() - 1));
+    r
+}
+
 /// This thread's counts so far (only meaningful where `CountingAlloc` is the global
 /// allocator). Per thread, so capture threads and the test harness do not blur the
 /// control loop's figures.
@@ -63,6 +78,7 @@ pub struct AllocCounts {
     pub ours: u64,
     pub tract: u64,
     pub tract_bytes: u64,
+    pub device: u64,
 }
 
 impl AllocCounts {
@@ -71,6 +87,7 @@ impl AllocCounts {
             ours: OURS.with(Cell::get),
             tract: TRACT.with(Cell::get),
             tract_bytes: TRACT_BYTES.with(Cell::get),
+            device: DEVICE.with(Cell::get),
         }
     }
     pub fn since(self, earlier: AllocCounts) -> AllocCounts {
@@ -78,6 +95,7 @@ impl AllocCounts {
             ours: self.ours - earlier.ours,
             tract: self.tract - earlier.tract,
             tract_bytes: self.tract_bytes - earlier.tract_bytes,
+            device: self.device - earlier.device,
         }
     }
 }

@@ -17,6 +17,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the whole loop on the simulated board (bundled model, scripted presses); writes a contact sheet.
+    Sim(armpilot::cli::sim::SimArgs),
     /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
     Run(armpilot::cli::run::RunArgs),
     /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
@@ -45,6 +47,7 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     armpilot::logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
     match cli.command {
+        Command::Sim(a) => armpilot::cli::sim::run(a),
         Command::Run(a) => armpilot::cli::run::run(a),
         Command::Check(a) => armpilot::cli::model::check(a),
         Command::Bench(a) => armpilot::cli::model::bench(a),

@@ -3,6 +3,7 @@
 
 pub mod model;
 pub mod run;
+pub mod sim;
 pub mod store;
 pub mod servo;
 pub mod camera;

@@ -23,6 +23,7 @@
 
 pub mod devices;
 pub mod reload;
+pub mod simboard;
 pub mod state;
 pub mod stats;
 mod tick;
@@ -262,6 +263,14 @@ impl Runtime {
     }
     pub fn board(&self) -> &BoardConfig {
         &self.board
+    }
+    /// When the next tick is due (on the loop's clock).
+    pub fn next_deadline(&self) -> Duration {
+        self.next_deadline
+    }
+    /// The frame the last acting tick used (for contact sheets and snapshots).
+    pub fn last_frame(&self) -> &FrameBuf {
+        &self.frame
     }
 }
 

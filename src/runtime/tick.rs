@@ -4,6 +4,7 @@
 use super::state::{Action, FaultKind, StopReason, TaskState};
 use super::stats::Stage;
 use super::{Runtime, RuntimeError};
+use crate::alloc_probe::in_device;
 use crate::servo::ServoError;
 use std::time::{Duration, Instant};
 
@@ -30,7 +31,8 @@ impl Runtime {
         let now = clock.now();
         self.stats.counters.ticks += 1;
         let outcome = self.tick_inner(now)?;
-        let _ = self.dev.leds.show(self.state.leds(), now);
+        let (leds, shown) = (&mut self.dev.leds, self.state.leds());
+        let _ = in_device(|| leds.show(shown, now));
         let took = t0.elapsed();
         self.stats.record(Stage::Tick, took);
         self.schedule(now, took);
@@ -61,7 +63,7 @@ impl Runtime {
             return Ok(self.recover_link());
         }
         let tasks = self.policy.bundle().manifest().tasks.len();
-        while let Some(e) = self.dev.buttons.poll(now) {
+        while let Some(e) = in_device(|| self.dev.buttons.poll(now)) {
             match self.state.on_event(e, now, tasks) {
                 Action::Start(k) => {
                     self.policy.reset(usize::from(k))?;
@@ -83,7 +85,8 @@ impl Runtime {
     /// Frame → network → arm, for a running task.
     fn act(&mut self) -> Result<TickOutcome, RuntimeError> {
         let t = Instant::now();
-        let got = self.dev.camera.latest(&mut self.frame);
+        let (camera, frame) = (&mut self.dev.camera, &mut self.frame);
+        let got = in_device(|| camera.latest(frame));
         self.stats.record(Stage::Frame, t.elapsed());
         let fresh = match got {
             Ok(Some(meta)) => {
@@ -141,7 +144,8 @@ impl Runtime {
         let t = Instant::now();
         let period_ms = self.settings.period.as_millis().min(u128::from(u16::MAX)) as u16;
         let n = self.dev.arm.joints().len();
-        let sent = self.dev.arm.command(&self.desired[..n], period_ms);
+        let (arm, desired) = (&mut self.dev.arm, &self.desired[..n]);
+        let sent = in_device(|| arm.command(desired, period_ms));
         self.stats.record(Stage::Servo, t.elapsed());
         match sent {
             Ok(()) => {
