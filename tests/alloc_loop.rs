@@ -1,0 +1,45 @@
+//! The counting allocator over the whole control loop on the simulated board: zero
+//! allocations of our own per tick; tract's and the devices' own are counted apart.
+
+use armpilot::alloc_probe::{AllocCounts, CountingAlloc};
+use armpilot::buttons::ButtonEvent;
+use armpilot::clock::Clock;
+use armpilot::model::Bundle;
+use armpilot::runtime::simboard::{open_sim, sim_board_config};
+use armpilot::runtime::{Runtime, TickOutcome};
+use std::path::Path;
+use std::time::Duration;
+
+#[global_allocator]
+static A: CountingAlloc = CountingAlloc;
+
+#[test]
+fn running_ticks_allocate_nothing_of_ours() {
+    let board = sim_board_config().unwrap();
+    let b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap();
+    let (dev, _sim) = open_sim(&board, &[(Duration::from_millis(500), ButtonEvent::Task(0))], false).unwrap();
+    let mut rt = Runtime::new(board, b, dev).unwrap();
+    rt.start().unwrap();
+    let clock = rt.devices().clock.clone();
+    // Into the task, past the first (warm-up) ticks.
+    while clock.now() < Duration::from_secs(2) {
+        rt.tick().unwrap();
+        clock.sleep_until(rt.next_deadline());
+    }
+    let mut commanded = 0;
+    let mut worst = 0;
+    let mut tract = 0;
+    for _ in 0..40 {
+        let before = AllocCounts::now();
+        let o = rt.tick().unwrap();
+        let d = AllocCounts::now().since(before);
+        worst = worst.max(d.ours);
+        tract += d.tract;
+        commanded += usize::from(o == TickOutcome::Commanded);
+        clock.sleep_until(rt.next_deadline());
+    }
+    assert!(commanded >= 38, "only {commanded} of 40 ticks commanded");
+    assert_eq!(worst, 0, "a tick allocated {worst} times in our own code");
+    assert!(tract > 0, "tract's allocations must be seen (is the probe installed?)");
+    rt.stop().unwrap();
+}
