@@ -41,9 +41,8 @@ pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, &'sta
     if let Some(b) = arg {
         return (b.to_path_buf(), "--bundle");
     }
-    let current = board.store.root.join("current");
-    if let Ok(target) = std::fs::read_link(&current) {
-        return (board.store.root.join(target), "store current");
+    if let Some(current) = crate::store::Store::open(&board.store.root).ok().and_then(|s| s.current()) {
+        return (current, "store current");
     }
     if let Some(b) = &board.control.bundle {
         return (b.clone(), "control.bundle");

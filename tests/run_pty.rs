@@ -1,0 +1,103 @@
+//! `armpilot run --config …` as on the robot, against the SSC-32U emulator on a
+//! pseudo-terminal: replay camera, FIFO buttons. A press runs the task; SIGTERM homes the
+//! arm and exits 0.
+
+mod common;
+
+use armpilot::clock::{Clock, MonotonicClock};
+use armpilot::servo::emulator::{Emulator, PtyServer};
+use std::io::Write;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn wait_for(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !f() {
+        assert!(t.elapsed() < Duration::from_secs(secs), "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn frames(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    for k in 0..3u32 {
+        let img = image::RgbImage::from_fn(640, 480, |x, y| image::Rgb([(x / 3) as u8, (y / 2) as u8, (k * 80) as u8]));
+        img.save(dir.join(format!("frame{k}.png"))).unwrap();
+    }
+}
+
+#[test]
+fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let emu: Arc<Mutex<Emulator>> = Emulator::shared(clock);
+    let server = PtyServer::spawn(emu.clone()).unwrap();
+    let port = server.slave_path().display().to_string();
+    frames(&tmp.path().join("frames"));
+    let fifo = tmp.path().join("buttons");
+    let c = std::ffi::CString::new(fifo.display().to_string()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let cfg = include_str!("../board/al5d.toml")
+        .replace("port = \"/dev/ssc32\"", &format!("port = {port:?}"))
+        .replace("home_speed_us_per_s = 300", "home_speed_us_per_s = 3000")
+        .replace("backend = \"v4l2\"", &format!("backend = \"replay\"\nreplay_dir = {:?}", tmp.path().join("frames")))
+        .replace("backend = \"gpio\"", &format!("backend = \"fifo\"\nfifo = {:?}", fifo))
+        .lines()
+        .filter(|l| !l.starts_with("leds = "))
+        .collect::<Vec<_>>()
+        .join("\n")
+        .replace("root = \"/var/lib/armpilot/models\"", &format!("root = {:?}", tmp.path().join("store")));
+    let cfg_path = tmp.path().join("board.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let mut child = common::armpilot()
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .arg("--bundle")
+        .arg(&bundle)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let moves = || emu.lock().unwrap().stats().moves;
+    // Start-up: handshake and the slow home move.
+    wait_for("the homing move", 60, || {
+        if let Some(s) = child.try_wait().unwrap() {
+            let mut log = String::new();
+            std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+            panic!("armpilot run exited early ({s:?}):\n{log}");
+        }
+        moves() >= 1
+    });
+    let homed = moves();
+    // A press on the FIFO (key 1 = task 0): the model drives the arm, one move per tick.
+    let mut f = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+    writeln!(f, "1").unwrap();
+    drop(f);
+    wait_for("model commands", 60, || moves() >= homed + 6);
+    let last = emu.lock().unwrap().last_command().to_vec();
+    let line = String::from_utf8_lossy(&last).to_string();
+    assert!(line.contains("T250"), "group moves carry T = the 4 Hz period: {line:?}");
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t.elapsed() < Duration::from_secs(60), "armpilot did not exit after SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut log = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+    assert!(status.success(), "exit {status:?}\n{log}");
+    assert!(log.contains("task 0 started") && log.contains("stopped cleanly"), "{log}");
+    let board = armpilot::config::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml").unwrap();
+    wait_for("the arm at home", 10, || {
+        let e = emu.lock().unwrap();
+        board.arm.joints.iter().all(|j| e.pulse_at(j.channel) == Some(f32::from(j.home_us)))
+    });
+    // The service reported what it loaded.
+    let status = std::fs::read_to_string(tmp.path().join("store/service-status.toml")).unwrap();
+    assert!(status.contains("armpilot-default"), "{status}");
+}
