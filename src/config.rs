@@ -61,27 +61,46 @@ pub struct StoreConfig {
 #[derive(Debug, Error)]
 pub enum ConfigError {
     #[error("board config {path}: cannot read: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("board config {path}: {source}")]
-    Parse { path: String, source: toml::de::Error },
+    Parse {
+        path: String,
+        source: toml::de::Error,
+    },
     #[error("board config {path}: field {field}: expected {expected}")]
-    Field { path: String, field: String, expected: String },
+    Field {
+        path: String,
+        field: String,
+        expected: String,
+    },
 }
 
 impl BoardConfig {
     /// Read, parse and validate `path`.
     pub fn load(path: &Path) -> Result<BoardConfig, ConfigError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: p.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: p.clone(),
+            source,
+        })?;
         Self::parse(&text, &p)
     }
 
     /// Parse and validate `text`; `path` is only used in errors.
     pub fn parse(text: &str, path: &str) -> Result<BoardConfig, ConfigError> {
-        let cfg: BoardConfig =
-            toml::from_str(text).map_err(|source| ConfigError::Parse { path: path.to_string(), source })?;
+        let cfg: BoardConfig = toml::from_str(text).map_err(|source| ConfigError::Parse {
+            path: path.to_string(),
+            source,
+        })?;
         cfg.validate()
-            .map_err(|(field, expected)| ConfigError::Field { path: path.to_string(), field, expected })?;
+            .map_err(|(field, expected)| ConfigError::Field {
+                path: path.to_string(),
+                field,
+                expected,
+            })?;
         Ok(cfg)
     }
 
@@ -102,14 +121,23 @@ impl BoardConfig {
             return Err(("control.bias".into(), "a bias b in 0..=10".into()));
         }
         if !(c.task_time_limit_s.is_finite() && c.task_time_limit_s > 0.0) {
-            return Err(("control.task_time_limit_s".into(), "a positive time in seconds".into()));
+            return Err((
+                "control.task_time_limit_s".into(),
+                "a positive time in seconds".into(),
+            ));
         }
         if !(c.stats_interval_s.is_finite() && c.stats_interval_s > 0.0) {
-            return Err(("control.stats_interval_s".into(), "a positive time in seconds".into()));
+            return Err((
+                "control.stats_interval_s".into(),
+                "a positive time in seconds".into(),
+            ));
         }
         for (i, k) in self.store.trusted_keys.iter().enumerate() {
             if k.len() != 64 || !k.bytes().all(|b| b.is_ascii_hexdigit()) {
-                return Err((format!("store.trusted_keys[{i}]"), "a 64-digit hex ed25519 public key".into()));
+                return Err((
+                    format!("store.trusted_keys[{i}]"),
+                    "a 64-digit hex ed25519 public key".into(),
+                ));
             }
         }
         Ok(())

@@ -12,16 +12,16 @@
 //! - [`sim`]: the simulated board (AL5D kinematics and a rendered camera).
 //! - [`store`]: installed bundles, atomic activation, rollback.
 
+pub mod alloc_probe;
 pub mod buttons;
 pub mod camera;
+pub mod cli;
 pub mod clock;
 pub mod config;
+pub mod logger;
 pub mod model;
 pub mod policy;
 pub mod runtime;
 pub mod servo;
 pub mod sim;
-pub mod logger;
-pub mod alloc_probe;
-pub mod cli;
 pub mod store;

@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 static ALLOC: armpilot::alloc_probe::CountingAlloc = armpilot::alloc_probe::CountingAlloc;
 
 #[derive(Parser)]
-#[command(name = "armpilot", version, about = "On-robot runtime for learned manipulation on an AL5D arm")]
+#[command(
+    name = "armpilot",
+    version,
+    about = "On-robot runtime for learned manipulation on an AL5D arm"
+)]
 struct Cli {
     /// Log level: error, warn, info, debug, trace.
     #[arg(long, global = true, default_value = "info")]

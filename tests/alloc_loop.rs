@@ -17,7 +17,12 @@ static A: CountingAlloc = CountingAlloc;
 fn running_ticks_allocate_nothing_of_ours() {
     let board = sim_board_config().unwrap();
     let b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap();
-    let (dev, _sim) = open_sim(&board, &[(Duration::from_millis(500), ButtonEvent::Task(0))], false).unwrap();
+    let (dev, _sim) = open_sim(
+        &board,
+        &[(Duration::from_millis(500), ButtonEvent::Task(0))],
+        false,
+    )
+    .unwrap();
     let mut rt = Runtime::new(board, b, dev).unwrap();
     rt.start().unwrap();
     let clock = rt.devices().clock.clone();
@@ -40,6 +45,9 @@ fn running_ticks_allocate_nothing_of_ours() {
     }
     assert!(commanded >= 38, "only {commanded} of 40 ticks commanded");
     assert_eq!(worst, 0, "a tick allocated {worst} times in our own code");
-    assert!(tract > 0, "tract's allocations must be seen (is the probe installed?)");
+    assert!(
+        tract > 0,
+        "tract's allocations must be seen (is the probe installed?)"
+    );
     rt.stop().unwrap();
 }

@@ -25,6 +25,9 @@ fn policy_tick_allocates_only_inside_tract() {
     }
     let d = AllocCounts::now().since(before);
     assert_eq!(d.ours, 0, "our code allocated {} times in 10 ticks", d.ours);
-    assert!(d.tract > 0, "the probe must see tract's allocations (is it installed?)");
+    assert!(
+        d.tract > 0,
+        "the probe must see tract's allocations (is it installed?)"
+    );
     assert!(out[..6].iter().all(|y| y.is_finite()));
 }

@@ -29,7 +29,13 @@ fn rehash(dir: &Path, file: &str) {
     let h = sha256_file(&dir.join(file)).unwrap();
     edit_manifest(dir, |s| {
         s.lines()
-            .map(|l| if l.starts_with(&format!("\"{file}\" = ")) { format!("\"{file}\" = \"{h}\"") } else { l.to_string() })
+            .map(|l| {
+                if l.starts_with(&format!("\"{file}\" = ")) {
+                    format!("\"{file}\" = \"{h}\"")
+                } else {
+                    l.to_string()
+                }
+            })
             .collect::<Vec<_>>()
             .join("\n")
     });
@@ -74,7 +80,10 @@ fn hash_mismatch() {
     std::fs::write(&p, bytes).unwrap();
     let (e, msg) = open_err(&dir);
     assert!(matches!(e, BundleError::Hash { .. }), "{msg}");
-    assert!(msg.contains("encoder.onnx") && msg.contains("sha256"), "{msg}");
+    assert!(
+        msg.contains("encoder.onnx") && msg.contains("sha256"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -92,7 +101,11 @@ fn truncated_onnx() {
 #[test]
 fn garbage_onnx() {
     let (_t, dir) = copy_default();
-    std::fs::write(dir.join("encoder.onnx"), b"this is not protobuf \xff\xfe\x00\x01").unwrap();
+    std::fs::write(
+        dir.join("encoder.onnx"),
+        b"this is not protobuf \xff\xfe\x00\x01",
+    )
+    .unwrap();
     rehash(&dir, "encoder.onnx");
     let (e, msg) = open_err(&dir);
     assert!(matches!(e, BundleError::Onnx { .. }), "{msg}");
@@ -102,9 +115,14 @@ fn garbage_onnx() {
 #[test]
 fn latent_size_disagrees_with_the_onnx() {
     let (_t, dir) = copy_default();
-    edit_manifest(&dir, |s| s.replace("latent_size = 256", "latent_size = 128"));
+    edit_manifest(&dir, |s| {
+        s.replace("latent_size = 256", "latent_size = 128")
+    });
     let (e, msg) = open_err(&dir);
-    assert!(matches!(e, BundleError::Contract { .. } | BundleError::Onnx { .. }), "{msg}");
+    assert!(
+        matches!(e, BundleError::Contract { .. } | BundleError::Onnx { .. }),
+        "{msg}"
+    );
     assert!(msg.contains("encoder.onnx"), "{msg}");
 }
 
@@ -114,13 +132,18 @@ fn components_disagree_with_the_onnx() {
     edit_manifest(&dir, |s| s.replace("components = 50", "components = 40"));
     let (e, msg) = open_err(&dir);
     assert!(matches!(e, BundleError::Contract { .. }), "{msg}");
-    assert!(msg.contains("controller.onnx") && msg.contains("mu"), "{msg}");
+    assert!(
+        msg.contains("controller.onnx") && msg.contains("mu"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn input_name_disagrees_with_the_onnx() {
     let (_t, dir) = copy_default();
-    edit_manifest(&dir, |s| s.replace("input = \"image\"", "input = \"pixels\""));
+    edit_manifest(&dir, |s| {
+        s.replace("input = \"image\"", "input = \"pixels\"")
+    });
     let (e, msg) = open_err(&dir);
     assert!(matches!(e, BundleError::Contract { .. }), "{msg}");
     assert!(msg.contains("pixels") && msg.contains("image"), "{msg}");
@@ -132,15 +155,23 @@ fn unknown_manifest_key() {
     edit_manifest(&dir, |s| s.replace("[mdn]\n", "[mdn]\ntemperature = 0.5\n"));
     let (e, msg) = open_err(&dir);
     assert!(matches!(e, BundleError::Parse { .. }), "{msg}");
-    assert!(msg.contains("manifest.toml") && msg.contains("temperature"), "{msg}");
+    assert!(
+        msg.contains("manifest.toml") && msg.contains("temperature"),
+        "{msg}"
+    );
 }
 
 #[test]
 fn wrong_format_version() {
     let (_t, dir) = copy_default();
-    edit_manifest(&dir, |s| s.replace("format_version = 1", "format_version = 2"));
+    edit_manifest(&dir, |s| {
+        s.replace("format_version = 1", "format_version = 2")
+    });
     let (e, msg) = open_err(&dir);
-    assert!(matches!(e, BundleError::Field { ref field, .. } if field == "format_version"), "{msg}");
+    assert!(
+        matches!(e, BundleError::Field { ref field, .. } if field == "format_version"),
+        "{msg}"
+    );
     assert!(msg.contains("manifest.toml"), "{msg}");
 }
 
@@ -156,7 +187,9 @@ fn golden_mismatch_is_reported_by_check() {
     std::fs::write(&p, bytes).unwrap();
     rehash(&dir, "golden.bin");
     let mut b = Bundle::open(&dir).unwrap();
-    let e = b.check_golden().expect_err("a golden mismatch must fail the check");
+    let e = b
+        .check_golden()
+        .expect_err("a golden mismatch must fail the check");
     assert!(matches!(e, BundleError::Mismatch { .. }), "{e}");
     assert!(e.to_string().contains("encoder mean"), "{e}");
 }

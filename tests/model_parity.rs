@@ -4,7 +4,12 @@ use armpilot::model::Bundle;
 use std::path::Path;
 
 fn default_bundle() -> Bundle {
-    Bundle::open(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default").as_path()).expect("default bundle opens")
+    Bundle::open(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models/default")
+            .as_path(),
+    )
+    .expect("default bundle opens")
 }
 
 #[test]
@@ -12,7 +17,15 @@ fn golden_vectors_match_within_1e4() {
     let mut b = default_bundle();
     let report = b.check_golden().expect("golden vectors match");
     let names: Vec<&str> = report.rows.iter().map(|r| r.0.as_str()).collect();
-    for want in ["encoder mean", "step mu", "step state", "rollout mu", "rollout sigma", "rollout alpha", "rollout final state"] {
+    for want in [
+        "encoder mean",
+        "step mu",
+        "step state",
+        "rollout mu",
+        "rollout sigma",
+        "rollout alpha",
+        "rollout final state",
+    ] {
         assert!(names.contains(&want), "report lacks {want}: {names:?}");
     }
     let rollout = report.rows.iter().find(|r| r.0 == "rollout mu").unwrap();
@@ -31,5 +44,8 @@ fn encoder_output_depends_on_the_image() {
     b.encoder.encode(&vec![0.1; n], &mut a).unwrap();
     b.encoder.encode(&vec![-0.4; n], &mut c).unwrap();
     assert!(a.iter().zip(&c).any(|(x, y)| (x - y).abs() > 1e-3));
-    assert!(b.encoder.encode(&vec![0.0; n - 1], &mut a).is_err(), "wrong image size is an error");
+    assert!(
+        b.encoder.encode(&vec![0.0; n - 1], &mut a).is_err(),
+        "wrong image size is an error"
+    );
 }

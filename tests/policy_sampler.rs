@@ -23,8 +23,8 @@ fn unbiased_samples_follow_the_mixture() {
     let p = params(&[-1.0, 0.5, 2.0], &[0.1, 0.2, 0.15], &logits);
     let mut m = Mixture::default();
     Mixture::from_params(&p, SigmaActivation::Exp, 0.0, &mut m).unwrap();
-    for i in 0..3 {
-        assert!((m.weight[i] - f64::from(w[i])).abs() < 1e-6);
+    for (got, want) in m.weight.iter().zip(w) {
+        assert!((got - f64::from(want)).abs() < 1e-6);
     }
     let (mean, var) = m.moments();
     let mut rng = Rng::new(42);
@@ -35,7 +35,13 @@ fn unbiased_samples_follow_the_mixture() {
         s += y;
         s2 += y * y;
         // Components are > 8 sigma apart: the nearest mean identifies the component.
-        let c = if y < -0.25 { 0 } else if y < 1.25 { 1 } else { 2 };
+        let c = if y < -0.25 {
+            0
+        } else if y < 1.25 {
+            1
+        } else {
+            2
+        };
         counts[c] += 1;
     }
     let em = s / n as f64;
@@ -44,13 +50,21 @@ fn unbiased_samples_follow_the_mixture() {
     assert!((ev - var).abs() / var < 0.03, "variance {ev} vs {var}");
     for i in 0..3 {
         let f = counts[i] as f64 / n as f64;
-        assert!((f - f64::from(w[i])).abs() < 0.01, "component {i}: frequency {f}, weight {}", w[i]);
+        assert!(
+            (f - f64::from(w[i])).abs() < 0.01,
+            "component {i}: frequency {f}, weight {}",
+            w[i]
+        );
     }
 }
 
 #[test]
 fn bias_ten_gives_the_heaviest_mean() {
-    let p = params(&[0.3, 0.71, 0.9, 0.5], &[0.05, 0.08, 0.02, 0.5], &[0.1, 1.0, 0.3, -0.2]);
+    let p = params(
+        &[0.3, 0.71, 0.9, 0.5],
+        &[0.05, 0.08, 0.02, 0.5],
+        &[0.1, 1.0, 0.3, -0.2],
+    );
     let mut m = Mixture::default();
     Mixture::from_params(&p, SigmaActivation::Exp, 10.0, &mut m).unwrap();
     assert_eq!(m.heaviest(), 1);
@@ -70,13 +84,22 @@ fn bias_sharpens_and_never_widens() {
     Mixture::from_params(&p, SigmaActivation::Exp, 0.0, &mut m0).unwrap();
     Mixture::from_params(&p, SigmaActivation::Exp, 1.0, &mut m1).unwrap();
     for i in 0..2 {
-        assert!(m1.sigma[i] < m0.sigma[i], "component {i}: {} !< {}", m1.sigma[i], m0.sigma[i]);
+        assert!(
+            m1.sigma[i] < m0.sigma[i],
+            "component {i}: {} !< {}",
+            m1.sigma[i],
+            m0.sigma[i]
+        );
     }
     assert!((m0.sigma[0] - 3.0).abs() < 1e-6, "b = 0 leaves sigma alone");
     // The paper's formula where it is the sharper one (sigma < 1/e): 0.2, b = 1 -> 0.04.
     assert!((m1.sigma[1] - 0.04).abs() < 1e-6, "{}", m1.sigma[1]);
     // Graves' bound for the wide one: 3 e^-1.
-    assert!((m1.sigma[0] - 3.0 * (-1f64).exp()).abs() < 1e-6, "{}", m1.sigma[0]);
+    assert!(
+        (m1.sigma[0] - 3.0 * (-1f64).exp()).abs() < 1e-6,
+        "{}",
+        m1.sigma[0]
+    );
 }
 
 #[test]
@@ -96,9 +119,18 @@ fn non_finite_parameters_are_errors_not_nan_joints() {
     let good = params(&[0.5, 0.6], &[0.1, 0.1], &[0.0, 0.0]);
     let mut m = Mixture::default();
     for (what, edit) in [
-        ("mu", Box::new(|p: &mut MdnParams| p.mu[1] = f32::NAN) as Box<dyn Fn(&mut MdnParams)>),
-        ("sigma_raw", Box::new(|p: &mut MdnParams| p.sigma_raw[0] = f32::INFINITY)),
-        ("alpha_logits", Box::new(|p: &mut MdnParams| p.alpha_logits[1] = f32::NEG_INFINITY)),
+        (
+            "mu",
+            Box::new(|p: &mut MdnParams| p.mu[1] = f32::NAN) as Box<dyn Fn(&mut MdnParams)>,
+        ),
+        (
+            "sigma_raw",
+            Box::new(|p: &mut MdnParams| p.sigma_raw[0] = f32::INFINITY),
+        ),
+        (
+            "alpha_logits",
+            Box::new(|p: &mut MdnParams| p.alpha_logits[1] = f32::NEG_INFINITY),
+        ),
     ] {
         let mut p = good.clone();
         edit(&mut p);

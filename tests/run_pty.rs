@@ -14,7 +14,10 @@ use std::time::{Duration, Instant};
 fn wait_for(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
     let t = Instant::now();
     while !f() {
-        assert!(t.elapsed() < Duration::from_secs(secs), "timed out waiting for {what}");
+        assert!(
+            t.elapsed() < Duration::from_secs(secs),
+            "timed out waiting for {what}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -22,7 +25,9 @@ fn wait_for(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
 fn frames(dir: &Path) {
     std::fs::create_dir_all(dir).unwrap();
     for k in 0..3u32 {
-        let img = image::RgbImage::from_fn(640, 480, |x, y| image::Rgb([(x / 3) as u8, (y / 2) as u8, (k * 80) as u8]));
+        let img = image::RgbImage::from_fn(640, 480, |x, y| {
+            image::Rgb([(x / 3) as u8, (y / 2) as u8, (k * 80) as u8])
+        });
         img.save(dir.join(format!("frame{k}.png"))).unwrap();
     }
 }
@@ -41,13 +46,25 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     let cfg = include_str!("../board/al5d.toml")
         .replace("port = \"/dev/ssc32\"", &format!("port = {port:?}"))
         .replace("home_speed_us_per_s = 300", "home_speed_us_per_s = 3000")
-        .replace("backend = \"v4l2\"", &format!("backend = \"replay\"\nreplay_dir = {:?}", tmp.path().join("frames")))
-        .replace("backend = \"gpio\"", &format!("backend = \"fifo\"\nfifo = {:?}", fifo))
+        .replace(
+            "backend = \"v4l2\"",
+            &format!(
+                "backend = \"replay\"\nreplay_dir = {:?}",
+                tmp.path().join("frames")
+            ),
+        )
+        .replace(
+            "backend = \"gpio\"",
+            &format!("backend = \"fifo\"\nfifo = {:?}", fifo),
+        )
         .lines()
         .filter(|l| !l.starts_with("leds = "))
         .collect::<Vec<_>>()
         .join("\n")
-        .replace("root = \"/var/lib/armpilot/models\"", &format!("root = {:?}", tmp.path().join("store")));
+        .replace(
+            "root = \"/var/lib/armpilot/models\"",
+            &format!("root = {:?}", tmp.path().join("store")),
+        );
     let cfg_path = tmp.path().join("board.toml");
     std::fs::write(&cfg_path, cfg).unwrap();
 
@@ -78,24 +95,39 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     wait_for("model commands", 60, || moves() >= homed + 6);
     let last = emu.lock().unwrap().last_command().to_vec();
     let line = String::from_utf8_lossy(&last).to_string();
-    assert!(line.contains("T250"), "group moves carry T = the 4 Hz period: {line:?}");
+    assert!(
+        line.contains("T250"),
+        "group moves carry T = the 4 Hz period: {line:?}"
+    );
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let t = Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(t.elapsed() < Duration::from_secs(60), "armpilot did not exit after SIGTERM");
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "armpilot did not exit after SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     let mut log = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
     assert!(status.success(), "exit {status:?}\n{log}");
-    assert!(log.contains("task 0 started") && log.contains("stopped cleanly"), "{log}");
-    let board = armpilot::config::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml").unwrap();
+    assert!(
+        log.contains("task 0 started") && log.contains("stopped cleanly"),
+        "{log}"
+    );
+    let board =
+        armpilot::config::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml")
+            .unwrap();
     wait_for("the arm at home", 10, || {
         let e = emu.lock().unwrap();
-        board.arm.joints.iter().all(|j| e.pulse_at(j.channel) == Some(f32::from(j.home_us)))
+        board
+            .arm
+            .joints
+            .iter()
+            .all(|j| e.pulse_at(j.channel) == Some(f32::from(j.home_us)))
     });
     // The service reported what it loaded.
     let status = std::fs::read_to_string(tmp.path().join("store/service-status.toml")).unwrap();

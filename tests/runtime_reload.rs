@@ -22,7 +22,9 @@ fn copy_default(to: &Path, version: &str) -> PathBuf {
         std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
     }
     let m = to.join("manifest.toml");
-    let s = std::fs::read_to_string(&m).unwrap().replace("version = \"0.1.0\"", &format!("version = \"{version}\""));
+    let s = std::fs::read_to_string(&m)
+        .unwrap()
+        .replace("version = \"0.1.0\"", &format!("version = \"{version}\""));
     std::fs::write(&m, s).unwrap();
     to.to_path_buf()
 }
@@ -35,7 +37,11 @@ fn tick_until(rt: &mut Runtime, mut done: impl FnMut(&Runtime) -> bool) -> usize
     while !done(rt) {
         assert!(t.elapsed() < Duration::from_secs(20), "timed out");
         let o = rt.tick().unwrap();
-        assert_eq!(o, TickOutcome::Commanded, "tick {n} of a running task did not command");
+        assert_eq!(
+            o,
+            TickOutcome::Commanded,
+            "tick {n} of a running task did not command"
+        );
         n += 1;
         clock.sleep_until(rt.next_deadline());
         std::thread::sleep(Duration::from_millis(5)); // let the reload thread work
@@ -55,7 +61,12 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
     board.store.root = root.clone();
     let store = Store::create(&root).unwrap();
     let opts = InstallOptions::new(board.clone(), "sim");
-    store.install(Source::Dir(copy_default(&tmp.path().join("v1"), "0.1.0")), &opts).unwrap();
+    store
+        .install(
+            Source::Dir(copy_default(&tmp.path().join("v1"), "0.1.0")),
+            &opts,
+        )
+        .unwrap();
 
     let bundle = Bundle::open(&store.current().unwrap()).unwrap();
     let settings = LoopSettings::resolve(&board, &bundle);
@@ -63,17 +74,32 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
     let mut rt = Runtime::new(board.clone(), bundle, dev).unwrap();
     rt.start().unwrap();
     let hup = Arc::new(AtomicBool::new(false));
-    let r = Reloader::spawn(board.clone(), settings, root.clone(), rt.policy().bundle(), hup.clone(), Duration::from_millis(10));
+    let r = Reloader::spawn(
+        board.clone(),
+        settings,
+        root.clone(),
+        rt.policy().bundle(),
+        hup.clone(),
+        Duration::from_millis(10),
+    );
     rt.set_reloader(r);
     rt.tick().unwrap(); // the press
     rt.devices().clock.sleep_until(rt.next_deadline());
     tick_until(&mut rt, |rt| rt.stats().counters.ticks > 5);
 
     // A new version: installed while the task runs, swapped in at a tick boundary.
-    store.install(Source::Dir(copy_default(&tmp.path().join("v2"), "0.2.0")), &opts).unwrap();
+    store
+        .install(
+            Source::Dir(copy_default(&tmp.path().join("v2"), "0.2.0")),
+            &opts,
+        )
+        .unwrap();
     tick_until(&mut rt, |rt| rt.stats().counters.reloads == 1);
     assert_eq!(version(&rt), "0.2.0");
-    assert!(rt.state().running_task() == Some(0), "the task keeps running with the new model");
+    assert!(
+        rt.state().running_task() == Some(0),
+        "the task keeps running with the new model"
+    );
     assert_eq!(rt.stats().counters.overruns, 0, "the swap cost no tick");
     let st = ServiceStatus::read(&root).unwrap().unwrap();
     assert_eq!(st.loaded.as_ref().unwrap().version, "0.2.0");
@@ -83,13 +109,18 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
     std::fs::write(bad.join("controller.onnx"), b"truncated").unwrap();
     std::os::unix::fs::symlink("versions/bad", root.join("current.tmp")).unwrap();
     std::fs::rename(root.join("current.tmp"), root.join("current")).unwrap();
-    tick_until(&mut rt, |rt| matches!(rt.reloader().unwrap().last(), LastReload::Failed(..)));
+    tick_until(&mut rt, |rt| {
+        matches!(rt.reloader().unwrap().last(), LastReload::Failed(..))
+    });
     tick_until(&mut rt, |rt| rt.stats().counters.ticks > 60);
     assert_eq!(version(&rt), "0.2.0", "the old bundle keeps running");
     assert_eq!(rt.stats().counters.reloads, 1);
     let st = ServiceStatus::read(&root).unwrap().unwrap();
     let last = st.last_reload.unwrap();
-    assert!(!last.ok && last.message.contains("controller.onnx"), "{last:?}");
+    assert!(
+        !last.ok && last.message.contains("controller.onnx"),
+        "{last:?}"
+    );
     assert_eq!(st.loaded.unwrap().version, "0.2.0");
 
     // SIGHUP reloads current; back on a good one (rollback), it swaps in.

@@ -13,7 +13,11 @@ use std::time::{Duration, Instant};
 pub fn default_bundle_dir() -> PathBuf {
     let installed = PathBuf::from("/usr/share/armpilot/models/default");
     let source = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/default");
-    if source.join("manifest.toml").exists() { source } else { installed }
+    if source.join("manifest.toml").exists() {
+        source
+    } else {
+        installed
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -38,7 +42,13 @@ pub fn check(args: CheckArgs) -> Result<()> {
     let mut b = Bundle::open(&dir)?;
     let load = t0.elapsed();
     let m = b.manifest();
-    println!("bundle {}: {} {} (loaded and optimised in {:.0?})", dir.display(), m.model.name, m.model.version, load);
+    println!(
+        "bundle {}: {} {} (loaded and optimised in {:.0?})",
+        dir.display(),
+        m.model.name,
+        m.model.version,
+        load
+    );
     println!(
         "  {} tasks, {} joints, latent {}, {} features, {} mixture components, sigma {:?}, b = {}",
         m.tasks.len(),
@@ -53,11 +63,19 @@ pub fn check(args: CheckArgs) -> Result<()> {
     let report = crate::model::golden::replay(&mut b)?;
     println!("  golden vectors (tolerance {:e}):", report.tolerance);
     for (what, n, err) in &report.rows {
-        let mark = if *err <= report.tolerance { "ok" } else { "MISMATCH" };
+        let mark = if *err <= report.tolerance {
+            "ok"
+        } else {
+            "MISMATCH"
+        };
         println!("    {what:<22} {n:>3} cases  max abs error {err:.3e}  {mark}");
     }
     if !report.passed() {
-        bail!("bundle {}: golden vectors differ by more than {:e}", dir.display(), report.tolerance);
+        bail!(
+            "bundle {}: golden vectors differ by more than {:e}",
+            dir.display(),
+            report.tolerance
+        );
     }
     println!("ok");
     Ok(())
@@ -89,8 +107,14 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let n = args.iterations.max(1);
     let t0 = Instant::now();
     let mut b = Bundle::open(&dir)?;
-    println!("bundle {} loaded and optimised in {:.1?}; {n} iterations, one thread", dir.display(), t0.elapsed());
-    let image: Vec<f32> = (0..b.encoder.image_len()).map(|i| ((i % 255) as f32 / 127.5) - 1.0).collect();
+    println!(
+        "bundle {} loaded and optimised in {:.1?}; {n} iterations, one thread",
+        dir.display(),
+        t0.elapsed()
+    );
+    let image: Vec<f32> = (0..b.encoder.image_len())
+        .map(|i| ((i % 255) as f32 / 127.5) - 1.0)
+        .collect();
     let mut latent = vec![0.0; b.encoder.latent_len()];
     let features = vec![0.1; b.controller.feature_len()];
     let mut params = MdnParams::new(b.controller.components());
@@ -111,8 +135,16 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         policy.tick(&image, &mut out)?;
     }
     let allocs = AllocCounts::now().since(before);
-    println!("encoder            median {:>8.3} ms   p99 {:>8.3} ms", ms(e50), ms(e99));
-    println!("controller step    median {:>8.3} ms   p99 {:>8.3} ms", ms(s50), ms(s99));
+    println!(
+        "encoder            median {:>8.3} ms   p99 {:>8.3} ms",
+        ms(e50),
+        ms(e99)
+    );
+    println!(
+        "controller step    median {:>8.3} ms   p99 {:>8.3} ms",
+        ms(s50),
+        ms(s99)
+    );
     println!(
         "policy tick ({} steps) median {:>5.3} ms   p99 {:>8.3} ms",
         policy.joints(),

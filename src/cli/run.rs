@@ -41,7 +41,10 @@ pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, &'sta
     if let Some(b) = arg {
         return (b.to_path_buf(), "--bundle");
     }
-    if let Some(current) = crate::store::Store::open(&board.store.root).ok().and_then(|s| s.current()) {
+    if let Some(current) = crate::store::Store::open(&board.store.root)
+        .ok()
+        .and_then(|s| s.current())
+    {
         return (current, "store current");
     }
     if let Some(b) = &board.control.bundle {
@@ -66,17 +69,27 @@ pub fn run(args: RunArgs) -> Result<()> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, term.clone()).context("installing the signal handler")?;
     }
-    signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone()).context("installing SIGHUP")?;
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone())
+        .context("installing SIGHUP")?;
 
     let dev = devices::open_real(&board)?;
     let mut rt = Runtime::new(board.clone(), bundle, dev)?;
     rt.start()?;
-    let reloader = Reloader::spawn(board.clone(), settings, board.store.root.clone(), rt.policy().bundle(), hup, Duration::from_secs(1));
+    let reloader = Reloader::spawn(
+        board.clone(),
+        settings,
+        board.store.root.clone(),
+        rt.policy().bundle(),
+        hup,
+        Duration::from_secs(1),
+    );
     rt.set_reloader(reloader);
     let _ = sd_notify::notify(&[NotifyState::Ready]);
     let watchdog = sd_notify::watchdog_enabled().map(|d| d / 2);
     let mut last_ping = Instant::now();
-    let until = args.seconds.map(|s| rt.devices().clock.now() + Duration::from_secs_f64(s));
+    let until = args
+        .seconds
+        .map(|s| rt.devices().clock.now() + Duration::from_secs_f64(s));
     log::info!("running; press a task button (Ctrl-C or SIGTERM stops)");
     let result = rt.run(
         |_| {

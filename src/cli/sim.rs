@@ -46,15 +46,21 @@ pub struct SimArgs {
 
 /// `2@1.5` → (1.5 s, Task(1)); `stop@9` → (9 s, Stop).
 pub fn parse_press(s: &str) -> Result<(Duration, ButtonEvent)> {
-    let (what, at) = s.split_once('@').with_context(|| format!("--press {s:?}: expected TASK@SECONDS or stop@SECONDS"))?;
-    let t: f64 = at.parse().with_context(|| format!("--press {s:?}: {at:?} is not a number of seconds"))?;
+    let (what, at) = s
+        .split_once('@')
+        .with_context(|| format!("--press {s:?}: expected TASK@SECONDS or stop@SECONDS"))?;
+    let t: f64 = at
+        .parse()
+        .with_context(|| format!("--press {s:?}: {at:?} is not a number of seconds"))?;
     if !(t.is_finite() && t >= 0.0) {
         bail!("--press {s:?}: the time must be >= 0 s");
     }
     let e = if what.eq_ignore_ascii_case("stop") {
         ButtonEvent::Stop
     } else {
-        let k: u8 = what.parse().with_context(|| format!("--press {s:?}: {what:?} is not a task number (1..) or stop"))?;
+        let k: u8 = what.parse().with_context(|| {
+            format!("--press {s:?}: {what:?} is not a task number (1..) or stop")
+        })?;
         if k == 0 {
             bail!("--press {s:?}: tasks are numbered from 1");
         }
@@ -77,8 +83,15 @@ pub fn run(args: SimArgs) -> Result<()> {
     if !(args.seconds.is_finite() && args.seconds > 0.0) {
         bail!("--seconds must be > 0");
     }
-    let presses = if args.presses.is_empty() { vec!["1@1".to_string()] } else { args.presses.clone() };
-    let mut script = presses.iter().map(|p| parse_press(p)).collect::<Result<Vec<_>>>()?;
+    let presses = if args.presses.is_empty() {
+        vec!["1@1".to_string()]
+    } else {
+        args.presses.clone()
+    };
+    let mut script = presses
+        .iter()
+        .map(|p| parse_press(p))
+        .collect::<Result<Vec<_>>>()?;
     script.sort_by_key(|p| p.0);
     let dir = args.bundle.clone().unwrap_or_else(default_bundle_dir);
     let bundle = Bundle::open(&dir)?;
@@ -94,7 +107,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     let mut n = 0u64;
     while rt.devices().clock.now() < until {
         let outcome = rt.tick()?;
-        if outcome == TickOutcome::Commanded && n % every == 0 {
+        if outcome == TickOutcome::Commanded && n.is_multiple_of(every) {
             let pulses = rt.devices().arm.last_commanded().to_vec();
             sheet.add_labelled(rt.last_frame(), &pulses, n)?;
         }
@@ -123,8 +136,14 @@ pub fn run(args: SimArgs) -> Result<()> {
     if sheet.is_empty() {
         println!("no commanded ticks: no contact sheet written (press a task with --press 1@1)");
     } else {
-        sheet.write(&args.sheet).with_context(|| format!("writing the contact sheet {}", args.sheet.display()))?;
-        println!("contact sheet: {} ({} frames)", args.sheet.display(), sheet.len());
+        sheet
+            .write(&args.sheet)
+            .with_context(|| format!("writing the contact sheet {}", args.sheet.display()))?;
+        println!(
+            "contact sheet: {} ({} frames)",
+            args.sheet.display(),
+            sheet.len()
+        );
     }
     Ok(())
 }

@@ -6,14 +6,25 @@ use thiserror::Error;
 
 #[derive(Debug, Error, PartialEq)]
 pub enum CompatError {
-    #[error("bundle joints {model:?} do not match the board's joints {board:?} (same names, any order)")]
-    Joints { model: Vec<String>, board: Vec<String> },
+    #[error(
+        "bundle joints {model:?} do not match the board's joints {board:?} (same names, any order)"
+    )]
+    Joints {
+        model: Vec<String>,
+        board: Vec<String>,
+    },
     #[error("bundle has {model} tasks but the board has {board} task buttons")]
     Tasks { model: usize, board: usize },
     #[error(
         "joint {joint}: the model's pulse mapping gives {lo:.0}..{hi:.0} µs for y in [0, 1], which does not overlap the board's limits {min}..{max} µs"
     )]
-    Pulse { joint: String, lo: f32, hi: f32, min: u16, max: u16 },
+    Pulse {
+        joint: String,
+        lo: f32,
+        hi: f32,
+        min: u16,
+        max: u16,
+    },
 }
 
 /// The model's joints, by name, must be the board's joints; one task button per task
@@ -25,18 +36,30 @@ pub fn check(m: &Manifest, board: &BoardConfig) -> Result<(), CompatError> {
     model.sort();
     names.sort();
     if model != names {
-        return Err(CompatError::Joints { model, board: names });
+        return Err(CompatError::Joints {
+            model,
+            board: names,
+        });
     }
     let buttons = board.buttons.task_pins.len();
     if board.buttons.backend == crate::buttons::ButtonBackend::Gpio && buttons != m.tasks.len() {
-        return Err(CompatError::Tasks { model: m.tasks.len(), board: buttons });
+        return Err(CompatError::Tasks {
+            model: m.tasks.len(),
+            board: buttons,
+        });
     }
     for j in &m.joints {
         let b = &board.arm.joints[board.arm.joint_index(&j.name).unwrap_or(0)];
         let (a, c) = (j.to_pulse(0.0), j.to_pulse(1.0));
         let (lo, hi) = (a.min(c), a.max(c));
         if hi < f32::from(b.min_us) || lo > f32::from(b.max_us) {
-            return Err(CompatError::Pulse { joint: j.name.clone(), lo, hi, min: b.min_us, max: b.max_us });
+            return Err(CompatError::Pulse {
+                joint: j.name.clone(),
+                lo,
+                hi,
+                min: b.min_us,
+                max: b.max_us,
+            });
         }
     }
     Ok(())

@@ -54,11 +54,25 @@ impl Controller {
         let features = m.feature_len();
         let mut inputs = vec![Port::new(&c.features_input, &[1, features])];
         inputs.extend(c.state.iter().map(|s| Port::new(&s.input, &[1, s.size])));
-        let mut outputs = vec![Port::new(&c.mu, &[1, k]), Port::new(&c.sigma, &[1, k]), Port::new(&c.alpha, &[1, k])];
+        let mut outputs = vec![
+            Port::new(&c.mu, &[1, k]),
+            Port::new(&c.sigma, &[1, k]),
+            Port::new(&c.alpha, &[1, k]),
+        ];
         outputs.extend(c.state.iter().map(|s| Port::new(&s.output, &[1, s.size])));
         let net = Net::load(&dir.join(&c.file), "controller", &inputs, &outputs)?;
-        let zero_state = c.state.iter().map(|s| net.zeros(&[1, s.size])).collect::<Result<Vec<_>, _>>()?;
-        Ok(Controller { net, features, components: k, state: zero_state.clone(), zero_state })
+        let zero_state = c
+            .state
+            .iter()
+            .map(|s| net.zeros(&[1, s.size]))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Controller {
+            net,
+            features,
+            components: k,
+            state: zero_state.clone(),
+            zero_state,
+        })
     }
 
     pub fn feature_len(&self) -> usize {
@@ -77,8 +91,12 @@ impl Controller {
     pub fn set_state(&mut self, values: &[&[f32]]) -> Result<(), BundleError> {
         for (slot, v) in self.state.iter_mut().zip(values) {
             let shape = [1, v.len()];
-            let t = tract_onnx::prelude::Tensor::from_shape(&shape, v)
-                .map_err(|e| BundleError::Run { file: self.net.file().to_string(), what: e.to_string() })?;
+            let t = tract_onnx::prelude::Tensor::from_shape(&shape, v).map_err(|e| {
+                BundleError::Run {
+                    file: self.net.file().to_string(),
+                    what: e.to_string(),
+                }
+            })?;
             *slot = t.into();
         }
         Ok(())
@@ -94,10 +112,15 @@ impl Controller {
         if features.len() != self.features {
             return Err(BundleError::Run {
                 file: self.net.file().to_string(),
-                what: format!("step: {} features expected, got {}", self.features, features.len()),
+                what: format!(
+                    "step: {} features expected, got {}",
+                    self.features,
+                    features.len()
+                ),
             });
         }
-        self.net.write_input(0, |buf| buf.copy_from_slice(features))?;
+        self.net
+            .write_input(0, |buf| buf.copy_from_slice(features))?;
         let mut res = self.net.run(1, &self.state)?;
         let file = self.net.file();
         let k = self.components;

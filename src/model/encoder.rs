@@ -22,7 +22,11 @@ impl Encoder {
             &[Port::new(&m.encoder.input, &[1, 3, h, w])],
             &[Port::new(&m.encoder.output, &[1, latent])],
         )?;
-        Ok(Encoder { net, image_len: 3 * h * w, latent })
+        Ok(Encoder {
+            net,
+            image_len: 3 * h * w,
+            latent,
+        })
     }
 
     pub fn image_len(&self) -> usize {

@@ -23,11 +23,21 @@ impl Golden {
     pub fn read(dir: &Path, spec: &GoldenSpec) -> Result<Golden, BundleError> {
         let path = dir.join(&spec.file);
         let file = path.display().to_string();
-        let bytes = std::fs::read(&path).map_err(|e| BundleError::Missing { path: file.clone(), what: e.to_string() })?;
+        let bytes = std::fs::read(&path).map_err(|e| BundleError::Missing {
+            path: file.clone(),
+            what: e.to_string(),
+        })?;
         if bytes.len() % 4 != 0 {
-            return Err(BundleError::Golden { file, tensor: "-".into(), what: "length is not a multiple of 4 bytes".into() });
+            return Err(BundleError::Golden {
+                file,
+                tensor: "-".into(),
+                what: "length is not a multiple of 4 bytes".into(),
+            });
         }
-        let data: Vec<f32> = bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let data: Vec<f32> = bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
         let mut index = BTreeMap::new();
         for t in &spec.tensors {
             let end = t.offset.checked_add(t.len()).filter(|e| *e <= data.len());
@@ -35,7 +45,12 @@ impl Golden {
                 return Err(BundleError::Golden {
                     file,
                     tensor: t.name.clone(),
-                    what: format!("offset {} + {} floats runs past the file's {} floats", t.offset, t.len(), data.len()),
+                    what: format!(
+                        "offset {} + {} floats runs past the file's {} floats",
+                        t.offset,
+                        t.len(),
+                        data.len()
+                    ),
                 });
             };
             index.insert(t.name.clone(), (t.offset, end));
@@ -44,11 +59,14 @@ impl Golden {
     }
 
     pub fn get(&self, name: &str) -> Result<&[f32], BundleError> {
-        self.index.get(name).map(|&(a, b)| &self.data[a..b]).ok_or_else(|| BundleError::Golden {
-            file: self.file.clone(),
-            tensor: name.to_string(),
-            what: "not listed in [golden].tensors".into(),
-        })
+        self.index
+            .get(name)
+            .map(|&(a, b)| &self.data[a..b])
+            .ok_or_else(|| BundleError::Golden {
+                file: self.file.clone(),
+                tensor: name.to_string(),
+                what: "not listed in [golden].tensors".into(),
+            })
     }
 
     pub fn has(&self, name: &str) -> bool {
@@ -86,7 +104,13 @@ fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::INFINITY;
     }
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) })
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(
+            0.0,
+            |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) },
+        )
 }
 
 /// Replay every golden case through the bundle's models.
@@ -100,32 +124,61 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
         });
     };
     let g = Golden::read(bundle.dir(), spec)?;
-    let mut report = GoldenReport { tolerance: spec.tolerance, rows: vec![] };
+    let mut report = GoldenReport {
+        tolerance: spec.tolerance,
+        rows: vec![],
+    };
     let mut latent = vec![0.0; m.encoder.latent_size];
     let mut k = 0;
     while g.has(&format!("encoder.{k}.input")) {
-        bundle.encoder.encode(g.get(&format!("encoder.{k}.input"))?, &mut latent)?;
-        report.add("encoder mean", max_abs(&latent, g.get(&format!("encoder.{k}.mean"))?));
+        bundle
+            .encoder
+            .encode(g.get(&format!("encoder.{k}.input"))?, &mut latent)?;
+        report.add(
+            "encoder mean",
+            max_abs(&latent, g.get(&format!("encoder.{k}.mean"))?),
+        );
         k += 1;
     }
     let c = &m.controller;
     let mut out = MdnParams::new(m.mdn.components);
-    let compare = |report: &mut GoldenReport, what: &str, out: &MdnParams, prefix: &str| -> Result<(), BundleError> {
-        report.add(&format!("{what} mu"), max_abs(out.mu(), g.get(&format!("{prefix}.{}", c.mu))?));
-        report.add(&format!("{what} sigma"), max_abs(out.sigma_raw(), g.get(&format!("{prefix}.{}", c.sigma))?));
-        report.add(&format!("{what} alpha"), max_abs(out.alpha_logits(), g.get(&format!("{prefix}.{}", c.alpha))?));
+    let compare = |report: &mut GoldenReport,
+                   what: &str,
+                   out: &MdnParams,
+                   prefix: &str|
+     -> Result<(), BundleError> {
+        report.add(
+            &format!("{what} mu"),
+            max_abs(out.mu(), g.get(&format!("{prefix}.{}", c.mu))?),
+        );
+        report.add(
+            &format!("{what} sigma"),
+            max_abs(out.sigma_raw(), g.get(&format!("{prefix}.{}", c.sigma))?),
+        );
+        report.add(
+            &format!("{what} alpha"),
+            max_abs(out.alpha_logits(), g.get(&format!("{prefix}.{}", c.alpha))?),
+        );
         Ok(())
     };
     let mut k = 0;
     while g.has(&format!("step.{k}.features")) {
         let p = format!("step.{k}");
-        let states: Vec<&[f32]> =
-            c.state.iter().map(|s| g.get(&format!("{p}.{}", s.input))).collect::<Result<_, _>>()?;
+        let states: Vec<&[f32]> = c
+            .state
+            .iter()
+            .map(|s| g.get(&format!("{p}.{}", s.input)))
+            .collect::<Result<_, _>>()?;
         bundle.controller.set_state(&states)?;
-        bundle.controller.step(g.get(&format!("{p}.features"))?, &mut out)?;
+        bundle
+            .controller
+            .step(g.get(&format!("{p}.features"))?, &mut out)?;
         compare(&mut report, "step", &out, &p)?;
         for (i, s) in c.state.iter().enumerate() {
-            let err = max_abs(bundle.controller.state(i)?, g.get(&format!("{p}.{}", s.output))?);
+            let err = max_abs(
+                bundle.controller.state(i)?,
+                g.get(&format!("{p}.{}", s.output))?,
+            );
             report.add("step state", err);
         }
         k += 1;
@@ -134,19 +187,28 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
     let mut t = 0;
     while g.has(&format!("rollout.{t}.features")) {
         let p = format!("rollout.{t}");
-        bundle.controller.step(g.get(&format!("{p}.features"))?, &mut out)?;
+        bundle
+            .controller
+            .step(g.get(&format!("{p}.features"))?, &mut out)?;
         compare(&mut report, "rollout", &out, &p)?;
         t += 1;
     }
     if t > 0 {
         for (i, s) in c.state.iter().enumerate() {
-            let err = max_abs(bundle.controller.state(i)?, g.get(&format!("rollout.final.{}", s.output))?);
+            let err = max_abs(
+                bundle.controller.state(i)?,
+                g.get(&format!("rollout.final.{}", s.output))?,
+            );
             report.add("rollout final state", err);
         }
     }
     bundle.controller.reset();
     if report.rows.is_empty() {
-        return Err(BundleError::Golden { file: g.file.clone(), tensor: "-".into(), what: "no golden cases found".into() });
+        return Err(BundleError::Golden {
+            file: g.file.clone(),
+            tensor: "-".into(),
+            what: "no golden cases found".into(),
+        });
     }
     Ok(report)
 }

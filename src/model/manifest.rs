@@ -205,7 +205,10 @@ fn check(ok: bool, field: &str, expected: impl Into<String>) -> Result<(), Field
     if ok {
         Ok(())
     } else {
-        Err(FieldError { field: field.to_string(), expected: expected.into() })
+        Err(FieldError {
+            field: field.to_string(),
+            expected: expected.into(),
+        })
     }
 }
 
@@ -233,22 +236,58 @@ impl Manifest {
         check(
             self.format_version == FORMAT_VERSION,
             "format_version",
-            format!("{FORMAT_VERSION} (this runtime reads format {FORMAT_VERSION}, the bundle says {})", self.format_version),
+            format!(
+                "{FORMAT_VERSION} (this runtime reads format {FORMAT_VERSION}, the bundle says {})",
+                self.format_version
+            ),
         )?;
-        check(!self.model.name.is_empty(), "model.name", "a non-empty name")?;
-        check(!self.model.version.is_empty(), "model.version", "a non-empty version")?;
+        check(
+            !self.model.name.is_empty(),
+            "model.name",
+            "a non-empty name",
+        )?;
+        check(
+            !self.model.version.is_empty(),
+            "model.version",
+            "a non-empty version",
+        )?;
         let im = &self.image;
-        check((8..=1024).contains(&im.width), "image.width", "8..=1024 pixels")?;
-        check((8..=1024).contains(&im.height), "image.height", "8..=1024 pixels")?;
-        check(im.std.iter().all(|s| s.is_finite() && *s > 0.0), "image.std", "three finite values > 0")?;
-        check(im.mean.iter().all(|m| m.is_finite()), "image.mean", "three finite values")?;
+        check(
+            (8..=1024).contains(&im.width),
+            "image.width",
+            "8..=1024 pixels",
+        )?;
+        check(
+            (8..=1024).contains(&im.height),
+            "image.height",
+            "8..=1024 pixels",
+        )?;
+        check(
+            im.std.iter().all(|s| s.is_finite() && *s > 0.0),
+            "image.std",
+            "three finite values > 0",
+        )?;
+        check(
+            im.mean.iter().all(|m| m.is_finite()),
+            "image.mean",
+            "three finite values",
+        )?;
         let [x0, y0, x1, y1] = im.crop;
         check(
-            (0.0..1.0).contains(&x0) && (0.0..1.0).contains(&y0) && x1 > x0 && y1 > y0 && x1 <= 1.0 && y1 <= 1.0,
+            (0.0..1.0).contains(&x0)
+                && (0.0..1.0).contains(&y0)
+                && x1 > x0
+                && y1 > y0
+                && x1 <= 1.0
+                && y1 <= 1.0,
             "image.crop",
             "[x0, y0, x1, y1] fractions with 0 <= x0 < x1 <= 1 and 0 <= y0 < y1 <= 1",
         )?;
-        check((1..=4096).contains(&self.encoder.latent_size), "encoder.latent_size", "1..=4096")?;
+        check(
+            (1..=4096).contains(&self.encoder.latent_size),
+            "encoder.latent_size",
+            "1..=4096",
+        )?;
         check(
             !self.tasks.is_empty() && self.tasks.len() <= MAX_TASKS,
             "tasks",
@@ -261,16 +300,36 @@ impl Manifest {
         )?;
         for (i, j) in self.joints.iter().enumerate() {
             let field = format!("joints[{i}].pulse_scale");
-            check(j.pulse_scale.is_finite() && j.pulse_scale != 0.0, &field, "a finite, non-zero scale")?;
-            check(j.pulse_offset.is_finite(), &format!("joints[{i}].pulse_offset"), "a finite offset")?;
+            check(
+                j.pulse_scale.is_finite() && j.pulse_scale != 0.0,
+                &field,
+                "a finite, non-zero scale",
+            )?;
+            check(
+                j.pulse_offset.is_finite(),
+                &format!("joints[{i}].pulse_offset"),
+                "a finite offset",
+            )?;
             for k in 0..i {
-                check(self.joints[k].name != j.name, &format!("joints[{i}].name"), "a name not used by another joint")?;
+                check(
+                    self.joints[k].name != j.name,
+                    &format!("joints[{i}].name"),
+                    "a name not used by another joint",
+                )?;
             }
         }
         let c = &self.controller;
-        check(!c.features.is_empty(), "controller.features", "at least one feature block")?;
+        check(
+            !c.features.is_empty(),
+            "controller.features",
+            "at least one feature block",
+        )?;
         for (i, b) in c.features.iter().enumerate() {
-            check(!c.features[..i].contains(b), &format!("controller.features[{i}]"), "each block at most once")?;
+            check(
+                !c.features[..i].contains(b),
+                &format!("controller.features[{i}]"),
+                "each block at most once",
+            )?;
         }
         check(
             c.features.contains(&FeatureBlock::Latent),
@@ -278,7 +337,11 @@ impl Manifest {
             "a list containing \"latent\" (the controller must see the camera)",
         )?;
         for (i, s) in c.state.iter().enumerate() {
-            check((1..=4096).contains(&s.size), &format!("controller.state[{i}].size"), "1..=4096")?;
+            check(
+                (1..=4096).contains(&s.size),
+                &format!("controller.state[{i}].size"),
+                "1..=4096",
+            )?;
         }
         check(
             (1..=MAX_COMPONENTS).contains(&self.mdn.components),
@@ -291,12 +354,18 @@ impl Manifest {
             "a bias b in 0..=10",
         )?;
         check(
-            self.control.rate_hz.is_finite() && self.control.rate_hz > 0.0 && self.control.rate_hz <= 100.0,
+            self.control.rate_hz.is_finite()
+                && self.control.rate_hz > 0.0
+                && self.control.rate_hz <= 100.0,
             "control.rate_hz",
             "a rate in (0, 100] Hz",
         )?;
         for f in [&self.encoder.file, &self.controller.file] {
-            check(self.files.contains_key(f), "files", format!("a sha256 entry for \"{f}\""))?;
+            check(
+                self.files.contains_key(f),
+                "files",
+                format!("a sha256 entry for \"{f}\""),
+            )?;
         }
         for (name, h) in &self.files {
             check(
@@ -305,14 +374,26 @@ impl Manifest {
                 "a 64-digit hex sha256",
             )?;
             check(
-                !name.contains('/') && !name.contains('\\') && name != ".." && name != "." && name != "manifest.toml",
+                !name.contains('/')
+                    && !name.contains('\\')
+                    && name != ".."
+                    && name != "."
+                    && name != "manifest.toml",
                 &format!("files.\"{name}\""),
                 "a plain file name inside the bundle directory",
             )?;
         }
         if let Some(g) = &self.golden {
-            check(self.files.contains_key(&g.file), "files", format!("a sha256 entry for \"{}\"", g.file))?;
-            check(g.tolerance.is_finite() && g.tolerance > 0.0, "golden.tolerance", "a finite value > 0")?;
+            check(
+                self.files.contains_key(&g.file),
+                "files",
+                format!("a sha256 entry for \"{}\"", g.file),
+            )?;
+            check(
+                g.tolerance.is_finite() && g.tolerance > 0.0,
+                "golden.tolerance",
+                "a finite value > 0",
+            )?;
         }
         Ok(())
     }

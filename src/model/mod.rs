@@ -30,19 +30,48 @@ pub enum BundleError {
     #[error("bundle {path}: missing or unreadable: {what}")]
     Missing { path: String, what: String },
     #[error("bundle {path}: {source}")]
-    Parse { path: String, source: Box<toml::de::Error> },
+    Parse {
+        path: String,
+        source: Box<toml::de::Error>,
+    },
     #[error("bundle {path}: field {field}: expected {expected}")]
-    Field { path: String, field: String, expected: String },
-    #[error("bundle file {file}: sha256 is {got}, manifest.toml [files] says {expected} (corrupt or partly copied; copy the bundle again)")]
-    Hash { file: String, expected: String, got: String },
+    Field {
+        path: String,
+        field: String,
+        expected: String,
+    },
+    #[error(
+        "bundle file {file}: sha256 is {got}, manifest.toml [files] says {expected} (corrupt or partly copied; copy the bundle again)"
+    )]
+    Hash {
+        file: String,
+        expected: String,
+        got: String,
+    },
     #[error("bundle file {file}: not a loadable ONNX model: {what}")]
     Onnx { file: String, what: String },
     #[error("bundle file {file}: {field}: manifest.toml expects {expected}, the ONNX has {got}")]
-    Contract { file: String, field: String, expected: String, got: String },
+    Contract {
+        file: String,
+        field: String,
+        expected: String,
+        got: String,
+    },
     #[error("bundle file {file}: golden tensor {tensor}: {what}")]
-    Golden { file: String, tensor: String, what: String },
-    #[error("bundle {path}: golden vectors differ: {what} max abs error {error:e} > tolerance {tolerance:e}")]
-    Mismatch { path: String, what: String, error: f32, tolerance: f32 },
+    Golden {
+        file: String,
+        tensor: String,
+        what: String,
+    },
+    #[error(
+        "bundle {path}: golden vectors differ: {what} max abs error {error:e} > tolerance {tolerance:e}"
+    )]
+    Mismatch {
+        path: String,
+        what: String,
+        error: f32,
+        tolerance: f32,
+    },
     #[error("model {file}: inference failed: {what}")]
     Run { file: String, what: String },
 }
@@ -63,7 +92,12 @@ impl Bundle {
         verify_hashes(dir, &manifest)?;
         let encoder = Encoder::load(dir, &manifest)?;
         let controller = Controller::load(dir, &manifest)?;
-        Ok(Bundle { dir: dir.to_path_buf(), manifest, encoder, controller })
+        Ok(Bundle {
+            dir: dir.to_path_buf(),
+            manifest,
+            encoder,
+            controller,
+        })
     }
 
     pub fn dir(&self) -> &Path {
@@ -76,7 +110,7 @@ impl Bundle {
     /// Replay the golden vectors; an error if any output is off by more than the tolerance.
     pub fn check_golden(&mut self) -> Result<GoldenReport, BundleError> {
         let report = golden::replay(self)?;
-        if let Some((what, _, err)) = report.rows.iter().find(|r| !(r.2 <= report.tolerance)) {
+        if let Some((what, _, err)) = report.rows.iter().find(|r| r.2.is_nan() || r.2 > report.tolerance) {
             return Err(BundleError::Mismatch {
                 path: self.dir.display().to_string(),
                 what: what.clone(),
@@ -92,9 +126,19 @@ impl Bundle {
 pub fn read_manifest(dir: &Path) -> Result<Manifest, BundleError> {
     let path = dir.join("manifest.toml");
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(&path).map_err(|e| BundleError::Missing { path: p.clone(), what: e.to_string() })?;
-    let m = Manifest::parse(&text).map_err(|e| BundleError::Parse { path: p.clone(), source: Box::new(e) })?;
-    m.validate().map_err(|e| BundleError::Field { path: p, field: e.field, expected: e.expected })?;
+    let text = std::fs::read_to_string(&path).map_err(|e| BundleError::Missing {
+        path: p.clone(),
+        what: e.to_string(),
+    })?;
+    let m = Manifest::parse(&text).map_err(|e| BundleError::Parse {
+        path: p.clone(),
+        source: Box::new(e),
+    })?;
+    m.validate().map_err(|e| BundleError::Field {
+        path: p,
+        field: e.field,
+        expected: e.expected,
+    })?;
     Ok(m)
 }
 
@@ -103,9 +147,16 @@ pub fn verify_hashes(dir: &Path, m: &Manifest) -> Result<(), BundleError> {
     for (name, expected) in &m.files {
         let path = dir.join(name);
         let file = path.display().to_string();
-        let got = hash::sha256_file(&path).map_err(|e| BundleError::Missing { path: file.clone(), what: e.to_string() })?;
+        let got = hash::sha256_file(&path).map_err(|e| BundleError::Missing {
+            path: file.clone(),
+            what: e.to_string(),
+        })?;
         if !got.eq_ignore_ascii_case(expected) {
-            return Err(BundleError::Hash { file, expected: expected.clone(), got });
+            return Err(BundleError::Hash {
+                file,
+                expected: expected.clone(),
+                got,
+            });
         }
     }
     Ok(())

@@ -24,7 +24,10 @@ pub struct Port {
 
 impl Port {
     pub fn new(name: &str, shape: &[usize]) -> Port {
-        Port { name: name.to_string(), shape: shape.to_vec() }
+        Port {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+        }
     }
 }
 
@@ -41,31 +44,61 @@ impl std::fmt::Debug for Net {
 }
 
 fn onnx_err(file: &str, what: impl std::fmt::Display) -> BundleError {
-    BundleError::Onnx { file: file.to_string(), what: what.to_string() }
+    BundleError::Onnx {
+        file: file.to_string(),
+        what: what.to_string(),
+    }
 }
 
 fn contract(file: &str, field: String, expected: String, got: String) -> BundleError {
-    BundleError::Contract { file: file.to_string(), field, expected, got }
+    BundleError::Contract {
+        file: file.to_string(),
+        field,
+        expected,
+        got,
+    }
 }
 
 impl Net {
     /// Load `path`, fix input shapes, check names/shapes/dtypes, optimise, spawn a state.
     /// `field` is the manifest table naming this file (for errors), e.g. "encoder".
-    pub fn load(path: &Path, field: &str, inputs: &[Port], outputs: &[Port]) -> Result<Net, BundleError> {
+    pub fn load(
+        path: &Path,
+        field: &str,
+        inputs: &[Port],
+        outputs: &[Port],
+    ) -> Result<Net, BundleError> {
         let file = path.display().to_string();
-        let mut model = tract_onnx::onnx().model_for_path(path).map_err(|e| onnx_err(&file, format!("{e:#}")))?;
+        let mut model = tract_onnx::onnx()
+            .model_for_path(path)
+            .map_err(|e| onnx_err(&file, format!("{e:#}")))?;
         let got_in = model.inputs.len();
         if got_in != inputs.len() {
-            return Err(contract(&file, format!("{field} inputs"), format!("{} inputs", inputs.len()), got_in.to_string()));
+            return Err(contract(
+                &file,
+                format!("{field} inputs"),
+                format!("{} inputs", inputs.len()),
+                got_in.to_string(),
+            ));
         }
         let got_out = model.outputs.len();
         if got_out != outputs.len() {
-            return Err(contract(&file, format!("{field} outputs"), format!("{} outputs", outputs.len()), got_out.to_string()));
+            return Err(contract(
+                &file,
+                format!("{field} outputs"),
+                format!("{} outputs", outputs.len()),
+                got_out.to_string(),
+            ));
         }
         for (i, p) in inputs.iter().enumerate() {
             let name = model.node(model.inputs[i].node).name.clone();
             if name != p.name {
-                return Err(contract(&file, format!("{field} input {i}"), format!("name {:?}", p.name), format!("{name:?}")));
+                return Err(contract(
+                    &file,
+                    format!("{field} input {i}"),
+                    format!("name {:?}", p.name),
+                    format!("{name:?}"),
+                ));
             }
             model = model
                 .with_input_fact(i, f32::fact(&p.shape).into())
@@ -76,12 +109,20 @@ impl Net {
             let label = model.outlet_label(outlet).map(str::to_string);
             let name = label.unwrap_or_else(|| model.node(outlet.node).name.clone());
             if name != p.name {
-                return Err(contract(&file, format!("{field} output {i}"), format!("name {:?}", p.name), format!("{name:?}")));
+                return Err(contract(
+                    &file,
+                    format!("{field} output {i}"),
+                    format!("name {:?}", p.name),
+                    format!("{name:?}"),
+                ));
             }
         }
-        let typed = model
-            .into_optimized()
-            .map_err(|e| onnx_err(&file, format!("cannot type/optimise with the manifest's shapes: {e:#}")))?;
+        let typed = model.into_optimized().map_err(|e| {
+            onnx_err(
+                &file,
+                format!("cannot type/optimise with the manifest's shapes: {e:#}"),
+            )
+        })?;
         for (i, p) in outputs.iter().enumerate() {
             let fact = typed.output_fact(i).map_err(|e| onnx_err(&file, e))?;
             let shape: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());
@@ -101,7 +142,11 @@ impl Net {
             .map(|p| Tensor::zero::<f32>(&p.shape).map(Arc::new))
             .collect::<TractResult<Vec<_>>>()
             .map_err(|e| onnx_err(&file, e))?;
-        Ok(Net { file, state, inputs })
+        Ok(Net {
+            file,
+            state,
+            inputs,
+        })
     }
 
     pub fn file(&self) -> &str {
@@ -116,9 +161,14 @@ impl Net {
             let fresh = in_tract(|| slot.as_ref().clone());
             *slot = Arc::new(fresh);
         }
-        let t = Arc::get_mut(slot).ok_or_else(|| onnx_err(&self.file, "input tensor still shared"))?;
-        let mut view = t.try_as_plain_ram_mut().map_err(|e| onnx_err(&self.file, e))?;
-        let s = view.as_slice_mut::<f32>().map_err(|e| onnx_err(&self.file, e))?;
+        let t =
+            Arc::get_mut(slot).ok_or_else(|| onnx_err(&self.file, "input tensor still shared"))?;
+        let mut view = t
+            .try_as_plain_ram_mut()
+            .map_err(|e| onnx_err(&self.file, e))?;
+        let s = view
+            .as_slice_mut::<f32>()
+            .map_err(|e| onnx_err(&self.file, e))?;
         f(s);
         Ok(())
     }
@@ -137,17 +187,24 @@ impl Net {
             v.extend(fed.iter().cloned());
             state.run(v)
         })
-        .map_err(|e| BundleError::Run { file: file.clone(), what: format!("{e:#}") })
+        .map_err(|e| BundleError::Run {
+            file: file.clone(),
+            what: format!("{e:#}"),
+        })
     }
 
     /// A zero tensor of `shape`, as a value to feed.
     pub fn zeros(&self, shape: &[usize]) -> Result<TValue, BundleError> {
-        Tensor::zero::<f32>(shape).map(|t| t.into_tvalue()).map_err(|e| onnx_err(&self.file, e))
+        Tensor::zero::<f32>(shape)
+            .map(|t| t.into_tvalue())
+            .map_err(|e| onnx_err(&self.file, e))
     }
 }
 
 /// The f32 contents of an output.
 pub fn as_f32<'a>(file: &str, v: &'a TValue) -> Result<&'a [f32], BundleError> {
     let t: &'a Tensor = v;
-    t.try_as_plain_ram().and_then(|view| view.as_slice::<f32>()).map_err(|e| onnx_err(file, e))
+    t.try_as_plain_ram()
+        .and_then(|view| view.as_slice::<f32>())
+        .map_err(|e| onnx_err(file, e))
 }

@@ -19,7 +19,11 @@ use thiserror::Error;
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SampleError {
     #[error("mixture parameter {what}[{index}] is {value} (the model produced a non-finite value)")]
-    NonFinite { what: &'static str, index: usize, value: f32 },
+    NonFinite {
+        what: &'static str,
+        index: usize,
+        value: f32,
+    },
     #[error("mixture has {0} components; 1..={MAX_COMPONENTS} expected")]
     Size(usize),
 }
@@ -35,20 +39,34 @@ pub struct Mixture {
 
 impl Default for Mixture {
     fn default() -> Self {
-        Mixture { len: 0, weight: [0.0; MAX_COMPONENTS], mu: [0.0; MAX_COMPONENTS], sigma: [0.0; MAX_COMPONENTS] }
+        Mixture {
+            len: 0,
+            weight: [0.0; MAX_COMPONENTS],
+            mu: [0.0; MAX_COMPONENTS],
+            sigma: [0.0; MAX_COMPONENTS],
+        }
     }
 }
 
 fn finite(what: &'static str, v: &[f32]) -> Result<(), SampleError> {
     match v.iter().position(|x| !x.is_finite()) {
-        Some(index) => Err(SampleError::NonFinite { what, index, value: v[index] }),
+        Some(index) => Err(SampleError::NonFinite {
+            what,
+            index,
+            value: v[index],
+        }),
         None => Ok(()),
     }
 }
 
 impl Mixture {
     /// Apply the activations and the bias `b` to the raw head outputs.
-    pub fn from_params(p: &MdnParams, act: SigmaActivation, b: f32, out: &mut Mixture) -> Result<(), SampleError> {
+    pub fn from_params(
+        p: &MdnParams,
+        act: SigmaActivation,
+        b: f32,
+        out: &mut Mixture,
+    ) -> Result<(), SampleError> {
         let k = p.len;
         if k == 0 || k > MAX_COMPONENTS {
             return Err(SampleError::Size(k));
@@ -58,7 +76,10 @@ impl Mixture {
         finite("alpha_logits", p.alpha_logits())?;
         let sharp = 1.0 + f64::from(b.clamp(0.0, 10.0));
         let b = sharp - 1.0;
-        let max = p.alpha_logits().iter().fold(f32::NEG_INFINITY, |m, &x| m.max(x));
+        let max = p
+            .alpha_logits()
+            .iter()
+            .fold(f32::NEG_INFINITY, |m, &x| m.max(x));
         let mut total = 0.0;
         for i in 0..k {
             let w = ((f64::from(p.alpha_logits[i]) - f64::from(max)) * sharp).exp();
@@ -72,7 +93,11 @@ impl Mixture {
             };
             let biased = sigma.powf(sharp).min(sigma * (-b).exp());
             if !biased.is_finite() {
-                return Err(SampleError::NonFinite { what: "sigma", index: i, value: sigma as f32 });
+                return Err(SampleError::NonFinite {
+                    what: "sigma",
+                    index: i,
+                    value: sigma as f32,
+                });
             }
             out.sigma[i] = biased;
             out.mu[i] = f64::from(p.mu[i]);
@@ -86,7 +111,13 @@ impl Mixture {
 
     /// Index of the heaviest component.
     pub fn heaviest(&self) -> usize {
-        (0..self.len).fold(0, |best, i| if self.weight[i] > self.weight[best] { i } else { best })
+        (0..self.len).fold(0, |best, i| {
+            if self.weight[i] > self.weight[best] {
+                i
+            } else {
+                best
+            }
+        })
     }
 
     /// Draw one value: pick a component by weight, then a normal around its mean.
@@ -108,7 +139,9 @@ impl Mixture {
     pub fn moments(&self) -> (f64, f64) {
         let k = self.len;
         let mean: f64 = (0..k).map(|i| self.weight[i] * self.mu[i]).sum();
-        let second: f64 = (0..k).map(|i| self.weight[i] * (self.sigma[i].powi(2) + self.mu[i].powi(2))).sum();
+        let second: f64 = (0..k)
+            .map(|i| self.weight[i] * (self.sigma[i].powi(2) + self.mu[i].powi(2)))
+            .sum();
         (mean, second - mean * mean)
     }
 }

@@ -24,7 +24,10 @@ pub enum PolicyError {
     #[error(transparent)]
     Model(#[from] BundleError),
     #[error("joint {joint}: {source}")]
-    Sample { joint: &'static str, source: SampleError },
+    Sample {
+        joint: &'static str,
+        source: SampleError,
+    },
     #[error("task {task} does not exist: the model has {tasks} tasks")]
     NoTask { task: usize, tasks: usize },
     #[error("no task selected (call reset(task) first)")]
@@ -111,7 +114,10 @@ impl Policy {
     /// Start (or restart) `task`: zero the LSTM state and the previous joint value.
     pub fn reset(&mut self, task: usize) -> Result<(), PolicyError> {
         if task >= self.tasks {
-            return Err(PolicyError::NoTask { task, tasks: self.tasks });
+            return Err(PolicyError::NoTask {
+                task,
+                tasks: self.tasks,
+            });
         }
         self.bundle.controller.reset();
         self.prev = 0.0;
@@ -153,7 +159,9 @@ impl Policy {
                 onehot.fill(0.0);
                 onehot[j] = 1.0;
             }
-            self.bundle.controller.step(&self.features, &mut self.params)?;
+            self.bundle
+                .controller
+                .step(&self.features, &mut self.params)?;
             let joint = joint_name(j);
             Mixture::from_params(&self.params, self.activation, self.bias, &mut self.mixture)
                 .map_err(|source| PolicyError::Sample { joint, source })?;
@@ -161,7 +169,11 @@ impl Policy {
             if !y.is_finite() {
                 return Err(PolicyError::Sample {
                     joint,
-                    source: SampleError::NonFinite { what: "sample", index: j, value: y },
+                    source: SampleError::NonFinite {
+                        what: "sample",
+                        index: j,
+                        value: y,
+                    },
                 });
             }
             out[j] = y;
@@ -179,7 +191,9 @@ impl Policy {
 
 /// Static names for errors (no allocation on the tick path).
 fn joint_name(j: usize) -> &'static str {
-    const NAMES: [&str; MAX_JOINTS] = ["joint 0", "joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6", "joint 7"];
+    const NAMES: [&str; MAX_JOINTS] = [
+        "joint 0", "joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6", "joint 7",
+    ];
     NAMES[j.min(MAX_JOINTS - 1)]
 }
 

@@ -17,7 +17,11 @@ impl ServoBus for Box<dyn ServoBus> {
     fn version(&mut self) -> Result<heapless::String<64>, ServoError> {
         (**self).version()
     }
-    fn group_move(&mut self, targets: &[ServoTarget], time_ms: Option<u16>) -> Result<(), ServoError> {
+    fn group_move(
+        &mut self,
+        targets: &[ServoTarget],
+        time_ms: Option<u16>,
+    ) -> Result<(), ServoError> {
         (**self).group_move(targets, time_ms)
     }
     fn move_status(&mut self) -> Result<MoveStatus, ServoError> {
@@ -44,6 +48,13 @@ pub fn open_real(board: &BoardConfig) -> Result<Devices, RuntimeError> {
     let bus: Box<dyn ServoBus> = Box::new(SerialBus::open(&board.serial)?);
     let arm = Arm::new(bus, board.arm.clone())?;
     let camera = crate::camera::open(&board.camera, clock.clone())?;
-    let (buttons, leds) = crate::buttons::open(&board.buttons).map_err(|e| RuntimeError::Setup(e.to_string()))?;
-    Ok(Devices { camera, arm, buttons, leds, clock })
+    let (buttons, leds) =
+        crate::buttons::open(&board.buttons).map_err(|e| RuntimeError::Setup(e.to_string()))?;
+    Ok(Devices {
+        camera,
+        arm,
+        buttons,
+        leds,
+        clock,
+    })
 }

@@ -109,7 +109,12 @@ struct JointMap {
 impl JointMap {
     fn new(board: &BoardConfig, bundle: &Bundle) -> JointMap {
         let m = bundle.manifest();
-        let mut map = JointMap { n: m.joints.len(), board: [0; MAX_JOINTS], offset: [0.0; MAX_JOINTS], scale: [0.0; MAX_JOINTS] };
+        let mut map = JointMap {
+            n: m.joints.len(),
+            board: [0; MAX_JOINTS],
+            offset: [0.0; MAX_JOINTS],
+            scale: [0.0; MAX_JOINTS],
+        };
         for (j, spec) in m.joints.iter().enumerate() {
             // compat::check has made sure every model joint is a board joint.
             map.board[j] = board.arm.joint_index(&spec.name).unwrap_or(j);
@@ -176,9 +181,16 @@ impl Runtime {
         self.dev.camera.start()?;
         self.frame = FrameBuf::with_capacity(self.dev.camera.max_frame_bytes());
         let c = &self.board.camera;
-        self.pre = Some(Preprocessor::new(&self.policy.bundle().manifest().image, c.crop, c.width, c.height)?);
+        self.pre = Some(Preprocessor::new(
+            &self.policy.bundle().manifest().image,
+            c.crop,
+            c.width,
+            c.height,
+        )?);
         self.warm_up()?;
-        self.dev.arm.set_reconnect_interval(Duration::from_millis(self.board.serial.reconnect_interval_ms));
+        self.dev.arm.set_reconnect_interval(Duration::from_millis(
+            self.board.serial.reconnect_interval_ms,
+        ));
         self.dev.arm.start(self.dev.clock.as_ref())?;
         let now = self.dev.clock.now();
         self.next_deadline = now;
@@ -208,7 +220,11 @@ impl Runtime {
     }
 
     /// Run ticks on the schedule until `keep_going` says stop or `until` (clock time) passes.
-    pub fn run(&mut self, mut keep_going: impl FnMut(&mut Runtime) -> bool, until: Option<Duration>) -> Result<(), RuntimeError> {
+    pub fn run(
+        &mut self,
+        mut keep_going: impl FnMut(&mut Runtime) -> bool,
+        until: Option<Duration>,
+    ) -> Result<(), RuntimeError> {
         loop {
             if !keep_going(self) || until.is_some_and(|u| self.dev.clock.now() >= u) {
                 return Ok(());
@@ -226,9 +242,16 @@ impl Runtime {
         self.started = false;
         self.state = TaskState::Idle;
         self.policy.clear();
-        let r = if self.dev.arm.is_ready() { self.dev.arm.shutdown(self.dev.clock.as_ref()) } else { Ok(()) };
+        let r = if self.dev.arm.is_ready() {
+            self.dev.arm.shutdown(self.dev.clock.as_ref())
+        } else {
+            Ok(())
+        };
         self.dev.camera.stop();
-        let _ = self.dev.leds.show(crate::buttons::LedState::Idle, self.dev.clock.now());
+        let _ = self
+            .dev
+            .leds
+            .show(crate::buttons::LedState::Idle, self.dev.clock.now());
         log::info!("stopped: {}", self.stats.summary(&mut self.scratch));
         r.map_err(RuntimeError::from)
     }

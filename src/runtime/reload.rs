@@ -65,7 +65,12 @@ impl Reloader {
         let stop = Arc::new(AtomicBool::new(false));
         let last = Arc::new(Mutex::new(LastReload::None));
         let mut status = ServiceStatus::new();
-        status.record_loaded(running.dir(), running.manifest(), "startup", "loaded at start-up");
+        status.record_loaded(
+            running.dir(),
+            running.manifest(),
+            "startup",
+            "loaded at start-up",
+        );
         write_status(&status, &store_root);
         let (stop2, last2) = (stop.clone(), last.clone());
         let store = Store::open(&store_root).ok();
@@ -106,7 +111,13 @@ impl Reloader {
                 }
             })
             .ok();
-        Reloader { rx, back, stop, last, thread }
+        Reloader {
+            rx,
+            back,
+            stop,
+            last,
+            thread,
+        }
     }
 
     pub fn last(&self) -> LastReload {
@@ -137,12 +148,19 @@ fn write_status(s: &ServiceStatus, root: &Path) {
 }
 
 /// Open, verify and check `dir` against the board, and build what the loop swaps in.
-fn prepare(board: &BoardConfig, s: &LoopSettings, dir: &Path, trigger: &'static str) -> Result<Prepared, String> {
+fn prepare(
+    board: &BoardConfig,
+    s: &LoopSettings,
+    dir: &Path,
+    trigger: &'static str,
+) -> Result<Prepared, String> {
     let mut bundle = Bundle::open(dir).map_err(|e| e.to_string())?;
     bundle.check_golden().map_err(|e| e.to_string())?;
-    compat::check(bundle.manifest(), board).map_err(|e| format!("bundle does not fit this board: {e}"))?;
+    compat::check(bundle.manifest(), board)
+        .map_err(|e| format!("bundle does not fit this board: {e}"))?;
     let c = &board.camera;
-    let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height).map_err(|e| e.to_string())?;
+    let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height)
+        .map_err(|e| e.to_string())?;
     let map = JointMap::new(board, &bundle);
     let mut policy = Policy::new(bundle, s.bias, s.seed);
     let image = vec![0.0; policy.image_len()];
@@ -151,13 +169,22 @@ fn prepare(board: &BoardConfig, s: &LoopSettings, dir: &Path, trigger: &'static 
     policy.reset(0).map_err(|e| e.to_string())?;
     policy.tick(&image, &mut y).map_err(|e| e.to_string())?;
     policy.clear();
-    Ok(Prepared { dir: dir.to_path_buf(), trigger, policy, map, pre, image })
+    Ok(Prepared {
+        dir: dir.to_path_buf(),
+        trigger,
+        policy,
+        map,
+        pre,
+        image,
+    })
 }
 
 impl Runtime {
     /// At a tick boundary: swap in a prepared bundle if one is waiting.
     pub(super) fn poll_reload(&mut self) {
-        let Some(r) = self.reload.as_ref() else { return };
+        let Some(r) = self.reload.as_ref() else {
+            return;
+        };
         let mut p = match r.rx.try_recv() {
             Ok(p) => p,
             Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,

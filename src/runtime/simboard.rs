@@ -27,12 +27,19 @@ pub struct SimBoard {
 impl SimBoard {
     /// The emulator's current pulse on `channel` (what the servo is doing now).
     pub fn pulse(&self, channel: u8) -> Option<f32> {
-        self.emulator.lock().unwrap_or_else(|e| e.into_inner()).pulse_at(channel)
+        self.emulator
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pulse_at(channel)
     }
 }
 
 /// Build the simulated devices for `board` with scripted `presses`.
-pub fn open_sim(board: &BoardConfig, presses: &[(std::time::Duration, ButtonEvent)], realtime: bool) -> Result<(Devices, SimBoard), RuntimeError> {
+pub fn open_sim(
+    board: &BoardConfig,
+    presses: &[(std::time::Duration, ButtonEvent)],
+    realtime: bool,
+) -> Result<(Devices, SimBoard), RuntimeError> {
     let stepped = (!realtime).then(SteppedClock::new);
     let clock: Arc<dyn Clock> = match &stepped {
         Some(s) => Arc::new(s.clone()),
@@ -43,7 +50,13 @@ pub fn open_sim(board: &BoardConfig, presses: &[(std::time::Duration, ButtonEven
     let link = bus.link();
     let bus: Box<dyn ServoBus> = Box::new(bus);
     let arm = Arm::new(bus, board.arm.clone())?;
-    let cam = SimCamera::new(&board.camera, &board.arm, Scene::default(), clock.clone(), Box::new(emulator.clone()))?;
+    let cam = SimCamera::new(
+        &board.camera,
+        &board.arm,
+        Scene::default(),
+        clock.clone(),
+        Box::new(emulator.clone()),
+    )?;
     let camera = cam.handle();
     let buttons = ScriptedButtons::new(presses).map_err(|e| RuntimeError::Setup(e.to_string()))?;
     let devices = Devices {
@@ -53,7 +66,15 @@ pub fn open_sim(board: &BoardConfig, presses: &[(std::time::Duration, ButtonEven
         leds: Box::new(RecordingLeds::default()),
         clock,
     };
-    Ok((devices, SimBoard { stepped, emulator, link, camera }))
+    Ok((
+        devices,
+        SimBoard {
+            stepped,
+            emulator,
+            link,
+            camera,
+        },
+    ))
 }
 
 /// The simulated board config compiled into the binary (`board/sim.toml`).

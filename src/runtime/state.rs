@@ -69,7 +69,10 @@ impl TaskState {
             (_, TaskState::Fault(FaultKind::Link)) => Action::None,
             (ButtonEvent::Task(k), _) if usize::from(k) >= tasks => Action::None,
             (ButtonEvent::Task(k), _) => {
-                *self = TaskState::Running { task: k, since: now };
+                *self = TaskState::Running {
+                    task: k,
+                    since: now,
+                };
                 Action::Start(k)
             }
             (ButtonEvent::Stop, TaskState::Running { .. }) => {
@@ -99,7 +102,11 @@ impl TaskState {
     pub fn on_fault(&mut self, kind: FaultKind) -> Action {
         let was_running = self.running_task().is_some();
         *self = TaskState::Fault(kind);
-        if kind == FaultKind::Model && was_running { Action::Home } else { Action::None }
+        if kind == FaultKind::Model && was_running {
+            Action::Home
+        } else {
+            Action::None
+        }
     }
 
     /// The servo link is back and the arm re-homed.
@@ -131,7 +138,13 @@ mod tests {
         let mut s = TaskState::Idle;
         s.on_event(ButtonEvent::Task(0), S, 5);
         assert_eq!(s.on_event(ButtonEvent::Task(3), 2 * S, 5), Action::Start(3));
-        assert_eq!(s, TaskState::Running { task: 3, since: 2 * S });
+        assert_eq!(
+            s,
+            TaskState::Running {
+                task: 3,
+                since: 2 * S
+            }
+        );
         assert_eq!(s.on_event(ButtonEvent::Task(7), 3 * S, 5), Action::None);
         assert_eq!(s.running_task(), Some(3));
     }

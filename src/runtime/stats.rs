@@ -17,12 +17,25 @@ pub enum Stage {
     Tick,
 }
 
-pub const STAGES: [Stage; 6] =
-    [Stage::Frame, Stage::Preprocess, Stage::Encoder, Stage::Controller, Stage::Servo, Stage::Tick];
+pub const STAGES: [Stage; 6] = [
+    Stage::Frame,
+    Stage::Preprocess,
+    Stage::Encoder,
+    Stage::Controller,
+    Stage::Servo,
+    Stage::Tick,
+];
 
 impl Stage {
     pub fn name(self) -> &'static str {
-        ["frame", "preprocess", "encoder", "controller", "servo", "tick"][self as usize]
+        [
+            "frame",
+            "preprocess",
+            "encoder",
+            "controller",
+            "servo",
+            "tick",
+        ][self as usize]
     }
 }
 
@@ -35,7 +48,11 @@ pub struct Ring {
 
 impl Default for Ring {
     fn default() -> Self {
-        Ring { samples: [0; RING], len: 0, next: 0 }
+        Ring {
+            samples: [0; RING],
+            len: 0,
+            next: 0,
+        }
     }
 }
 
@@ -102,13 +119,27 @@ impl Stats {
         let mut s = String::with_capacity(256);
         for st in STAGES {
             let (p50, p99) = self.rings[st as usize].percentiles(scratch);
-            let _ = write!(s, "{} {:.2}/{:.2} ", st.name(), p50 as f64 / 1e3, p99 as f64 / 1e3);
+            let _ = write!(
+                s,
+                "{} {:.2}/{:.2} ",
+                st.name(),
+                p50 as f64 / 1e3,
+                p99 as f64 / 1e3
+            );
         }
         let c = &self.counters;
         let _ = write!(
             s,
             "ms (p50/p99) | ticks {} commands {} stale {} overruns {} skipped {} camera_errors {} model_faults {} link_faults {} safety {}",
-            c.ticks, c.commands, c.stale, c.overruns, c.skipped, c.camera_errors, c.model_faults, c.link_faults, c.safety_corrections
+            c.ticks,
+            c.commands,
+            c.stale,
+            c.overruns,
+            c.skipped,
+            c.camera_errors,
+            c.model_faults,
+            c.link_faults,
+            c.safety_corrections
         );
         s
     }

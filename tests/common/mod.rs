@@ -8,7 +8,10 @@ use std::process::Command;
 /// `qemu-aarch64 -L /usr/aarch64-linux-gnu`, and the binary is started through it.
 pub fn armpilot() -> Command {
     let bin = env!("CARGO_BIN_EXE_armpilot");
-    match std::env::var("ARMPILOT_RUNNER").ok().filter(|r| !r.trim().is_empty()) {
+    match std::env::var("ARMPILOT_RUNNER")
+        .ok()
+        .filter(|r| !r.trim().is_empty())
+    {
         Some(runner) => {
             let mut parts = runner.split_whitespace();
             let mut c = Command::new(parts.next().unwrap_or("env"));
