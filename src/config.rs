@@ -120,16 +120,22 @@ impl BoardConfig {
         {
             return Err(("control.bias".into(), "a bias b in 0..=10".into()));
         }
-        if !(c.task_time_limit_s.is_finite() && c.task_time_limit_s > 0.0) {
+        if !(c.task_time_limit_s.is_finite()
+            && c.task_time_limit_s > 0.0
+            && c.task_time_limit_s <= 86_400.0)
+        {
             return Err((
                 "control.task_time_limit_s".into(),
-                "a positive time in seconds".into(),
+                "a time in (0, 86400] seconds".into(),
             ));
         }
-        if !(c.stats_interval_s.is_finite() && c.stats_interval_s > 0.0) {
+        if !(c.stats_interval_s.is_finite()
+            && c.stats_interval_s > 0.0
+            && c.stats_interval_s <= 86_400.0)
+        {
             return Err((
                 "control.stats_interval_s".into(),
-                "a positive time in seconds".into(),
+                "a time in (0, 86400] seconds".into(),
             ));
         }
         for (i, k) in self.store.trusted_keys.iter().enumerate() {

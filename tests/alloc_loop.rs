@@ -8,13 +8,44 @@ use armpilot::model::Bundle;
 use armpilot::runtime::simboard::{open_sim, sim_board_config};
 use armpilot::runtime::{Runtime, TickOutcome};
 use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, OnceLock};
 use std::time::Duration;
 
 #[global_allocator]
 static A: CountingAlloc = CountingAlloc;
 
+/// A logger that formats every record into a preallocated buffer, so the log lines the
+/// loop emits (the periodic summary) are formatted here and their cost is counted.
+struct Sink {
+    buf: Mutex<String>,
+    lines: AtomicUsize,
+}
+
+impl log::Log for Sink {
+    fn enabled(&self, _: &log::Metadata) -> bool {
+        true
+    }
+    fn log(&self, r: &log::Record) {
+        use std::fmt::Write;
+        let mut b = self.buf.lock().unwrap();
+        b.clear();
+        let _ = write!(b, "{}", r.args());
+        self.lines.fetch_add(1, Ordering::Relaxed);
+    }
+    fn flush(&self) {}
+}
+
+static SINK: OnceLock<Sink> = OnceLock::new();
+
 #[test]
 fn running_ticks_allocate_nothing_of_ours() {
+    let sink = SINK.get_or_init(|| Sink {
+        buf: Mutex::new(String::with_capacity(64 * 1024)),
+        lines: AtomicUsize::new(0),
+    });
+    log::set_logger(sink).unwrap();
+    log::set_max_level(log::LevelFilter::Info);
     let board = sim_board_config().unwrap();
     let b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap();
     let (dev, _sim) = open_sim(
@@ -34,7 +65,9 @@ fn running_ticks_allocate_nothing_of_ours() {
     let mut commanded = 0;
     let mut worst = 0;
     let mut tract = 0;
-    for _ in 0..40 {
+    let lines = sink.lines.load(Ordering::Relaxed);
+    // 12 s at 4 Hz: the window spans the 10 s latency summary.
+    for _ in 0..48 {
         let before = AllocCounts::now();
         let o = rt.tick().unwrap();
         let d = AllocCounts::now().since(before);
@@ -43,7 +76,11 @@ fn running_ticks_allocate_nothing_of_ours() {
         commanded += usize::from(o == TickOutcome::Commanded);
         clock.sleep_until(rt.next_deadline());
     }
-    assert!(commanded >= 38, "only {commanded} of 40 ticks commanded");
+    assert!(commanded >= 46, "only {commanded} of 48 ticks commanded");
+    assert!(
+        sink.lines.load(Ordering::Relaxed) > lines,
+        "the periodic summary was logged in the window"
+    );
     assert_eq!(worst, 0, "a tick allocated {worst} times in our own code");
     assert!(
         tract > 0,

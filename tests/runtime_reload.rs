@@ -49,6 +49,25 @@ fn tick_until(rt: &mut Runtime, mut done: impl FnMut(&Runtime) -> bool) -> usize
     n
 }
 
+/// The status file is written by the reload thread once the loop has handed the old
+/// bundle back: wait (real time) until it says what `ok` wants.
+fn wait_status(root: &Path, mut ok: impl FnMut(&ServiceStatus) -> bool) -> ServiceStatus {
+    let t = Instant::now();
+    loop {
+        if let Ok(Some(s)) = ServiceStatus::read(root)
+            && ok(&s)
+        {
+            return s;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "status never got there: {:?}",
+            ServiceStatus::read(root)
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 fn version(rt: &Runtime) -> String {
     rt.policy().bundle().manifest().model.version.clone()
 }
@@ -101,8 +120,9 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
         "the task keeps running with the new model"
     );
     assert_eq!(rt.stats().counters.overruns, 0, "the swap cost no tick");
-    let st = ServiceStatus::read(&root).unwrap().unwrap();
-    assert_eq!(st.loaded.as_ref().unwrap().version, "0.2.0");
+    wait_status(&root, |s| {
+        s.loaded.as_ref().is_some_and(|l| l.version == "0.2.0")
+    });
 
     // A corrupt bundle made current behind the installer's back (disk error, tampering).
     let bad = copy_default(&root.join("versions/bad"), "0.3.0");
@@ -115,7 +135,7 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
     tick_until(&mut rt, |rt| rt.stats().counters.ticks > 60);
     assert_eq!(version(&rt), "0.2.0", "the old bundle keeps running");
     assert_eq!(rt.stats().counters.reloads, 1);
-    let st = ServiceStatus::read(&root).unwrap().unwrap();
+    let st = wait_status(&root, |s| s.last_reload.as_ref().is_some_and(|r| !r.ok));
     let last = st.last_reload.unwrap();
     assert!(
         !last.ok && last.message.contains("controller.onnx"),
@@ -123,10 +143,28 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
     );
     assert_eq!(st.loaded.unwrap().version, "0.2.0");
 
-    // SIGHUP reloads current; back on a good one (rollback), it swaps in.
-    store.rollback(None).unwrap();
-    hup.store(true, Ordering::SeqCst);
+    // A rollback to a good bundle (0.1.0) is noticed and swapped in.
+    store
+        .rollback(Some(
+            &store
+                .versions()
+                .unwrap()
+                .iter()
+                .find(|v| v.model_version == "0.1.0")
+                .unwrap()
+                .dir_name,
+        ))
+        .unwrap();
     tick_until(&mut rt, |rt| rt.stats().counters.reloads == 2);
-    assert!(version(&rt) == "0.1.0" || version(&rt) == "0.2.0");
+    assert_eq!(version(&rt), "0.1.0");
+    // SIGHUP reloads `current` even though it did not change.
+    hup.store(true, Ordering::SeqCst);
+    tick_until(&mut rt, |rt| rt.stats().counters.reloads == 3);
+    assert_eq!(version(&rt), "0.1.0");
+    wait_status(&root, |s| {
+        s.last_reload
+            .as_ref()
+            .is_some_and(|r| r.ok && r.trigger == "sighup")
+    });
     rt.stop().unwrap();
 }

@@ -37,11 +37,12 @@ pub struct SnapshotArgs {
     /// The PNG to write.
     pub out: PathBuf,
     /// Board config (its [camera] section picks the camera).
-    #[arg(long, default_value = "board/al5d.toml")]
+    #[arg(long, default_value = "/etc/armpilot/al5d.toml")]
     pub config: PathBuf,
-    /// Model bundle whose image spec (size, crop, normalisation) is shown.
-    #[arg(long, default_value = "models/default")]
-    pub bundle: PathBuf,
+    /// Model bundle whose image spec (size, crop, normalisation) is shown (default: the
+    /// bundled model).
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
     /// Frames to grab; the last one is saved.
     #[arg(long, default_value_t = 10)]
     pub frames: u32,
@@ -57,8 +58,18 @@ pub fn run(args: CameraArgs) -> anyhow::Result<()> {
 }
 
 fn snapshot(a: SnapshotArgs) -> anyhow::Result<()> {
+    if !(a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 3600.0) {
+        bail!(
+            "--timeout-s {}: expected a time in (0, 3600] seconds",
+            a.timeout_s
+        );
+    }
     let board = BoardConfig::load(&a.config)?;
-    let path = a.bundle.join("manifest.toml");
+    let bundle = a
+        .bundle
+        .clone()
+        .unwrap_or_else(crate::cli::model::default_bundle_dir);
+    let path = bundle.join("manifest.toml");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
     let manifest = Manifest::parse(&text).with_context(|| format!("{}", path.display()))?;
@@ -76,7 +87,7 @@ fn snapshot(a: SnapshotArgs) -> anyhow::Result<()> {
     cam.start()?;
     let mut frame = FrameBuf::with_capacity(cam.max_frame_bytes());
     let want = a.frames.max(1);
-    let deadline = clock.now() + Duration::from_secs_f32(a.timeout_s.max(0.0));
+    let deadline = clock.now() + Duration::from_secs_f32(a.timeout_s);
     let (mut got, mut last_err) = (0, None);
     while got < want {
         if clock.now() > deadline {

@@ -54,12 +54,22 @@ pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, &'sta
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
+    if let Some(s) = args.seconds
+        && !(s.is_finite() && s > 0.0 && s <= 1e9)
+    {
+        anyhow::bail!("--seconds {s}: expected a positive number of seconds");
+    }
     let mut board = BoardConfig::load(&args.config)?;
     if let Some(p) = args.port {
         board.serial.port = p;
     }
     let (dir, why) = choose_bundle(args.bundle.as_deref(), &board);
     log::info!("bundle {} ({why})", dir.display());
+    // Installed bundles must carry a trusted signature when keys are configured; the
+    // packaged default and an explicit --bundle are the operator's own choice.
+    if why == "store current" || why == "control.bundle" {
+        crate::store::sign::check(&dir, &dir.display().to_string(), &board.store.trusted_keys)?;
+    }
     let mut bundle = Bundle::open(&dir)?;
     bundle.check_golden()?;
     let settings = LoopSettings::resolve(&board, &bundle);

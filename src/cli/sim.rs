@@ -74,14 +74,23 @@ pub fn run(args: SimArgs) -> Result<()> {
         Some(p) => BoardConfig::load(p)?,
         None => sim_board_config()?,
     };
-    if args.rate.is_some() {
-        board.control.rate_hz = args.rate;
+    if let Some(r) = args.rate {
+        if !(r.is_finite() && r > 0.0 && r <= 100.0) {
+            bail!("--rate {r}: expected a rate in (0, 100] Hz");
+        }
+        board.control.rate_hz = Some(r);
     }
-    if args.bias.is_some() {
-        board.control.bias = args.bias;
+    if let Some(b) = args.bias {
+        if !(b.is_finite() && (0.0..=10.0).contains(&b)) {
+            bail!("--bias {b}: expected a bias b in 0..=10");
+        }
+        board.control.bias = Some(b);
     }
-    if !(args.seconds.is_finite() && args.seconds > 0.0) {
-        bail!("--seconds must be > 0");
+    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 1e6) {
+        bail!(
+            "--seconds {}: expected a time in (0, 1e6] seconds",
+            args.seconds
+        );
     }
     let presses = if args.presses.is_empty() {
         vec!["1@1".to_string()]

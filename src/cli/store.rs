@@ -201,6 +201,11 @@ pub fn keygen(a: KeygenArgs) -> Result<()> {
 }
 
 pub fn status(a: StatusArgs) -> Result<()> {
+    if let Some(w) = a.wait
+        && !(w.is_finite() && (0.0..=86_400.0).contains(&w))
+    {
+        anyhow::bail!("--wait {w}: expected 0..=86400 seconds");
+    }
     let store = a.store.open()?;
     let check = a.check || a.wait.is_some();
     let deadline = a
@@ -304,7 +309,10 @@ fn ago(t: SystemTime) -> String {
 }
 
 fn ago_unix(t: u64) -> String {
-    ago(SystemTime::UNIX_EPOCH + Duration::from_secs(t))
+    match SystemTime::UNIX_EPOCH.checked_add(Duration::from_secs(t)) {
+        Some(at) => ago(at),
+        None => format!("at unix time {t} (out of range)"),
+    }
 }
 
 fn print_store(store: &Store) -> Result<()> {

@@ -394,6 +394,14 @@ impl Manifest {
                 "golden.tolerance",
                 "a finite value > 0",
             )?;
+            for (i, t) in g.tensors.iter().enumerate() {
+                let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+                check(
+                    n.is_some_and(|n| n <= 1 << 28),
+                    &format!("golden.tensors[{i}].shape"),
+                    "a shape of at most 2^28 values",
+                )?;
+            }
         }
         Ok(())
     }

@@ -110,7 +110,11 @@ impl Bundle {
     /// Replay the golden vectors; an error if any output is off by more than the tolerance.
     pub fn check_golden(&mut self) -> Result<GoldenReport, BundleError> {
         let report = golden::replay(self)?;
-        if let Some((what, _, err)) = report.rows.iter().find(|r| r.2.is_nan() || r.2 > report.tolerance) {
+        if let Some((what, _, err)) = report
+            .rows
+            .iter()
+            .find(|r| r.2.is_nan() || r.2 > report.tolerance)
+        {
             return Err(BundleError::Mismatch {
                 path: self.dir.display().to_string(),
                 what: what.clone(),

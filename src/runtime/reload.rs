@@ -7,8 +7,12 @@
 //! needs (policy, preprocessor, buffers). The loop takes it with a non-blocking
 //! `try_recv` at the start of a tick; if a task is running, the new policy starts it
 //! afresh (LSTM state reset). The old bundle is handed back and dropped on the
-//! housekeeping thread, so no tick pays for freeing it. A bundle that fails any check is
-//! reported (log + `service-status.toml`) and the old one keeps running.
+//! housekeeping thread, so no tick pays for freeing it; `service-status.toml` names the new
+//! bundle only once the loop has swapped it in. A bundle that fails any check — hashes,
+//! signature (when `store.trusted_keys` is set), golden vectors, fit to the board — is
+//! reported (log + `service-status.toml`) and the old one keeps running. The sampling bias
+//! follows the new bundle (unless the board config sets one); a different control rate is
+//! refused (it needs a restart: the schedule and the servos' `T` are built on it).
 
 use super::{JointMap, LoopSettings, Runtime};
 use crate::camera::preprocess::Preprocessor;
@@ -61,7 +65,7 @@ impl Reloader {
         poll: Duration,
     ) -> Reloader {
         let (tx, rx) = sync_channel::<Prepared>(1);
-        let (back, back_rx) = sync_channel::<Prepared>(1);
+        let (back, back_rx) = sync_channel::<Prepared>(2);
         let stop = Arc::new(AtomicBool::new(false));
         let last = Arc::new(Mutex::new(LastReload::None));
         let mut status = ServiceStatus::new();
@@ -75,6 +79,7 @@ impl Reloader {
         let (stop2, last2) = (stop.clone(), last.clone());
         let store = Store::open(&store_root).ok();
         let mut watcher = store.as_ref().map(Watcher::new);
+        let mut pending: Option<(PathBuf, crate::model::Manifest, &'static str, String)> = None;
         let thread = std::thread::Builder::new()
             .name("armpilot-reload".into())
             .spawn(move || {
@@ -82,9 +87,14 @@ impl Reloader {
                     // The loop hands back what it replaced: drop it here, record the swap.
                     while let Ok(old) = back_rx.try_recv() {
                         drop(old);
+                        if let Some((dir, manifest, trigger, msg)) = pending.take() {
+                            status.record_loaded(&dir, &manifest, trigger, msg);
+                            write_status(&status, &store_root);
+                            *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Loaded(dir);
+                        }
                     }
                     let want = if hup.swap(false, Ordering::SeqCst) {
-                        current_dir(&store_root).map(|d| (d, "sighup"))
+                        store.as_ref().and_then(Store::current).map(|d| (d, "sighup"))
                     } else {
                         watcher.as_mut().and_then(Watcher::poll).map(|d| (d, "current-changed"))
                     };
@@ -92,20 +102,19 @@ impl Reloader {
                         match prepare(&board, &settings, &dir, trigger) {
                             Ok(p) => {
                                 let msg = format!("loaded {} {}", p.policy.bundle().manifest().model.name, p.policy.bundle().manifest().model.version);
-                                status.record_loaded(&dir, p.policy.bundle().manifest(), trigger, msg.clone());
+                                pending = Some((dir.clone(), p.policy.bundle().manifest().clone(), trigger, msg.clone()));
                                 log::info!("reload ({trigger}): {msg} from {}; swapping in at the next tick", dir.display());
                                 if tx.send(p).is_err() {
                                     return;
                                 }
-                                *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Loaded(dir);
                             }
                             Err(e) => {
                                 log::error!("reload ({trigger}) of {} refused, the old bundle keeps running: {e}", dir.display());
                                 status.record_failure(&dir, trigger, e.clone());
                                 *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Failed(dir, e);
+                                write_status(&status, &store_root);
                             }
                         }
-                        write_status(&status, &store_root);
                     }
                     std::thread::sleep(poll);
                 }
@@ -136,11 +145,6 @@ impl Drop for Reloader {
     }
 }
 
-fn current_dir(root: &Path) -> Option<PathBuf> {
-    let target = std::fs::read_link(root.join("current")).ok()?;
-    Some(root.join(target))
-}
-
 fn write_status(s: &ServiceStatus, root: &Path) {
     if let Err(e) = s.write(root) {
         log::warn!("cannot write the service status: {e}");
@@ -154,15 +158,25 @@ fn prepare(
     dir: &Path,
     trigger: &'static str,
 ) -> Result<Prepared, String> {
+    let label = dir.display().to_string();
+    crate::store::sign::check(dir, &label, &board.store.trusted_keys).map_err(|e| e.to_string())?;
     let mut bundle = Bundle::open(dir).map_err(|e| e.to_string())?;
     bundle.check_golden().map_err(|e| e.to_string())?;
+    let fresh = LoopSettings::resolve(board, &bundle);
+    if fresh.period != s.period {
+        return Err(format!(
+            "the bundle's control rate ({:.2} Hz) differs from the running one ({:.2} Hz): restart the service to change the rate",
+            1.0 / fresh.period.as_secs_f32(),
+            1.0 / s.period.as_secs_f32()
+        ));
+    }
     compat::check(bundle.manifest(), board)
         .map_err(|e| format!("bundle does not fit this board: {e}"))?;
     let c = &board.camera;
     let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height)
         .map_err(|e| e.to_string())?;
     let map = JointMap::new(board, &bundle);
-    let mut policy = Policy::new(bundle, s.bias, s.seed);
+    let mut policy = Policy::new(bundle, fresh.bias, fresh.seed);
     let image = vec![0.0; policy.image_len()];
     // Warm up here, not on the control thread.
     let mut y = [0.0; crate::model::manifest::MAX_JOINTS];
@@ -185,7 +199,7 @@ impl Runtime {
         let Some(r) = self.reload.as_ref() else {
             return;
         };
-        let mut p = match r.rx.try_recv() {
+        let mut p: Prepared = match r.rx.try_recv() {
             Ok(p) => p,
             Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
         };
@@ -198,11 +212,15 @@ impl Runtime {
         if let Some(task) = self.state.running_task()
             && self.policy.reset(usize::from(task)).is_err()
         {
-            self.state = super::state::TaskState::Idle;
+            // The new model lacks the running task: stop it safely.
+            self.end_task(super::state::StopReason::Fault);
         }
         self.stats.counters.reloads += 1;
         log::info!("bundle from {} ({}) swapped in", p.dir.display(), p.trigger);
-        // Hand the old one back to be dropped off the control thread.
-        let _ = r.back.try_send(p);
+        // Hand the old one back to be dropped off the control thread (the channel holds
+        // two; the housekeeping thread drains it every poll).
+        if let Some(r) = self.reload.as_ref() {
+            let _ = r.back.try_send(p);
+        }
     }
 }

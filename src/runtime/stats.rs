@@ -113,14 +113,22 @@ impl Stats {
         self.rings[stage as usize].push(d);
     }
 
-    /// The one-line summary (only built when it is logged, every `stats_interval_s`).
+    /// The one-line summary (built only when it is logged, every `stats_interval_s`).
     pub fn summary(&self, scratch: &mut [u32; RING]) -> String {
+        let mut s = String::with_capacity(SUMMARY_CAPACITY);
+        self.summary_into(scratch, &mut s);
+        s
+    }
+
+    /// The summary written into `out`, which the loop preallocates
+    /// ([`SUMMARY_CAPACITY`]): the periodic log line costs no allocation.
+    pub fn summary_into(&self, scratch: &mut [u32; RING], out: &mut String) {
         use std::fmt::Write;
-        let mut s = String::with_capacity(256);
+        out.clear();
         for st in STAGES {
             let (p50, p99) = self.rings[st as usize].percentiles(scratch);
             let _ = write!(
-                s,
+                out,
                 "{} {:.2}/{:.2} ",
                 st.name(),
                 p50 as f64 / 1e3,
@@ -129,7 +137,7 @@ impl Stats {
         }
         let c = &self.counters;
         let _ = write!(
-            s,
+            out,
             "ms (p50/p99) | ticks {} commands {} stale {} overruns {} skipped {} camera_errors {} model_faults {} link_faults {} safety {}",
             c.ticks,
             c.commands,
@@ -141,9 +149,11 @@ impl Stats {
             c.link_faults,
             c.safety_corrections
         );
-        s
     }
 }
+
+/// Bytes reserved for the summary line (it is ~300).
+pub const SUMMARY_CAPACITY: usize = 1024;
 
 #[cfg(test)]
 mod tests {

@@ -38,7 +38,9 @@ impl Runtime {
         self.schedule(now, took);
         if now >= self.next_summary {
             self.next_summary = now + self.settings.stats_interval;
-            log::info!("{}", self.stats.summary(&mut self.scratch));
+            self.stats
+                .summary_into(&mut self.scratch, &mut self.summary_buf);
+            log::info!("{}", self.summary_buf);
         }
         Ok(outcome)
     }
@@ -160,7 +162,7 @@ impl Runtime {
         }
     }
 
-    fn end_task(&mut self, why: StopReason) -> TickOutcome {
+    pub(super) fn end_task(&mut self, why: StopReason) -> TickOutcome {
         log::info!("task stopped ({why:?}); homing");
         self.policy.clear();
         self.home();

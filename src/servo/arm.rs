@@ -119,7 +119,13 @@ impl<B: ServoBus> Arm<B> {
         for (t, j) in to.iter_mut().zip(&self.cfg.joints) {
             *t = j.home_us;
         }
-        self.move_slowly(&to[..self.n], None, clock, "home")?;
+        if let Err(e) = self.move_slowly(&to[..self.n], None, clock, "home") {
+            // Not home (a stalled servo, a lost link): commands wait for a good home.
+            if self.state == ArmState::Ready {
+                self.state = ArmState::Connected;
+            }
+            return Err(e);
+        }
         self.state = ArmState::Ready;
         Ok(())
     }

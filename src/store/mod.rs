@@ -252,7 +252,8 @@ impl Store {
             )));
         }
         let dir = self.versions_dir().join(&target);
-        if target.contains('/') || !dir.is_dir() {
+        let plain = !target.is_empty() && target != "." && target != ".." && !target.contains('/');
+        if !plain || !dir.is_dir() {
             let names: Vec<String> = self.versions()?.into_iter().map(|v| v.dir_name).collect();
             return Err(self.state(&format!(
                 "no installed version {target:?}; installed: {}",
@@ -305,8 +306,18 @@ impl Store {
         self.clean_staging()?;
         let mut kept = 0;
         let mut removed = Vec::new();
+        // The bundle the running service has loaded may be neither (two installs before
+        // a reload): keep it too.
+        let running: Option<PathBuf> = ServiceStatus::read(&self.root)
+            .ok()
+            .flatten()
+            .and_then(|s| s.loaded)
+            .map(|l| PathBuf::from(l.path));
         for v in self.versions()? {
             if v.is_current || v.is_previous {
+                continue;
+            }
+            if running.as_ref().is_some_and(|r| r.ends_with(&v.dir_name)) {
                 continue;
             }
             if kept < keep {
