@@ -89,6 +89,7 @@ fn yuyv_and_rgb24_frames_allocate_nothing() {
             .all(|v| v.is_finite() && (-1.0..=1.0).contains(v))
     );
 
+    let from_rgb = out.clone();
     // MJPEG: the output buffer is ours and reused; the decoder allocates on its own.
     let img = image::RgbImage::from_raw(640, 480, rgb).unwrap();
     let mut jpeg = Vec::new();
@@ -102,4 +103,8 @@ fn yuyv_and_rgb24_frames_allocate_nothing() {
         jpeg.len(),
         n_jpeg / 5
     );
+    // The decoded, resized frame is the RGB24 one up to JPEG's loss.
+    let mean_err: f32 =
+        out.iter().zip(&from_rgb).map(|(a, b)| (a - b).abs()).sum::<f32>() / out.len() as f32;
+    assert!(mean_err < 0.1, "MJPEG path differs from RGB24 by {mean_err} on average");
 }
