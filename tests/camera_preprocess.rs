@@ -104,7 +104,14 @@ fn yuyv_and_rgb24_frames_allocate_nothing() {
         n_jpeg / 5
     );
     // The decoded, resized frame is the RGB24 one up to JPEG's loss.
-    let mean_err: f32 =
-        out.iter().zip(&from_rgb).map(|(a, b)| (a - b).abs()).sum::<f32>() / out.len() as f32;
-    assert!(mean_err < 0.1, "MJPEG path differs from RGB24 by {mean_err} on average");
+    let mean_err: f32 = out
+        .iter()
+        .zip(&from_rgb)
+        .map(|(a, b)| (a - b).abs())
+        .sum::<f32>()
+        / out.len() as f32;
+    assert!(
+        mean_err < 0.1,
+        "MJPEG path differs from RGB24 by {mean_err} on average"
+    );
 }
