@@ -1,6 +1,8 @@
 //! The SSC-32U emulator on its own, then the real serial driver (and the `armpilot servo`
 //! commands) talking to it through a pseudo-terminal.
 
+mod common;
+
 use armpilot::clock::{Clock, MonotonicClock, SteppedClock};
 use armpilot::servo::arm::Arm;
 use armpilot::servo::emulator::{Emulator, PtyServer, VERSION};
@@ -8,7 +10,7 @@ use armpilot::servo::serial::SerialBus;
 use armpilot::servo::{MoveStatus, ServoBus, ServoError, ServoTarget};
 use std::os::fd::FromRawFd;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -267,7 +269,7 @@ fn config_file(dir: &Path) -> std::path::PathBuf {
 }
 
 fn armpilot(config: &Path, port: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_armpilot"))
+    common::armpilot()
         .args(["servo", "--config"])
         .arg(config)
         .arg("--port")
