@@ -35,7 +35,7 @@ impl Runtime {
         let _ = in_device(|| leds.show(shown, now));
         let took = t0.elapsed();
         self.stats.record(Stage::Tick, took);
-        self.schedule(now, took);
+        self.schedule();
         if now >= self.next_summary {
             self.next_summary = now + self.settings.stats_interval;
             self.stats
@@ -46,10 +46,14 @@ impl Runtime {
     }
 
     /// Next deadline on the grid `start + k·period`, skipping missed slots (no catch-up).
-    fn schedule(&mut self, now: Duration, took: Duration) {
+    /// Overruns are judged on the loop's clock: on the robot that is real time (the
+    /// tick's work included); on a stepped clock only simulated time counts (a slow
+    /// home, an injected stall), so a simulation runs the same on any machine. The real
+    /// cost of each tick is in the `tick` ring either way.
+    fn schedule(&mut self) {
         let p = self.settings.period;
         self.next_deadline += p;
-        let end = self.dev.clock.now().max(now + took);
+        let end = self.dev.clock.now();
         if self.next_deadline < end {
             self.stats.counters.overruns += 1;
             let behind = end - self.next_deadline;
