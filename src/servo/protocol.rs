@@ -166,6 +166,19 @@ pub fn encode_release(channel: u8, out: &mut Command) -> Result<(), ServoError> 
 }
 
 /// Decode the one-byte answer to `QP` (pulse / 10) into µs.
+/// The `VER` answer: its first line, trimmed, cut to 64 characters (a longer or garbled
+/// answer still yields a string the handshake can reject by name).
+pub fn decode_version(answer: &[u8]) -> heapless::String<64> {
+    let text = answer.split(|b| *b == b'\r').next().unwrap_or_default();
+    let mut s = heapless::String::new();
+    for c in String::from_utf8_lossy(text).trim().chars() {
+        if s.push(c).is_err() {
+            break;
+        }
+    }
+    s
+}
+
 pub fn decode_pulse_byte(b: u8) -> u16 {
     u16::from(b) * 10
 }

@@ -202,14 +202,7 @@ impl ServoBus for SerialBus {
         self.send("VER", true)?;
         let mut buf = [0u8; 64];
         let n = self.read_answer("VER", &mut buf, |got| got.contains(&b'\r'))?;
-        let text = buf[..n].split(|b| *b == b'\r').next().unwrap_or_default();
-        let mut s = heapless::String::new();
-        for c in String::from_utf8_lossy(text).trim().chars() {
-            if s.push(c).is_err() {
-                break;
-            }
-        }
-        Ok(s)
+        Ok(protocol::decode_version(&buf[..n]))
     }
 
     fn group_move(

@@ -112,10 +112,7 @@ impl ServoBus for SimBus {
     fn version(&mut self) -> Result<heapless::String<64>, ServoError> {
         protocol::encode_version(&mut self.cmd);
         let a = self.send("VER", true)?;
-        let text = a.split(|b| *b == b'\r').next().unwrap_or_default();
-        let mut s = heapless::String::new();
-        let _ = s.push_str(&String::from_utf8_lossy(text));
-        Ok(s)
+        Ok(protocol::decode_version(&a))
     }
     fn group_move(
         &mut self,

@@ -135,3 +135,14 @@ fn parse_rejects_junk() {
         );
     }
 }
+
+#[test]
+fn version_answer_is_its_first_line_trimmed_and_bounded() {
+    assert_eq!(
+        decode_version(b" SSC32-V2.50USB\r\n").as_str(),
+        "SSC32-V2.50USB"
+    );
+    assert_eq!(decode_version(b"").as_str(), "");
+    let long = [b'A'; 100];
+    assert_eq!(decode_version(&long).len(), 64);
+}
