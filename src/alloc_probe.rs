@@ -5,10 +5,15 @@
 //! Allocations made while [`in_tract`] is running (tract's per-op outputs, which no tract
 //! API avoids) and inside [`in_device`] (a device's own work) are counted apart from ours,
 //! so a test can demand zero of ours per tick.
+//!
+//! The markers cost two thread-local counter updates and count nothing unless a binary
+//! installs [`CountingAlloc`]: the tests do; `armpilot` does only with the cargo feature
+//! `alloc-count` (on by default, off in the robot's build, whose allocator is the system's).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+/// The system allocator, counting every allocation into this thread's [`AllocCounts`].
 pub struct CountingAlloc;
 
 thread_local! {
@@ -75,13 +80,18 @@ pub fn in_device<R>(f: impl FnOnce() -> R) -> R {
 /// control loop's figures.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct AllocCounts {
+    /// Allocations outside tract and the devices: the ones a tick must not make.
     pub ours: u64,
+    /// Allocations inside tract's runs.
     pub tract: u64,
+    /// Bytes of those.
     pub tract_bytes: u64,
+    /// Allocations inside device calls.
     pub device: u64,
 }
 
 impl AllocCounts {
+    /// This thread's counts now.
     pub fn now() -> Self {
         AllocCounts {
             ours: OURS.with(Cell::get),
@@ -90,6 +100,7 @@ impl AllocCounts {
             device: DEVICE.with(Cell::get),
         }
     }
+    /// The counts between `earlier` and `self`.
     pub fn since(self, earlier: AllocCounts) -> AllocCounts {
         AllocCounts {
             ours: self.ours - earlier.ours,

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 /// A monotonic timeline starting at zero when the clock was made.
 pub trait Clock: Send + Sync {
+    /// Time since the clock's zero.
     fn now(&self) -> Duration;
     /// Block until `deadline` (returns at once if it has passed).
     fn sleep_until(&self, deadline: Duration);
@@ -27,6 +28,7 @@ pub struct MonotonicClock {
 }
 
 impl MonotonicClock {
+    /// A clock whose zero is now.
     pub fn new() -> Self {
         MonotonicClock {
             origin: Instant::now(),
@@ -59,6 +61,7 @@ pub struct SteppedClock {
 }
 
 impl SteppedClock {
+    /// A clock at zero (clones share its timeline).
     pub fn new() -> Self {
         Self::default()
     }

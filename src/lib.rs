@@ -2,26 +2,36 @@
 //!
 //! Camera → VAE encoder → layer-normalised LSTM with a mixture-density head, one joint at a
 //! time → safety stage → SSC-32U. See README.md for operators; each module's docs are its
-//! maintainer's manual.
+//! maintainer's manual, and `docs/architecture.md` maps the layers.
 //!
-//! - [`model`]: model bundles (manifest, hashes, ONNX through tract, golden vectors).
-//! - [`policy`]: one control tick of the network: encode, J autoregressive steps, sampling.
-//! - [`servo`], [`camera`], [`buttons`], [`clock`]: the devices, each a trait with a real
-//!   and a simulated backend.
-//! - [`runtime`]: the control loop and its task state machine.
-//! - [`sim`]: the simulated board (AL5D kinematics and a rendered camera).
-//! - [`store`]: installed bundles, atomic activation, rollback.
+//! Dependencies point one way, bottom to top (`tests/layering.rs` checks it):
+//!
+//! - [`clock`], [`field`], [`frame`], [`alloc_probe`]: small shared types (time, a config
+//!   field error, camera frames and pixel conversions, the allocation probe).
+//! - The model layer — [`model`] (manifest, bundle files, signatures, ONNX through tract,
+//!   golden vectors, the image contract) and [`policy`] (one tick of the network) — knows
+//!   no device, board config or button.
+//! - The devices — [`camera`], [`servo`], [`buttons`] — each a trait with a real and a
+//!   simulated backend; they know no model. [`sim`] (cargo feature `sim`) is the
+//!   simulated board.
+//! - [`board`]: the board config and whether a bundle fits it (above both).
+//! - [`pipeline`]: the one way a bundle is made ready to run on this board.
+//! - [`store`] (installed bundles) and [`runtime`] (the control loop) on top; the binary's
+//!   command line (`src/cli`) above everything.
+#![warn(missing_docs)]
 
 pub mod alloc_probe;
+pub mod board;
 pub mod buttons;
 pub mod camera;
-pub mod cli;
 pub mod clock;
-pub mod config;
-pub mod logger;
+pub mod field;
+pub mod frame;
 pub mod model;
+pub mod pipeline;
 pub mod policy;
 pub mod runtime;
 pub mod servo;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod store;

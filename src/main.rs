@@ -1,7 +1,14 @@
-//! `armpilot`: the command line. Each subcommand lives in `armpilot::cli`.
+//! `armpilot`: the command line. Each subcommand lives in `cli` (the binary's own modules,
+//! with the logger; the library has neither).
+
+mod cli;
+mod logger;
 
 use clap::{Parser, Subcommand};
 
+/// `armpilot bench` reports allocations per tick through this (feature `alloc-count`,
+/// on by default, off in the robot's build).
+#[cfg(feature = "alloc-count")]
 #[global_allocator]
 static ALLOC: armpilot::alloc_probe::CountingAlloc = armpilot::alloc_probe::CountingAlloc;
 
@@ -22,46 +29,48 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run the whole loop on the simulated board (bundled model, scripted presses); writes a contact sheet.
-    Sim(armpilot::cli::sim::SimArgs),
+    #[cfg(feature = "sim")]
+    Sim(cli::sim::SimArgs),
     /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
-    Run(armpilot::cli::run::RunArgs),
+    Run(cli::run::RunArgs),
     /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
-    Check(armpilot::cli::model::CheckArgs),
+    Check(cli::model::CheckArgs),
     /// Latency of the encoder, a controller step and a policy tick; allocations per tick.
-    Bench(armpilot::cli::model::BenchArgs),
+    Bench(cli::model::BenchArgs),
     /// Install a model bundle (directory, tar file, or `-` for a tar on stdin), validate it and make it current.
-    Install(armpilot::cli::store::InstallArgs),
+    Install(cli::store::InstallArgs),
     /// Make the previous (or a named installed) bundle current again.
-    Rollback(armpilot::cli::store::RollbackArgs),
+    Rollback(cli::store::RollbackArgs),
     /// Show current/previous bundles, installed versions, and what the service has loaded.
-    Status(armpilot::cli::store::StatusArgs),
+    Status(cli::store::StatusArgs),
     /// Remove old installed bundles (never current or previous).
-    Gc(armpilot::cli::store::GcArgs),
+    Gc(cli::store::GcArgs),
     /// Sign a bundle directory's manifest with an ed25519 secret key (writes manifest.sig).
-    Sign(armpilot::cli::store::SignArgs),
+    Sign(cli::store::SignArgs),
     /// Make an ed25519 key pair for signing bundles.
-    Keygen(armpilot::cli::store::KeygenArgs),
+    Keygen(cli::store::KeygenArgs),
     /// Bring-up of the arm: jog a joint, home, release, query the SSC-32U.
-    Servo(armpilot::cli::servo::ServoArgs),
+    Servo(cli::servo::ServoArgs),
     /// Camera bring-up: `snapshot OUT.png` saves the raw frame and the network's view, for aiming.
-    Camera(armpilot::cli::camera::CameraArgs),
+    Camera(cli::camera::CameraArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    armpilot::logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
+    logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
     match cli.command {
-        Command::Sim(a) => armpilot::cli::sim::run(a),
-        Command::Run(a) => armpilot::cli::run::run(a),
-        Command::Check(a) => armpilot::cli::model::check(a),
-        Command::Bench(a) => armpilot::cli::model::bench(a),
-        Command::Install(a) => armpilot::cli::store::install(a),
-        Command::Rollback(a) => armpilot::cli::store::rollback(a),
-        Command::Status(a) => armpilot::cli::store::status(a),
-        Command::Gc(a) => armpilot::cli::store::gc(a),
-        Command::Sign(a) => armpilot::cli::store::sign(a),
-        Command::Keygen(a) => armpilot::cli::store::keygen(a),
-        Command::Servo(a) => armpilot::cli::servo::run(a),
-        Command::Camera(a) => armpilot::cli::camera::run(a),
+        #[cfg(feature = "sim")]
+        Command::Sim(a) => cli::sim::run(a),
+        Command::Run(a) => cli::run::run(a),
+        Command::Check(a) => cli::model::check(a),
+        Command::Bench(a) => cli::model::bench(a),
+        Command::Install(a) => cli::store::install(a),
+        Command::Rollback(a) => cli::store::rollback(a),
+        Command::Status(a) => cli::store::status(a),
+        Command::Gc(a) => cli::store::gc(a),
+        Command::Sign(a) => cli::store::sign(a),
+        Command::Keygen(a) => cli::store::keygen(a),
+        Command::Servo(a) => cli::servo::run(a),
+        Command::Camera(a) => cli::camera::run(a),
     }
 }

@@ -4,7 +4,6 @@
 use armpilot::alloc_probe::{AllocCounts, CountingAlloc};
 use armpilot::buttons::ButtonEvent;
 use armpilot::clock::Clock;
-use armpilot::model::Bundle;
 use armpilot::runtime::simboard::{open_sim, sim_board_config};
 use armpilot::runtime::{Runtime, TickOutcome};
 use std::path::Path;
@@ -47,7 +46,9 @@ fn running_ticks_allocate_nothing_of_ours() {
     log::set_logger(sink).unwrap();
     log::set_max_level(log::LevelFilter::Info);
     let board = sim_board_config().unwrap();
-    let b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let b =
+        armpilot::pipeline::prepare(&board, &dir, armpilot::pipeline::Origin::CommandLine).unwrap();
     let (dev, _sim) = open_sim(
         &board,
         &[(Duration::from_millis(500), ButtonEvent::Task(0))],

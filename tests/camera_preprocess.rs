@@ -1,8 +1,8 @@
 //! The preprocessor allocates nothing per frame for YUYV and RGB24 (a counting global
 //! allocator, per thread), and what a frame costs (printed; `--nocapture` to see it).
 
-use armpilot::camera::preprocess::Preprocessor;
 use armpilot::camera::{FrameBuf, FrameMeta, PixelFormat};
+use armpilot::model::image::Preprocessor;
 use armpilot::model::manifest::Manifest;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

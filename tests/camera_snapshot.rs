@@ -1,8 +1,8 @@
 //! `armpilot camera snapshot` against a replay camera: a temp folder with a generated PNG
 //! and a temp board config (board/sim.toml with its [camera] section replaced).
 
-use armpilot::cli::camera::{CameraArgs, run};
-use clap::Parser;
+mod common;
+
 use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -41,7 +41,17 @@ fn write_frame(dir: &Path) {
     img.save(dir.join("000001.png")).unwrap();
 }
 
-fn snapshot(config: &Path, out: &Path, extra: &[&str]) -> anyhow::Result<()> {
+/// `armpilot ARGV…`: `Err(stderr)` when it exits non-zero.
+fn run(argv: &[&str]) -> Result<(), String> {
+    let out = common::armpilot().args(argv).output().unwrap();
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).into_owned())
+    }
+}
+
+fn snapshot(config: &Path, out: &Path, extra: &[&str]) -> Result<(), String> {
     let bundle = root().join("models/default");
     let mut argv = vec![
         "camera",
@@ -52,7 +62,7 @@ fn snapshot(config: &Path, out: &Path, extra: &[&str]) -> anyhow::Result<()> {
     ];
     argv.extend(["--bundle", bundle.to_str().unwrap(), "--frames", "3"]);
     argv.extend(extra);
-    run(CameraArgs::try_parse_from(argv).unwrap())
+    run(&argv)
 }
 
 fn near(p: &Rgb<u8>, want: [u8; 3]) -> bool {
@@ -148,12 +158,12 @@ fn snapshot_errors_name_the_problem() {
     std::fs::create_dir(&empty).unwrap();
     let config = board_config(tmp.path(), &replay_camera(&empty, ""));
     let out = tmp.path().join("snap.png");
-    let e = format!("{:#}", snapshot(&config, &out, &[]).unwrap_err());
+    let e = snapshot(&config, &out, &[]).unwrap_err();
     assert!(e.contains("empty") && e.contains("no .png"), "{e}");
     assert!(!out.exists());
 
     let sim = root().join("board/sim.toml");
-    let e = format!("{:#}", snapshot(&sim, &out, &[]).unwrap_err());
+    let e = snapshot(&sim, &out, &[]).unwrap_err();
     assert!(e.contains("simulator"), "{e}");
 
     let frames = tmp.path().join("frames");
@@ -171,9 +181,6 @@ fn snapshot_errors_name_the_problem() {
         "--bundle",
         bundle,
     ];
-    let e = format!(
-        "{:#}",
-        run(CameraArgs::try_parse_from(argv).unwrap()).unwrap_err()
-    );
+    let e = run(&argv).unwrap_err();
     assert!(e.contains("nobundle") && e.contains("manifest.toml"), "{e}");
 }

@@ -169,7 +169,7 @@ fn wrong_format_version() {
     });
     let (e, msg) = open_err(&dir);
     assert!(
-        matches!(e, BundleError::Field { ref field, .. } if field == "format_version"),
+        matches!(e, BundleError::Field { ref source, .. } if source.field == "format_version"),
         "{msg}"
     );
     assert!(msg.contains("manifest.toml"), "{msg}");

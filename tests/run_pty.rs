@@ -115,11 +115,11 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
     assert!(status.success(), "exit {status:?}\n{log}");
     assert!(
-        log.contains("task 0 started") && log.contains("stopped cleanly"),
+        log.contains("task 1 started") && log.contains("stopped cleanly"),
         "{log}"
     );
     let board =
-        armpilot::config::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml")
+        armpilot::board::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml")
             .unwrap();
     wait_for("the arm at home", 10, || {
         let e = emu.lock().unwrap();

@@ -1,13 +1,13 @@
 //! Live reload in the simulated loop: a good bundle swaps in at a tick boundary with no
 //! missed tick; a bad one is refused while the old one keeps running.
 
+use armpilot::board::BoardConfig;
 use armpilot::buttons::ButtonEvent;
 use armpilot::clock::Clock;
-use armpilot::config::BoardConfig;
-use armpilot::model::Bundle;
+use armpilot::pipeline::{self, Origin};
 use armpilot::runtime::reload::{LastReload, Reloader};
 use armpilot::runtime::simboard::{open_sim, sim_board_config};
-use armpilot::runtime::{LoopSettings, Runtime, TickOutcome};
+use armpilot::runtime::{Runtime, TickOutcome};
 use armpilot::store::{InstallOptions, ServiceStatus, Source, Store};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -87,17 +87,17 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
         )
         .unwrap();
 
-    let bundle = Bundle::open(&store.current().unwrap()).unwrap();
-    let settings = LoopSettings::resolve(&board, &bundle);
+    let pipe = pipeline::prepare(&board, &store.current().unwrap(), Origin::Store).unwrap();
+    let settings = pipe.settings().clone();
     let (dev, _sim) = open_sim(&board, &[(Duration::ZERO, ButtonEvent::Task(0))], false).unwrap();
-    let mut rt = Runtime::new(board.clone(), bundle, dev).unwrap();
+    let mut rt = Runtime::new(board.clone(), pipe, dev).unwrap();
     rt.start().unwrap();
     let hup = Arc::new(AtomicBool::new(false));
     let r = Reloader::spawn(
         board.clone(),
         settings,
         root.clone(),
-        rt.policy().bundle(),
+        rt.pipeline(),
         hup.clone(),
         Duration::from_millis(10),
     );

@@ -2,11 +2,11 @@
 //! commands within limits every tick → stop → home; camera stall; serial link drop;
 //! the per-task time limit; overruns; live reload.
 
+use armpilot::board::BoardConfig;
 use armpilot::buttons::ButtonEvent;
 use armpilot::camera::{Camera, CameraError, CameraStats, FrameBuf, FrameMeta};
 use armpilot::clock::{Clock, SteppedClock};
-use armpilot::config::BoardConfig;
-use armpilot::model::Bundle;
+use armpilot::pipeline::{self, Origin, Pipeline};
 use armpilot::runtime::simboard::{SimBoard, open_sim, sim_board_config};
 use armpilot::runtime::state::{FaultKind, StopReason, TaskState};
 use armpilot::runtime::{Devices, Runtime, TickOutcome};
@@ -17,13 +17,16 @@ fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s)
 }
 
-fn bundle() -> Bundle {
-    Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).unwrap()
+/// The default bundle made ready for `board`.
+fn pipeline(board: &BoardConfig) -> Pipeline {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    pipeline::prepare(board, &dir, Origin::CommandLine).unwrap()
 }
 
 fn start(board: BoardConfig, presses: &[(Duration, ButtonEvent)]) -> (Runtime, SimBoard) {
     let (dev, sim) = open_sim(&board, presses, false).unwrap();
-    let mut rt = Runtime::new(board, bundle(), dev).unwrap();
+    let pipe = pipeline(&board);
+    let mut rt = Runtime::new(board, pipe, dev).unwrap();
     rt.start().unwrap();
     (rt, sim)
 }
@@ -252,7 +255,8 @@ fn overrun_is_counted_and_the_schedule_does_not_catch_up() {
         leds,
         clock,
     };
-    let mut rt = Runtime::new(board, bundle(), dev).unwrap();
+    let pipe = pipeline(&board);
+    let mut rt = Runtime::new(board, pipe, dev).unwrap();
     rt.start().unwrap();
     let t0 = rt.devices().clock.now();
     let log = run_until(&mut rt, t0 + secs(5.0));

@@ -246,7 +246,7 @@ fn pty_replug_fails_then_reconnect_reopens_the_path() {
 #[test]
 fn pty_arm_starts_and_commands_over_the_real_driver() {
     let server = serve();
-    let cfg = armpilot::config::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml")
+    let cfg = armpilot::board::BoardConfig::parse(include_str!("../board/al5d.toml"), "al5d.toml")
         .unwrap();
     let mut arm = Arm::new(open(&server), cfg.arm.clone()).unwrap();
     let clock = MonotonicClock::new();

@@ -2,8 +2,8 @@
 //! link loss and recovery, no allocation per tick.
 
 use armpilot::alloc_probe::{AllocCounts, CountingAlloc};
+use armpilot::board::BoardConfig;
 use armpilot::clock::{Clock, SteppedClock};
-use armpilot::config::BoardConfig;
 use armpilot::servo::arm::{Arm, ArmState};
 use armpilot::servo::emulator::{Emulator, SimBus};
 use armpilot::servo::safety::SafetyStage;

@@ -3,9 +3,9 @@
 //! with the frame size, and nothing from the background, the packing or the camera.
 
 use armpilot::alloc_probe::{AllocCounts, CountingAlloc};
+use armpilot::board::BoardConfig;
 use armpilot::camera::{Camera, FrameBuf};
 use armpilot::clock::SteppedClock;
-use armpilot::config::BoardConfig;
 use armpilot::servo::CHANNELS;
 use armpilot::sim::SimCamera;
 use armpilot::sim::draw::{Canvas, rgb};

@@ -1,9 +1,9 @@
 //! `SimCamera` on a stepped clock: frame slots, drops, ages, poses from the SSC-32U
 //! emulator, and the stall / unplug faults.
 
+use armpilot::board::BoardConfig;
 use armpilot::camera::{Camera, CameraError, CameraStats, FrameBuf, PixelFormat};
 use armpilot::clock::{Clock, SteppedClock};
-use armpilot::config::BoardConfig;
 use armpilot::servo::CHANNELS;
 use armpilot::servo::emulator::Emulator;
 use armpilot::sim::scene::Scene;
@@ -296,7 +296,9 @@ fn formats_buffers_and_errors() {
     let mut small = FrameBuf::with_capacity(1000);
     assert!(matches!(
         cam.latest(&mut small),
-        Err(CameraError::FrameTooLarge { .. })
+        Err(CameraError::Frame(
+            armpilot::frame::FrameError::TooLarge { .. }
+        ))
     ));
     assert_eq!(cam.stats().errors, 1);
     let mut buf = FrameBuf::with_capacity(cam.max_frame_bytes());
@@ -308,6 +310,6 @@ fn formats_buffers_and_errors() {
         (m.sequence, m.format, buf.bytes().len()),
         (0, PixelFormat::Rgb24, 320 * 240 * 3)
     );
-    let img = armpilot::camera::convert::to_rgb_image(&buf).unwrap();
+    let img = armpilot::frame::convert::to_rgb_image(&buf).unwrap();
     assert_eq!(img.dimensions(), (320, 240));
 }

@@ -2,10 +2,10 @@
 //! real preprocessor accepts the frames, contact sheets have their size. Also a preview:
 //! `ARMPILOT_SIM_PREVIEW=/tmp/dir cargo test --test sim_render preview` writes PNGs.
 
-use armpilot::camera::convert::to_rgb_image;
-use armpilot::camera::preprocess::Preprocessor;
+use armpilot::board::BoardConfig;
 use armpilot::camera::{FrameBuf, FrameMeta, PixelFormat};
-use armpilot::config::BoardConfig;
+use armpilot::frame::convert::to_rgb_image;
+use armpilot::model::image::Preprocessor;
 use armpilot::model::manifest::{ChannelOrder, ImageSpec, Layout};
 use armpilot::sim::ContactSheet;
 use armpilot::sim::kinematics::{ArmModel, ArmPoints, Vec3, forward};

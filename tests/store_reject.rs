@@ -3,7 +3,7 @@
 
 mod store_util;
 
-use armpilot::config::BoardConfig;
+use armpilot::board::BoardConfig;
 use armpilot::store::{InstallOptions, Source, Store};
 use std::fs;
 use std::path::Path;

@@ -298,6 +298,7 @@ impl DevButtons {
         })
     }
 
+    /// The selector's counters (see [`SelectorButtons::stats`]).
     pub fn stats(&self) -> super::logic::SelectorStats {
         self.inner.stats()
     }

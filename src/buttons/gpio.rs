@@ -23,7 +23,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 fn gpio() -> Result<Gpio, ButtonError> {
-    Gpio::new().map_err(|e| ButtonError::Gpio(e.to_string()))
+    Gpio::new().map_err(ButtonError::Gpio)
 }
 
 fn pin_err(pin: u8, role: impl std::fmt::Display, what: impl std::fmt::Display) -> ButtonError {
@@ -89,6 +89,7 @@ impl GpioButtons {
         })
     }
 
+    /// The selector's counters (see [`SelectorButtons::stats`]).
     pub fn stats(&self) -> super::logic::SelectorStats {
         self.inner.stats()
     }

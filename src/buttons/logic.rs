@@ -35,6 +35,7 @@ pub const REPEAT_WINDOW: Duration = Duration::from_millis(250);
 pub enum PinRole {
     /// Task k (0-based).
     Task(u8),
+    /// The stop button.
     Stop,
 }
 
@@ -50,17 +51,21 @@ impl std::fmt::Display for PinRole {
 /// One raw edge. `at` is on the backend's own timeline (only differences matter).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Edge {
+    /// The button.
     pub role: PinRole,
     /// `true`: falling edge (pressed); `false`: rising edge (released).
     pub pressed: bool,
+    /// When the edge happened.
     pub at: Duration,
 }
 
 /// A poll window's worth of edges.
 pub type Batch = heapless::Vec<Edge, BATCH_LEN>;
 
+/// Counters of what the [`Selector`] did with its edges.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SelectorStats {
+    /// Edges fed in.
     pub edges: u64,
     /// Edges ignored by the debounce.
     pub bounced: u64,
@@ -85,6 +90,7 @@ pub struct Selector {
 }
 
 impl Selector {
+    /// A selector with `debounce` (the repeat window is at least as long).
     pub fn new(debounce: Duration) -> Selector {
         Selector {
             debounce,
@@ -165,10 +171,12 @@ impl Selector {
         self.queue.pop_front()
     }
 
+    /// Number of pending events.
     pub fn pending(&self) -> usize {
         self.queue.len()
     }
 
+    /// The counters so far.
     pub fn stats(&self) -> SelectorStats {
         self.stats
     }
@@ -194,6 +202,7 @@ pub struct EdgeQueue {
 }
 
 impl EdgeQueue {
+    /// An empty queue.
     pub fn new() -> EdgeQueue {
         EdgeQueue::default()
     }
@@ -233,6 +242,7 @@ pub struct SelectorButtons<S: EdgeSource> {
 }
 
 impl<S: EdgeSource> SelectorButtons<S> {
+    /// Buttons reading `source`, debounced by `debounce`.
     pub fn new(source: S, debounce: Duration) -> SelectorButtons<S> {
         SelectorButtons {
             source,
@@ -246,6 +256,7 @@ impl<S: EdgeSource> SelectorButtons<S> {
         s.overflowed += self.source.dropped();
         s
     }
+    /// The edge source.
     pub fn source(&self) -> &S {
         &self.source
     }

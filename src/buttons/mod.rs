@@ -22,6 +22,7 @@ pub mod dev;
 pub mod gpio;
 pub mod logic;
 
+use crate::field::FieldError;
 use serde::Deserialize;
 use std::time::Duration;
 use thiserror::Error;
@@ -34,14 +35,18 @@ pub const MAX_TASK_BUTTONS: usize = 8;
 pub enum ButtonEvent {
     /// Start (or switch to) task k (0-based, in the model's task order).
     Task(u8),
+    /// The stop button: stop the running task.
     Stop,
 }
 
 /// What the LEDs show.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LedState {
+    /// No task running (at home).
     Idle,
+    /// Task k (0-based) is running.
     Running(u8),
+    /// A fault.
     Fault,
 }
 
@@ -51,27 +56,47 @@ pub trait TaskButtons: Send {
     fn poll(&mut self, now: Duration) -> Option<ButtonEvent>;
 }
 
-/// The LEDs. `update` is called every tick (blink codes advance with `now`).
+/// The LEDs. `show` is called every tick (blink codes advance with `now`).
 pub trait StatusLeds: Send {
+    /// Show `state` at time `now` (the loop's clock).
     fn show(&mut self, state: LedState, now: Duration) -> Result<(), ButtonError>;
 }
 
+/// A button or LED backend failure.
 #[derive(Debug, Error)]
 pub enum ButtonError {
+    /// The GPIO controller could not be opened.
     #[error("gpio: cannot open the GPIO controller: {0} (on a Raspberry Pi? user in group gpio?)")]
-    Gpio(String),
+    Gpio(#[source] rppal::gpio::Error),
+    /// A GPIO pin could not be claimed or set up.
     #[error("gpio pin {pin} ({role}): {what}")]
-    Pin { pin: u8, role: String, what: String },
+    Pin {
+        /// BCM pin number.
+        pin: u8,
+        /// What the pin is for (e.g. "stop button", "task 0 LED").
+        role: String,
+        /// What went wrong.
+        what: String,
+    },
+    /// A stdin, FIFO or scripted source failed.
     #[error("buttons {path}: {what}")]
-    Dev { path: String, what: String },
+    Dev {
+        /// The source: the FIFO path, `stdin`, `buttons.fifo` or `script`.
+        path: String,
+        /// What went wrong.
+        what: String,
+    },
 }
 
 /// Which backend `[buttons]` selects.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ButtonBackend {
+    /// Push buttons on the Raspberry Pi's GPIO pins.
     Gpio,
+    /// Keys from standard input.
     Stdin,
+    /// Keys from the named pipe `buttons.fifo`.
     Fifo,
     /// No buttons (the simulator scripts presses).
     None,
@@ -82,26 +107,36 @@ pub enum ButtonBackend {
 #[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
 pub enum LedConfig {
     /// One LED per task, in task order.
-    PerTask { pins: Vec<u8> },
+    PerTask {
+        /// BCM pins of the LEDs, in task order.
+        pins: Vec<u8>,
+    },
     /// One status LED with blink codes.
-    Status { pin: u8 },
+    Status {
+        /// BCM pin of the LED.
+        pin: u8,
+    },
 }
 
 /// `[buttons]` in the board config.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ButtonsConfig {
+    /// Where presses come from.
     pub backend: ButtonBackend,
     /// BCM pins of the task buttons, in task order.
     #[serde(default)]
     pub task_pins: Vec<u8>,
+    /// BCM pin of the stop button (required for `backend = "gpio"`).
     #[serde(default)]
     pub stop_pin: Option<u8>,
+    /// Debounce time in ms (0..=1000, default 30).
     #[serde(default = "default_debounce")]
     pub debounce_ms: u64,
     /// Named pipe for `backend = "fifo"`.
     #[serde(default)]
     pub fifo: Option<String>,
+    /// `[buttons.leds]`, if the board has LEDs.
     #[serde(default)]
     pub leds: Option<LedConfig>,
 }
@@ -111,24 +146,25 @@ fn default_debounce() -> u64 {
 }
 
 impl ButtonsConfig {
-    pub fn validate(&self, tasks: usize) -> Result<(), (String, String)> {
+    /// Check pins, FIFO path and debounce against the model's number of `tasks`.
+    pub fn validate(&self, tasks: usize) -> Result<(), FieldError> {
         if self.backend == ButtonBackend::Gpio {
             if self.task_pins.len() != tasks {
-                return Err((
-                    "buttons.task_pins".into(),
+                return Err(FieldError::new(
+                    "buttons.task_pins",
                     format!("one pin per task ({tasks})"),
                 ));
             }
             if self.stop_pin.is_none() {
-                return Err((
-                    "buttons.stop_pin".into(),
-                    "a stop button pin for backend = \"gpio\"".into(),
+                return Err(FieldError::new(
+                    "buttons.stop_pin",
+                    "a stop button pin for backend = \"gpio\"",
                 ));
             }
         }
         if self.task_pins.len() > MAX_TASK_BUTTONS {
-            return Err((
-                "buttons.task_pins".into(),
+            return Err(FieldError::new(
+                "buttons.task_pins",
                 format!("at most {MAX_TASK_BUTTONS} pins"),
             ));
         }
@@ -137,8 +173,8 @@ impl ButtonsConfig {
         match &self.leds {
             Some(LedConfig::PerTask { pins: l }) => {
                 if l.len() != tasks {
-                    return Err((
-                        "buttons.leds.pins".into(),
+                    return Err(FieldError::new(
+                        "buttons.leds.pins",
                         format!("one LED pin per task ({tasks})"),
                     ));
                 }
@@ -149,23 +185,26 @@ impl ButtonsConfig {
         }
         for (i, p) in pins.iter().enumerate() {
             if *p > 27 {
-                return Err(("buttons".into(), format!("BCM pins 0..=27, got {p}")));
+                return Err(FieldError::new(
+                    "buttons",
+                    format!("BCM pins 0..=27, got {p}"),
+                ));
             }
             if pins[..i].contains(p) {
-                return Err((
-                    "buttons".into(),
+                return Err(FieldError::new(
+                    "buttons",
                     format!("each pin used once, pin {p} is used twice"),
                 ));
             }
         }
         if self.backend == ButtonBackend::Fifo && self.fifo.is_none() {
-            return Err((
-                "buttons.fifo".into(),
-                "a FIFO path for backend = \"fifo\"".into(),
+            return Err(FieldError::new(
+                "buttons.fifo",
+                "a FIFO path for backend = \"fifo\"",
             ));
         }
         if self.debounce_ms > 1000 {
-            return Err(("buttons.debounce_ms".into(), "0..=1000".into()));
+            return Err(FieldError::new("buttons.debounce_ms", "0..=1000"));
         }
         Ok(())
     }
@@ -209,7 +248,9 @@ impl TaskButtons for ScriptedButtons {
 /// LEDs that remember what they were told (simulator, tests, boards without LEDs).
 #[derive(Debug, Clone, Default)]
 pub struct RecordingLeds {
+    /// The state last shown (`None` before the first `show`).
     pub last: Option<LedState>,
+    /// How many times the shown state changed.
     pub changes: u32,
 }
 

@@ -1,5 +1,7 @@
-//! Camera: frames from a USB webcam (V4L2), a folder of images, or the simulator, and the
-//! preprocessing that turns any of them into the network's input.
+//! Camera: frames from a USB webcam (V4L2), a folder of images, or the simulator.
+//!
+//! The camera knows nothing of the model: it fills [`FrameBuf`]s (`crate::frame`); the
+//! model's image contract (`model::image`) turns a frame into the network's input.
 //!
 //! # Operator's manual
 //! - Device node: `/dev/video0`; `board/99-armpilot.rules` names it `/dev/camera`. The
@@ -13,100 +15,34 @@
 //!
 //! # Layers
 //! - [`Camera`]: the trait the control loop reads (newest frame, non-blocking).
-//! - [`preprocess::Preprocessor`]: crop → resize → RGB → normalised CHW f32 (preallocated).
 //! - Backends: `v4l2` (feature), [`replay::ReplayCamera`], and the simulator's camera
 //!   (`crate::sim`); [`open`] makes the configured one.
-//! - [`convert`]: YUYV→RGB (BT.601 limited range), MJPEG decoding, [`convert::to_rgb_image`].
+//! - `crate::frame::convert`: YUYV→RGB (BT.601 limited range), MJPEG decoding, RGB images.
 
-pub mod convert;
-pub mod preprocess;
 pub mod replay;
 #[cfg(feature = "v4l2")]
 pub mod v4l2;
 
 use crate::clock::Clock;
+use crate::field::FieldError;
+use crate::frame::{CROP_EXPECTED, crop_is_valid};
+pub use crate::frame::{FrameBuf, FrameError, FrameMeta, PixelFormat};
 use serde::Deserialize;
 use std::sync::Arc;
 use std::time::Duration;
 use thiserror::Error;
 
-/// How a frame's bytes are laid out.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum PixelFormat {
-    /// YUV 4:2:2, Y0 U Y1 V, 2 bytes per pixel.
-    Yuyv,
-    /// Motion-JPEG: one JPEG per frame.
-    Mjpeg,
-    /// Packed RGB, 3 bytes per pixel (replay and simulator).
-    Rgb24,
-}
-
-/// What came with a frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FrameMeta {
-    /// Driver sequence number (gaps = frames the driver dropped).
-    pub sequence: u32,
-    /// Age of the frame when [`Camera::latest`] returned it (capture timestamp → now).
-    pub age: Duration,
-    pub width: u32,
-    pub height: u32,
-    pub format: PixelFormat,
-}
-
-/// A frame buffer sized once at start-up and reused for every frame.
-#[derive(Debug)]
-pub struct FrameBuf {
-    data: Vec<u8>,
-    len: usize,
-    pub meta: Option<FrameMeta>,
-}
-
-impl FrameBuf {
-    /// A buffer that holds frames of up to `capacity` bytes.
-    pub fn with_capacity(capacity: usize) -> Self {
-        FrameBuf {
-            data: vec![0; capacity],
-            len: 0,
-            meta: None,
-        }
-    }
-    pub fn capacity(&self) -> usize {
-        self.data.len()
-    }
-    /// The frame's bytes (`bytesused`, not the whole buffer).
-    pub fn bytes(&self) -> &[u8] {
-        &self.data[..self.len]
-    }
-    /// Copy `src` in; errors (without touching the old frame) if it does not fit.
-    pub fn fill(&mut self, src: &[u8], meta: FrameMeta) -> Result<(), CameraError> {
-        if src.len() > self.data.len() {
-            return Err(CameraError::FrameTooLarge {
-                len: src.len(),
-                capacity: self.data.len(),
-            });
-        }
-        self.data[..src.len()].copy_from_slice(src);
-        self.len = src.len();
-        self.meta = Some(meta);
-        Ok(())
-    }
-    /// Write in place: `f` gets the whole buffer and returns how many bytes it wrote.
-    pub fn fill_with(&mut self, meta: FrameMeta, f: impl FnOnce(&mut [u8]) -> usize) {
-        let n = f(&mut self.data);
-        self.len = n.min(self.data.len());
-        self.meta = Some(meta);
-    }
-}
-
 /// Counters every backend keeps.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CameraStats {
+    /// Frames captured.
     pub frames: u64,
     /// Frames captured but replaced by a newer one before anybody read them, plus
     /// sequence gaps reported by the driver.
     pub dropped: u64,
+    /// Times a lost device was reopened.
     pub reopens: u64,
+    /// Failures: lost or stalled streams, failed reopens, bad or undeliverable frames.
     pub errors: u64,
 }
 
@@ -121,57 +57,84 @@ pub trait Camera: Send {
     fn latest(&mut self, out: &mut FrameBuf) -> Result<Option<FrameMeta>, CameraError>;
     /// Largest frame in bytes, known after `start` (size `FrameBuf`s with it).
     fn max_frame_bytes(&self) -> usize;
+    /// The counters so far.
     fn stats(&self) -> CameraStats;
     /// Stop streaming and close the device.
     fn stop(&mut self);
 }
 
+/// A camera failure.
 #[derive(Debug, Error)]
 pub enum CameraError {
+    /// The device could not be opened.
     #[error(
         "camera {device}: cannot open: {source} (is it plugged in, and is the user in group video?)"
     )]
     Open {
+        /// The device path (or `sim-camera`).
         device: String,
+        /// The error from opening it.
         source: std::io::Error,
     },
+    /// A device operation (an ioctl) failed.
     #[error("camera {device}: {op} failed: {source}")]
     Io {
+        /// The device path.
         device: String,
+        /// The operation, e.g. `VIDIOC_S_FMT`.
         op: &'static str,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// The driver granted another size or pixel format than configured.
     #[error(
         "camera {device}: driver granted {got}, but {wanted} was configured (change camera.* in the board config)"
     )]
     Negotiation {
+        /// The device path (or `sim-camera`).
         device: String,
+        /// What was configured.
         wanted: String,
+        /// What the driver granted.
         got: String,
     },
+    /// No new frame for too long; the backend reopens the device.
     #[error("camera {device}: no frame for {since:?} (stalled or unplugged); reopening")]
-    Stalled { device: String, since: Duration },
-    #[error("camera {device}: device lost ({what}); reopening with backoff")]
-    Lost { device: String, what: String },
-    #[error("camera: frame of {len} bytes does not fit the {capacity}-byte buffer")]
-    FrameTooLarge { len: usize, capacity: usize },
-    #[error("camera: frame is {got} bytes, a {width}x{height} {format:?} frame needs {need}")]
-    ShortFrame {
-        width: u32,
-        height: u32,
-        format: PixelFormat,
-        got: usize,
-        need: usize,
+    Stalled {
+        /// The device path (or `sim-camera`).
+        device: String,
+        /// Time since the last frame.
+        since: Duration,
     },
-    #[error("camera: cannot decode {format:?} frame: {what}")]
-    Decode { format: PixelFormat, what: String },
+    /// The device is gone (or not started); the backend reopens it with backoff.
+    #[error("camera {device}: device lost ({what}); reopening with backoff")]
+    Lost {
+        /// The device path (or `sim-camera`).
+        device: String,
+        /// Why it counts as lost.
+        what: String,
+    },
+    /// A frame that does not fit its buffer or does not decode.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+    /// The replay folder or one of its frames cannot be used.
     #[error("camera replay {path}: {what}")]
-    Replay { path: String, what: String },
+    Replay {
+        /// The folder, the frame file, or `camera.replay_dir` when it is not set.
+        path: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// The backend is behind a cargo feature this build lacks.
     #[error("camera: backend {0:?} is not built in (rebuild with --features v4l2)")]
     NotBuilt(&'static str),
-    /// Preprocessor set-up, or a frame that does not match it.
-    #[error("camera preprocessing: {0}")]
-    Preprocess(String),
+    /// The simulated camera cannot render what was asked.
+    #[error("sim camera: {what}")]
+    Sim {
+        /// What it cannot render.
+        what: String,
+    },
+    /// [`open`] was asked for `backend = "sim"`, which only the simulator can make.
     #[error(
         "camera: backend \"sim\" is the simulator's camera (made by armpilot::sim), not by camera::open"
     )]
@@ -200,8 +163,11 @@ pub fn open(cfg: &CameraConfig, clock: Arc<dyn Clock>) -> Result<Box<dyn Camera>
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CameraBackend {
+    /// A V4L2 webcam (cargo feature `v4l2`).
     V4l2,
+    /// A folder of recorded frames ([`replay::ReplayCamera`]).
     Replay,
+    /// The simulator's rendered camera.
     Sim,
 }
 
@@ -209,6 +175,7 @@ pub enum CameraBackend {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
+    /// Where frames come from.
     pub backend: CameraBackend,
     /// V4L2 device node.
     #[serde(default = "default_device")]
@@ -216,9 +183,13 @@ pub struct CameraConfig {
     /// Folder of PNG/JPEG frames for `backend = "replay"`.
     #[serde(default)]
     pub replay_dir: Option<String>,
+    /// Frame width in pixels (16..=4096; even for YUYV).
     pub width: u32,
+    /// Frame height in pixels (16..=4096).
     pub height: u32,
+    /// Frame rate in Hz (1..=240).
     pub fps: u32,
+    /// Pixel format to request.
     pub format: PixelFormat,
     /// mmap buffers (2..=8; few keeps latency low).
     #[serde(default = "default_buffers")]
@@ -238,38 +209,36 @@ fn default_buffers() -> u32 {
 }
 
 impl CameraConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// Check size, rate, buffers, max age, replay folder and crop.
+    pub fn validate(&self) -> Result<(), FieldError> {
         if !(16..=4096).contains(&self.width) || !(16..=4096).contains(&self.height) {
-            return Err((
-                "camera.width".into(),
-                "16..=4096 by 16..=4096 pixels".into(),
+            return Err(FieldError::new(
+                "camera.width",
+                "16..=4096 by 16..=4096 pixels",
             ));
         }
         if self.format == PixelFormat::Yuyv && !self.width.is_multiple_of(2) {
-            return Err(("camera.width".into(), "an even width for YUYV".into()));
+            return Err(FieldError::new("camera.width", "an even width for YUYV"));
         }
         if !(1..=240).contains(&self.fps) {
-            return Err(("camera.fps".into(), "1..=240".into()));
+            return Err(FieldError::new("camera.fps", "1..=240"));
         }
         if !(2..=8).contains(&self.buffers) {
-            return Err(("camera.buffers".into(), "2..=8".into()));
+            return Err(FieldError::new("camera.buffers", "2..=8"));
         }
         if self.max_age_ms == 0 {
-            return Err(("camera.max_age_ms".into(), "a positive age".into()));
+            return Err(FieldError::new("camera.max_age_ms", "a positive age"));
         }
         if self.backend == CameraBackend::Replay && self.replay_dir.is_none() {
-            return Err((
-                "camera.replay_dir".into(),
-                "a folder of frames for backend = \"replay\"".into(),
+            return Err(FieldError::new(
+                "camera.replay_dir",
+                "a folder of frames for backend = \"replay\"",
             ));
         }
-        if let Some([x0, y0, x1, y1]) = self.crop
-            && !(0.0 <= x0 && x0 < x1 && x1 <= 1.0 && 0.0 <= y0 && y0 < y1 && y1 <= 1.0)
+        if let Some(crop) = self.crop
+            && !crop_is_valid(crop)
         {
-            return Err((
-                "camera.crop".into(),
-                "[x0, y0, x1, y1] fractions, 0 <= x0 < x1 <= 1".into(),
-            ));
+            return Err(FieldError::new("camera.crop", CROP_EXPECTED));
         }
         Ok(())
     }

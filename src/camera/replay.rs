@@ -80,6 +80,7 @@ impl ReplayCamera {
     pub fn len(&self) -> usize {
         self.frames.len()
     }
+    /// True if no frames are loaded (always before `start`).
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
@@ -185,7 +186,7 @@ impl Camera for ReplayCamera {
         let frame = &self.frames[(index % self.frames.len() as u64) as usize];
         if let Err(e) = out.fill(frame, meta) {
             self.stats.errors += 1;
-            return Err(e);
+            return Err(e.into());
         }
         if let Some(last) = self.last {
             self.stats.dropped += index.saturating_sub(last + 1);

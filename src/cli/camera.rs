@@ -7,13 +7,13 @@
 //! The image spec (size, crop, channel order, normalisation) is read from the bundle's
 //! `manifest.toml`; the board's `camera.crop` overrides the crop, as in the control loop.
 
-use crate::camera::convert::to_rgb_image;
-use crate::camera::preprocess::Preprocessor;
-use crate::camera::{self, FrameBuf};
-use crate::clock::{Clock, MonotonicClock};
-use crate::config::BoardConfig;
-use crate::model::manifest::{ChannelOrder, ImageSpec, Manifest};
 use anyhow::{Context, anyhow, bail};
+use armpilot::board::BoardConfig;
+use armpilot::camera::{self, FrameBuf};
+use armpilot::clock::{Clock, MonotonicClock};
+use armpilot::frame::convert::to_rgb_image;
+use armpilot::model::image::Preprocessor;
+use armpilot::model::manifest::{ChannelOrder, ImageSpec};
 use image::{Rgb, RgbImage};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -69,18 +69,7 @@ fn snapshot(a: SnapshotArgs) -> anyhow::Result<()> {
         .bundle
         .clone()
         .unwrap_or_else(crate::cli::model::default_bundle_dir);
-    let path = bundle.join("manifest.toml");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    let manifest = Manifest::parse(&text).with_context(|| format!("{}", path.display()))?;
-    manifest.validate().map_err(|e| {
-        anyhow!(
-            "{}: field {}: expected {}",
-            path.display(),
-            e.field,
-            e.expected
-        )
-    })?;
+    let manifest = armpilot::model::read_manifest(&bundle)?;
 
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let mut cam = camera::open(&board.camera, clock.clone())?;

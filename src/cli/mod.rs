@@ -5,5 +5,6 @@ pub mod camera;
 pub mod model;
 pub mod run;
 pub mod servo;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod store;

@@ -1,10 +1,10 @@
 //! `armpilot check` and `armpilot bench`: is this bundle sound, and how fast is it here?
 
-use crate::alloc_probe::AllocCounts;
-use crate::model::manifest::MAX_JOINTS;
-use crate::model::{Bundle, MdnParams};
-use crate::policy::Policy;
 use anyhow::{Context, Result, bail};
+use armpilot::alloc_probe::AllocCounts;
+use armpilot::model::manifest::MAX_JOINTS;
+use armpilot::model::{Bundle, MdnParams};
+use armpilot::policy::Policy;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -60,7 +60,7 @@ pub fn check(args: CheckArgs) -> Result<()> {
         m.mdn.default_bias
     );
     println!("  sha256 of {} files verified", m.files.len());
-    let report = crate::model::golden::replay(&mut b)?;
+    let report = armpilot::model::golden::replay(&mut b)?;
     println!("  golden vectors (tolerance {:e}):", report.tolerance);
     for (what, n, err) in &report.rows {
         let mark = if *err <= report.tolerance {
@@ -151,12 +151,16 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(t50),
         ms(t99)
     );
-    println!(
-        "allocations per tick: ours {:.1}, tract {:.1} ({:.0} KiB)",
-        allocs.ours as f64 / n as f64,
-        allocs.tract as f64 / n as f64,
-        allocs.tract_bytes as f64 / n as f64 / 1024.0
-    );
+    if cfg!(feature = "alloc-count") {
+        println!(
+            "allocations per tick: ours {:.1}, tract {:.1} ({:.0} KiB)",
+            allocs.ours as f64 / n as f64,
+            allocs.tract as f64 / n as f64,
+            allocs.tract_bytes as f64 / n as f64 / 1024.0
+        );
+    } else {
+        println!("allocations per tick: not counted (built without the cargo feature alloc-count)");
+    }
     Ok(())
 }
 

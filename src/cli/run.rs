@@ -9,11 +9,11 @@
 //! restarted by systemd (`WatchdogSec` in board/armpilot.service).
 
 use crate::cli::model::default_bundle_dir;
-use crate::config::BoardConfig;
-use crate::model::Bundle;
-use crate::runtime::reload::Reloader;
-use crate::runtime::{LoopSettings, Runtime, devices};
 use anyhow::{Context, Result};
+use armpilot::board::BoardConfig;
+use armpilot::pipeline::{self, Origin};
+use armpilot::runtime::reload::Reloader;
+use armpilot::runtime::{Runtime, devices};
 use sd_notify::NotifyState;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -36,21 +36,22 @@ pub struct RunArgs {
     pub seconds: Option<f64>,
 }
 
-/// Which bundle to run, and why.
-pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, &'static str) {
+/// Which bundle to run, and where it comes from (which decides whether its signature
+/// is checked: see `pipeline::Origin`).
+pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, Origin) {
     if let Some(b) = arg {
-        return (b.to_path_buf(), "--bundle");
+        return (b.to_path_buf(), Origin::CommandLine);
     }
-    if let Some(current) = crate::store::Store::open(&board.store.root)
+    if let Some(current) = armpilot::store::Store::open(&board.store.root)
         .ok()
         .and_then(|s| s.current())
     {
-        return (current, "store current");
+        return (current, Origin::Store);
     }
     if let Some(b) = &board.control.bundle {
-        return (b.clone(), "control.bundle");
+        return (b.clone(), Origin::BoardConfig);
     }
-    (default_bundle_dir(), "packaged default")
+    (default_bundle_dir(), Origin::Packaged)
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
@@ -63,16 +64,10 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(p) = args.port {
         board.serial.port = p;
     }
-    let (dir, why) = choose_bundle(args.bundle.as_deref(), &board);
-    log::info!("bundle {} ({why})", dir.display());
-    // Installed bundles must carry a trusted signature when keys are configured; the
-    // packaged default and an explicit --bundle are the operator's own choice.
-    if why == "store current" || why == "control.bundle" {
-        crate::store::sign::check(&dir, &dir.display().to_string(), &board.store.trusted_keys)?;
-    }
-    let mut bundle = Bundle::open(&dir)?;
-    bundle.check_golden()?;
-    let settings = LoopSettings::resolve(&board, &bundle);
+    let (dir, origin) = choose_bundle(args.bundle.as_deref(), &board);
+    log::info!("bundle {} ({})", dir.display(), origin.describe());
+    let pipe = pipeline::prepare(&board, &dir, origin)
+        .with_context(|| format!("bundle {}", dir.display()))?;
 
     let term = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
@@ -83,13 +78,14 @@ pub fn run(args: RunArgs) -> Result<()> {
         .context("installing SIGHUP")?;
 
     let dev = devices::open_real(&board)?;
-    let mut rt = Runtime::new(board.clone(), bundle, dev)?;
+    let settings = pipe.settings().clone();
+    let mut rt = Runtime::new(board.clone(), pipe, dev)?;
     rt.start()?;
     let reloader = Reloader::spawn(
         board.clone(),
         settings,
         board.store.root.clone(),
-        rt.policy().bundle(),
+        rt.pipeline(),
         hup,
         Duration::from_secs(1),
     );

@@ -13,12 +13,12 @@
 //!
 //! `--port` overrides `serial.port` (e.g. `--port /dev/ttyUSB0` before the udev rule is in).
 
-use crate::clock::MonotonicClock;
-use crate::config::BoardConfig;
-use crate::servo::ServoBus;
-use crate::servo::arm::Arm;
-use crate::servo::serial::SerialBus;
 use anyhow::{Context, Result, bail};
+use armpilot::board::BoardConfig;
+use armpilot::clock::MonotonicClock;
+use armpilot::servo::ServoBus;
+use armpilot::servo::arm::Arm;
+use armpilot::servo::serial::SerialBus;
 use std::path::PathBuf;
 
 /// The board config on the robot.
@@ -125,7 +125,7 @@ fn query<B: ServoBus>(arm: &mut Arm<B>) -> Result<()> {
     let moving = arm.bus_mut().move_status()?;
     println!(
         "moving   {}",
-        if moving == crate::servo::MoveStatus::Moving {
+        if moving == armpilot::servo::MoveStatus::Moving {
             "yes"
         } else {
             "no"

@@ -5,14 +5,14 @@
 //! real time unless `--realtime`. Prints the per-stage latency summary and writes a
 //! contact sheet PNG of what the camera saw, with the commanded joints as bars.
 
-use crate::buttons::ButtonEvent;
 use crate::cli::model::default_bundle_dir;
-use crate::config::BoardConfig;
-use crate::model::Bundle;
-use crate::runtime::simboard::{open_sim, sim_board_config};
-use crate::runtime::{Runtime, TickOutcome};
-use crate::sim::ContactSheet;
 use anyhow::{Context, Result, bail};
+use armpilot::board::BoardConfig;
+use armpilot::buttons::ButtonEvent;
+use armpilot::pipeline::{self, Origin};
+use armpilot::runtime::simboard::{open_sim, sim_board_config};
+use armpilot::runtime::{Runtime, TickOutcome};
+use armpilot::sim::ContactSheet;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -102,10 +102,14 @@ pub fn run(args: SimArgs) -> Result<()> {
         .map(|p| parse_press(p))
         .collect::<Result<Vec<_>>>()?;
     script.sort_by_key(|p| p.0);
-    let dir = args.bundle.clone().unwrap_or_else(default_bundle_dir);
-    let bundle = Bundle::open(&dir)?;
+    let (dir, origin) = match &args.bundle {
+        Some(b) => (b.clone(), Origin::CommandLine),
+        None => (default_bundle_dir(), Origin::Packaged),
+    };
+    let pipe = pipeline::prepare(&board, &dir, origin)
+        .with_context(|| format!("bundle {}", dir.display()))?;
     let (devices, _sim) = open_sim(&board, &script, args.realtime)?;
-    let mut rt = Runtime::new(board.clone(), bundle, devices)?;
+    let mut rt = Runtime::new(board.clone(), pipe, devices)?;
     let wall = Instant::now();
     rt.start()?;
     let period = rt.settings().period;
@@ -116,9 +120,12 @@ pub fn run(args: SimArgs) -> Result<()> {
     let mut n = 0u64;
     while rt.devices().clock.now() < until {
         let outcome = rt.tick()?;
-        if outcome == TickOutcome::Commanded && n.is_multiple_of(every) {
+        if outcome == TickOutcome::Commanded
+            && n.is_multiple_of(every)
+            && let Some(frame) = rt.last_frame()
+        {
             let pulses = rt.devices().arm.last_commanded().to_vec();
-            sheet.add_labelled(rt.last_frame(), &pulses, n)?;
+            sheet.add_labelled(frame, &pulses, n)?;
         }
         n += 1;
         let next = rt.next_deadline();

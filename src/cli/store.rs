@@ -1,9 +1,9 @@
 //! `armpilot install | rollback | status | gc | sign | keygen`: the bundle store from the
 //! command line (see `armpilot::store` for what each does and why it is safe).
 
-use crate::config::BoardConfig;
-use crate::store::{InstallOptions, ServiceStatus, Source, Store, sign, verify_bundle_dir};
 use anyhow::{Context, Result, bail};
+use armpilot::board::BoardConfig;
+use armpilot::store::{InstallOptions, ServiceStatus, Source, Store, sign, verify_bundle_dir};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
@@ -136,9 +136,9 @@ pub fn install(a: InstallArgs) -> Result<()> {
     if let Some(k) = &r.signed_by {
         say!("  signature: ok (key {}…)", &k[..16]);
     }
-    let [rx, hash, load, golden] = r.timings.map(|d| d.as_secs_f64());
+    let [rx, checked] = r.timings.map(|d| d.as_secs_f64());
     say!(
-        "  received {rx:.2} s, hashes {hash:.2} s, models loaded {load:.2} s, golden vectors {golden:.2} s \
+        "  received {rx:.2} s; hashes, models, golden vectors, board fit and warm-up {checked:.2} s \
          (max abs error {:.1e})",
         r.golden_max_error
     );

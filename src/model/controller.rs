@@ -12,13 +12,18 @@ use tract_onnx::prelude::TValue;
 /// The raw mixture parameters of one step (before softmax/exp and the bias).
 #[derive(Debug, Clone)]
 pub struct MdnParams {
+    /// Mixture components in use; only the first `len` entries of each array count.
     pub len: usize,
+    /// Component means.
     pub mu: [f32; MAX_COMPONENTS],
+    /// Component standard deviations before the activation (`exp` or `softplus`).
     pub sigma_raw: [f32; MAX_COMPONENTS],
+    /// Mixture-weight logits (before softmax).
     pub alpha_logits: [f32; MAX_COMPONENTS],
 }
 
 impl MdnParams {
+    /// All zeros, for `len` components.
     pub fn new(len: usize) -> Self {
         MdnParams {
             len,
@@ -27,17 +32,21 @@ impl MdnParams {
             alpha_logits: [0.0; MAX_COMPONENTS],
         }
     }
+    /// The `len` means in use.
     pub fn mu(&self) -> &[f32] {
         &self.mu[..self.len]
     }
+    /// The `len` raw standard deviations in use.
     pub fn sigma_raw(&self) -> &[f32] {
         &self.sigma_raw[..self.len]
     }
+    /// The `len` weight logits in use.
     pub fn alpha_logits(&self) -> &[f32] {
         &self.alpha_logits[..self.len]
     }
 }
 
+/// The loaded controller network and its recurrent state.
 #[derive(Debug)]
 pub struct Controller {
     net: Net,
@@ -48,6 +57,7 @@ pub struct Controller {
 }
 
 impl Controller {
+    /// Load the manifest's controller file from `dir`, checked against the manifest; state zeroed.
     pub fn load(dir: &Path, m: &Manifest) -> Result<Controller, BundleError> {
         let c = &m.controller;
         let k = m.mdn.components;
@@ -75,9 +85,11 @@ impl Controller {
         })
     }
 
+    /// Length of the features input of one step.
     pub fn feature_len(&self) -> usize {
         self.features
     }
+    /// Mixture components of the head.
     pub fn components(&self) -> usize {
         self.components
     }

@@ -5,6 +5,7 @@ use super::manifest::Manifest;
 use super::net::{Net, Port, as_f32};
 use std::path::Path;
 
+/// The loaded encoder network.
 #[derive(Debug)]
 pub struct Encoder {
     net: Net,
@@ -13,6 +14,7 @@ pub struct Encoder {
 }
 
 impl Encoder {
+    /// Load the manifest's encoder file from `dir`, checked against the manifest.
     pub fn load(dir: &Path, m: &Manifest) -> Result<Encoder, BundleError> {
         let (h, w) = (m.image.height, m.image.width);
         let latent = m.encoder.latent_size;
@@ -29,9 +31,11 @@ impl Encoder {
         })
     }
 
+    /// Values in one input image (`3 * height * width`).
     pub fn image_len(&self) -> usize {
         self.image_len
     }
+    /// Values in the latent mean it outputs.
     pub fn latent_len(&self) -> usize {
         self.latent
     }

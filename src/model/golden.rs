@@ -20,6 +20,7 @@ pub struct Golden {
 }
 
 impl Golden {
+    /// Read `spec.file` from `dir` and index its tensors; errors if any runs past the file.
     pub fn read(dir: &Path, spec: &GoldenSpec) -> Result<Golden, BundleError> {
         let path = dir.join(&spec.file);
         let file = path.display().to_string();
@@ -58,6 +59,7 @@ impl Golden {
         Ok(Golden { file, data, index })
     }
 
+    /// The floats of tensor `name`; an error if it is not listed.
     pub fn get(&self, name: &str) -> Result<&[f32], BundleError> {
         self.index
             .get(name)
@@ -69,6 +71,7 @@ impl Golden {
             })
     }
 
+    /// Whether tensor `name` is listed.
     pub fn has(&self, name: &str) -> bool {
         self.index.contains_key(name)
     }
@@ -77,15 +80,18 @@ impl Golden {
 /// Max abs error per output group, from a replay.
 #[derive(Debug, Clone, Default)]
 pub struct GoldenReport {
+    /// Largest allowed abs error (the manifest's `golden.tolerance`).
     pub tolerance: f32,
     /// (what, cases compared, max abs error)
     pub rows: Vec<(String, usize, f32)>,
 }
 
 impl GoldenReport {
+    /// The largest error over all rows (0 with no rows).
     pub fn max_error(&self) -> f32 {
         self.rows.iter().map(|r| r.2).fold(0.0, f32::max)
     }
+    /// At least one row, each with a case compared and within the tolerance.
     pub fn passed(&self) -> bool {
         !self.rows.is_empty() && self.rows.iter().all(|r| r.1 > 0 && r.2 <= self.tolerance)
     }
@@ -119,8 +125,10 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
     let Some(spec) = &m.golden else {
         return Err(BundleError::Field {
             path: bundle.dir().join("manifest.toml").display().to_string(),
-            field: "golden".into(),
-            expected: "a [golden] table (the bundle has no golden vectors to check)".into(),
+            source: super::FieldError::new(
+                "golden",
+                "a [golden] table (the bundle has no golden vectors to check)",
+            ),
         });
     };
     let g = Golden::read(bundle.dir(), spec)?;

@@ -4,6 +4,7 @@
 //! later stage (loading the ONNX files, sampling, the board compatibility check) relies
 //! on what is checked here. See README "Bundle format" for an annotated example.
 
+pub use crate::field::FieldError;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
@@ -11,18 +12,28 @@ use std::collections::BTreeMap;
 pub const FORMAT_VERSION: u32 = 1;
 /// Upper bounds of the fixed-size buffers in the policy (checked at load).
 pub const MAX_JOINTS: usize = 8;
+/// Most task names a manifest may list.
 pub const MAX_TASKS: usize = 8;
+/// Most mixture components (`mdn.components`) a model may have.
 pub const MAX_COMPONENTS: usize = 64;
 
+/// A parsed `manifest.toml`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
+    /// Bundle format version; must equal [`FORMAT_VERSION`].
     pub format_version: u32,
+    /// `[model]`: name, version and description.
     pub model: ModelInfo,
+    /// `[image]`: the encoder's input image.
     pub image: ImageSpec,
+    /// `[encoder]`: the encoder network.
     pub encoder: EncoderSpec,
+    /// `[controller]`: the recurrent controller network.
     pub controller: ControllerSpec,
+    /// `[mdn]`: the mixture-density head.
     pub mdn: MdnSpec,
+    /// `[control]`: control-loop settings.
     pub control: ControlSpec,
     /// Task names, in one-hot order.
     pub tasks: Vec<String>,
@@ -30,28 +41,38 @@ pub struct Manifest {
     pub joints: Vec<JointSpec>,
     /// sha256 (lower-case hex) of every other file in the bundle, by file name.
     pub files: BTreeMap<String, String>,
+    /// `[golden]`: golden vectors for `armpilot check`, if the bundle has them.
     pub golden: Option<GoldenSpec>,
 }
 
+/// `[model]`: identifies the trained model.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelInfo {
+    /// Model name (non-empty).
     pub name: String,
+    /// Model version (non-empty).
     pub version: String,
+    /// Free-text description; empty if absent.
     #[serde(default)]
     pub description: String,
 }
 
+/// Channel order of the network's input image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ChannelOrder {
+    /// Red, green, blue.
     Rgb,
+    /// Blue, green, red.
     Bgr,
 }
 
+/// Memory layout of the network's input tensor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Layout {
+    /// Batch, channel, height, width (`[1, 3, height, width]`).
     Nchw,
 }
 
@@ -60,12 +81,19 @@ pub enum Layout {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ImageSpec {
+    /// Input width in pixels (8..=1024).
     pub width: usize,
+    /// Input height in pixels (8..=1024).
     pub height: usize,
+    /// Channel order of the input (and of `mean`/`std`).
     pub channel_order: ChannelOrder,
+    /// Tensor layout of the input.
     pub layout: Layout,
+    /// Per-channel mean subtracted after scaling to 0..1.
     pub mean: [f32; 3],
+    /// Per-channel standard deviation divided by (finite, > 0).
     pub std: [f32; 3],
+    /// Crop `[x0, y0, x1, y1]` as fractions of the raw frame; default the whole frame.
     #[serde(default = "full_crop")]
     pub crop: [f32; 4],
 }
@@ -74,14 +102,17 @@ fn full_crop() -> [f32; 4] {
     [0.0, 0.0, 1.0, 1.0]
 }
 
+/// `[encoder]`: the image encoder network.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EncoderSpec {
+    /// ONNX file name inside the bundle.
     pub file: String,
     /// Name of the single input, shape `[1, 3, height, width]`.
     pub input: String,
     /// Name of output 0, the latent mean, shape `[1, latent_size]`.
     pub output: String,
+    /// Length of the latent vector (1..=4096).
     pub latent_size: usize,
 }
 
@@ -99,11 +130,15 @@ pub enum FeatureBlock {
     JointIndex,
 }
 
+/// One recurrent state tensor of the controller, carried from step to step.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateSpec {
+    /// Name of the controller input that takes the state.
     pub input: String,
+    /// Name of the controller output that gives the next state.
     pub output: String,
+    /// State length; the tensor's shape is `[1, size]` (1..=4096).
     pub size: usize,
 }
 
@@ -113,16 +148,23 @@ pub struct StateSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSpec {
+    /// ONNX file name inside the bundle.
     pub file: String,
+    /// Name of the feature-vector input.
     pub features_input: String,
     /// Feature blocks, concatenated in this order.
     pub features: Vec<FeatureBlock>,
+    /// Recurrent state tensors, in input/output order.
     pub state: Vec<StateSpec>,
+    /// Name of the output with the component means.
     pub mu: String,
+    /// Name of the output with the raw component widths (before [`SigmaActivation`]).
     pub sigma: String,
+    /// Name of the output with the component weight logits.
     pub alpha: String,
 }
 
+/// How the raw `sigma` output becomes a standard deviation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SigmaActivation {
@@ -132,15 +174,19 @@ pub enum SigmaActivation {
     Softplus,
 }
 
+/// `[mdn]`: the mixture-density head.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MdnSpec {
+    /// Number of mixture components (1..=[`MAX_COMPONENTS`]).
     pub components: usize,
+    /// Activation applied to the raw `sigma` output.
     pub sigma_activation: SigmaActivation,
     /// The paper's sampling bias b (0 = unbiased, 10 = most probable point); 1 worked best.
     pub default_bias: f32,
 }
 
+/// `[control]`: control-loop settings.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControlSpec {
@@ -153,15 +199,20 @@ pub struct ControlSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct JointSpec {
+    /// Joint name (unique within the manifest).
     pub name: String,
+    /// Pulse width in µs at `y = 0`.
     pub pulse_offset: f32,
+    /// µs of pulse per unit of `y` (finite, non-zero).
     pub pulse_scale: f32,
 }
 
 impl JointSpec {
+    /// Model value `y` → pulse width in µs.
     pub fn to_pulse(&self, y: f32) -> f32 {
         self.pulse_offset + self.pulse_scale * y
     }
+    /// Pulse width in µs → model value `y`.
     pub fn from_pulse(&self, pulse: f32) -> f32 {
         (pulse - self.pulse_offset) / self.pulse_scale
     }
@@ -171,48 +222,39 @@ impl JointSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GoldenSpec {
+    /// Golden file name inside the bundle.
     pub file: String,
     /// Maximum absolute error accepted when replaying them.
     pub tolerance: f32,
+    /// The tensors stored in the file.
     pub tensors: Vec<GoldenTensor>,
 }
 
+/// One tensor in the golden file.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GoldenTensor {
+    /// Tensor name (e.g. `encoder.0.input`, `step.0.<port name>`).
     pub name: String,
+    /// Start in the file, in floats (not bytes).
     pub offset: usize,
+    /// Tensor shape.
     pub shape: Vec<usize>,
 }
 
 impl GoldenTensor {
+    /// Number of floats (the product of `shape`).
     pub fn len(&self) -> usize {
         self.shape.iter().product()
     }
+    /// True if the tensor holds no values.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 }
 
-/// A manifest field that fails validation: `field` is the dotted TOML path.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FieldError {
-    pub field: String,
-    pub expected: String,
-}
-
-fn check(ok: bool, field: &str, expected: impl Into<String>) -> Result<(), FieldError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(FieldError {
-            field: field.to_string(),
-            expected: expected.into(),
-        })
-    }
-}
-
 impl Manifest {
+    /// Parse `manifest.toml` text (no validation; see [`Manifest::validate`]).
     pub fn parse(text: &str) -> Result<Manifest, toml::de::Error> {
         toml::from_str(text)
     }
@@ -230,179 +272,6 @@ impl Manifest {
             })
             .sum()
     }
-
-    /// Every check that needs nothing but the manifest itself.
-    pub fn validate(&self) -> Result<(), FieldError> {
-        check(
-            self.format_version == FORMAT_VERSION,
-            "format_version",
-            format!(
-                "{FORMAT_VERSION} (this runtime reads format {FORMAT_VERSION}, the bundle says {})",
-                self.format_version
-            ),
-        )?;
-        check(
-            !self.model.name.is_empty(),
-            "model.name",
-            "a non-empty name",
-        )?;
-        check(
-            !self.model.version.is_empty(),
-            "model.version",
-            "a non-empty version",
-        )?;
-        let im = &self.image;
-        check(
-            (8..=1024).contains(&im.width),
-            "image.width",
-            "8..=1024 pixels",
-        )?;
-        check(
-            (8..=1024).contains(&im.height),
-            "image.height",
-            "8..=1024 pixels",
-        )?;
-        check(
-            im.std.iter().all(|s| s.is_finite() && *s > 0.0),
-            "image.std",
-            "three finite values > 0",
-        )?;
-        check(
-            im.mean.iter().all(|m| m.is_finite()),
-            "image.mean",
-            "three finite values",
-        )?;
-        let [x0, y0, x1, y1] = im.crop;
-        check(
-            (0.0..1.0).contains(&x0)
-                && (0.0..1.0).contains(&y0)
-                && x1 > x0
-                && y1 > y0
-                && x1 <= 1.0
-                && y1 <= 1.0,
-            "image.crop",
-            "[x0, y0, x1, y1] fractions with 0 <= x0 < x1 <= 1 and 0 <= y0 < y1 <= 1",
-        )?;
-        check(
-            (1..=4096).contains(&self.encoder.latent_size),
-            "encoder.latent_size",
-            "1..=4096",
-        )?;
-        check(
-            !self.tasks.is_empty() && self.tasks.len() <= MAX_TASKS,
-            "tasks",
-            format!("1..={MAX_TASKS} task names"),
-        )?;
-        check(
-            !self.joints.is_empty() && self.joints.len() <= MAX_JOINTS,
-            "joints",
-            format!("1..={MAX_JOINTS} joints"),
-        )?;
-        for (i, j) in self.joints.iter().enumerate() {
-            let field = format!("joints[{i}].pulse_scale");
-            check(
-                j.pulse_scale.is_finite() && j.pulse_scale != 0.0,
-                &field,
-                "a finite, non-zero scale",
-            )?;
-            check(
-                j.pulse_offset.is_finite(),
-                &format!("joints[{i}].pulse_offset"),
-                "a finite offset",
-            )?;
-            for k in 0..i {
-                check(
-                    self.joints[k].name != j.name,
-                    &format!("joints[{i}].name"),
-                    "a name not used by another joint",
-                )?;
-            }
-        }
-        let c = &self.controller;
-        check(
-            !c.features.is_empty(),
-            "controller.features",
-            "at least one feature block",
-        )?;
-        for (i, b) in c.features.iter().enumerate() {
-            check(
-                !c.features[..i].contains(b),
-                &format!("controller.features[{i}]"),
-                "each block at most once",
-            )?;
-        }
-        check(
-            c.features.contains(&FeatureBlock::Latent),
-            "controller.features",
-            "a list containing \"latent\" (the controller must see the camera)",
-        )?;
-        for (i, s) in c.state.iter().enumerate() {
-            check(
-                (1..=4096).contains(&s.size),
-                &format!("controller.state[{i}].size"),
-                "1..=4096",
-            )?;
-        }
-        check(
-            (1..=MAX_COMPONENTS).contains(&self.mdn.components),
-            "mdn.components",
-            format!("1..={MAX_COMPONENTS}"),
-        )?;
-        check(
-            self.mdn.default_bias.is_finite() && (0.0..=10.0).contains(&self.mdn.default_bias),
-            "mdn.default_bias",
-            "a bias b in 0..=10",
-        )?;
-        check(
-            self.control.rate_hz.is_finite()
-                && self.control.rate_hz > 0.0
-                && self.control.rate_hz <= 100.0,
-            "control.rate_hz",
-            "a rate in (0, 100] Hz",
-        )?;
-        for f in [&self.encoder.file, &self.controller.file] {
-            check(
-                self.files.contains_key(f),
-                "files",
-                format!("a sha256 entry for \"{f}\""),
-            )?;
-        }
-        for (name, h) in &self.files {
-            check(
-                h.len() == 64 && h.bytes().all(|b| b.is_ascii_hexdigit()),
-                &format!("files.\"{name}\""),
-                "a 64-digit hex sha256",
-            )?;
-            check(
-                !name.contains('/')
-                    && !name.contains('\\')
-                    && name != ".."
-                    && name != "."
-                    && name != "manifest.toml",
-                &format!("files.\"{name}\""),
-                "a plain file name inside the bundle directory",
-            )?;
-        }
-        if let Some(g) = &self.golden {
-            check(
-                self.files.contains_key(&g.file),
-                "files",
-                format!("a sha256 entry for \"{}\"", g.file),
-            )?;
-            check(
-                g.tolerance.is_finite() && g.tolerance > 0.0,
-                "golden.tolerance",
-                "a finite value > 0",
-            )?;
-            for (i, t) in g.tensors.iter().enumerate() {
-                let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
-                check(
-                    n.is_some_and(|n| n <= 1 << 28),
-                    &format!("golden.tensors[{i}].shape"),
-                    "a shape of at most 2^28 values",
-                )?;
-            }
-        }
-        Ok(())
-    }
 }
+
+mod validate;

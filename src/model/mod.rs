@@ -6,74 +6,135 @@
 //! every input shape fixed, checks every name, shape and dtype against the manifest, and
 //! optimises once. [`Bundle::check_golden`] replays the golden vectors.
 //!
+//! [`verify_files`] is the one reading of a bundle directory (the manifest, then every
+//! listed file: present, a regular file — symlinks and special files are refused — and
+//! its sha256); the store and [`Bundle::open`] both use it. [`sign`] checks a bundle's
+//! signature, [`image`] is the image contract (frame → network input).
+//!
 //! Errors name the file and the manifest field, and say what was expected; opening a bad
 //! bundle never panics and never changes anything on disk.
+//!
+//! # Layer
+//! The model layer (this module and `crate::policy`) knows no device, board config or
+//! button: it reads bundles and frames (`crate::frame`) and computes. `tests/layering.rs`
+//! keeps it so.
 
-pub mod compat;
-pub mod controller;
-pub mod encoder;
+pub(crate) mod controller;
+pub(crate) mod encoder;
 pub mod golden;
 pub mod hash;
+pub mod image;
 pub mod manifest;
-pub mod net;
+pub(crate) mod net;
+pub mod sign;
 
 pub use controller::{Controller, MdnParams};
 pub use encoder::Encoder;
 pub use golden::GoldenReport;
-pub use manifest::Manifest;
+pub use manifest::{FieldError, Manifest};
 
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// Why a bundle cannot be opened, checked or run.
 #[derive(Debug, Error)]
 pub enum BundleError {
+    /// A file (the manifest, a listed file, the golden file) cannot be read.
     #[error("bundle {path}: missing or unreadable: {what}")]
-    Missing { path: String, what: String },
+    Missing {
+        /// The file's path.
+        path: String,
+        /// The I/O error.
+        what: String,
+    },
+    /// `manifest.toml` is not valid TOML for a manifest.
     #[error("bundle {path}: {source}")]
     Parse {
+        /// Path of `manifest.toml`.
         path: String,
+        /// The TOML error.
         source: Box<toml::de::Error>,
     },
-    #[error("bundle {path}: field {field}: expected {expected}")]
+    /// A manifest field is missing or has a value that fails validation.
+    #[error("bundle {path} {source}")]
     Field {
+        /// Path of `manifest.toml`.
         path: String,
-        field: String,
-        expected: String,
+        /// The field and what it should be.
+        source: FieldError,
     },
+    /// A listed file is a symlink or other non-regular file.
+    #[error("bundle file {file} is {what}, expected a regular file")]
+    NotAFile {
+        /// The file's path.
+        file: String,
+        /// What it is instead ("a symlink", "not a regular file").
+        what: &'static str,
+    },
+    /// A listed file's sha256 differs from the manifest's.
     #[error(
         "bundle file {file}: sha256 is {got}, manifest.toml [files] says {expected} (corrupt or partly copied; copy the bundle again)"
     )]
     Hash {
+        /// The file's path.
         file: String,
+        /// Hex sha256 from `[files]`.
         expected: String,
+        /// Hex sha256 of the file on disk.
         got: String,
     },
+    /// tract cannot load or prepare an ONNX file.
     #[error("bundle file {file}: not a loadable ONNX model: {what}")]
-    Onnx { file: String, what: String },
-    #[error("bundle file {file}: {field}: manifest.toml expects {expected}, the ONNX has {got}")]
-    Contract {
+    Onnx {
+        /// The ONNX file's path.
         file: String,
-        field: String,
-        expected: String,
-        got: String,
-    },
-    #[error("bundle file {file}: golden tensor {tensor}: {what}")]
-    Golden {
-        file: String,
-        tensor: String,
+        /// tract's message.
         what: String,
     },
+    /// An ONNX model's inputs or outputs do not match the manifest.
+    #[error("bundle file {file}: {field}: manifest.toml expects {expected}, the ONNX has {got}")]
+    Contract {
+        /// The ONNX file's path.
+        file: String,
+        /// What disagrees (e.g. `encoder input 0`).
+        field: String,
+        /// What the manifest says.
+        expected: String,
+        /// What the ONNX model has.
+        got: String,
+    },
+    /// The golden file, or one tensor of it, is malformed or missing.
+    #[error("bundle file {file}: golden tensor {tensor}: {what}")]
+    Golden {
+        /// The golden file's path.
+        file: String,
+        /// The tensor's name (`-` for the whole file).
+        tensor: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// A golden-vector replay is off by more than the tolerance.
     #[error(
         "bundle {path}: golden vectors differ: {what} max abs error {error:e} > tolerance {tolerance:e}"
     )]
     Mismatch {
+        /// The bundle directory.
         path: String,
+        /// The output group that differs (e.g. "encoder mean").
         what: String,
+        /// Its max abs error (infinite if lengths differ or a value is NaN).
         error: f32,
+        /// The manifest's `golden.tolerance`.
         tolerance: f32,
     },
+    /// Running a model failed (tract error or wrong input/output length).
     #[error("model {file}: inference failed: {what}")]
-    Run { file: String, what: String },
+    Run {
+        /// The ONNX file's path.
+        file: String,
+        /// What failed.
+        what: String,
+    },
 }
 
 /// A loaded, validated bundle: the manifest and both models, ready to run.
@@ -81,15 +142,21 @@ pub enum BundleError {
 pub struct Bundle {
     dir: PathBuf,
     manifest: Manifest,
+    /// The loaded encoder.
     pub encoder: Encoder,
+    /// The loaded controller.
     pub controller: Controller,
 }
 
 impl Bundle {
     /// Open and fully validate the bundle in `dir` (see the module docs).
     pub fn open(dir: &Path) -> Result<Bundle, BundleError> {
-        let manifest = read_manifest(dir)?;
-        verify_hashes(dir, &manifest)?;
+        let manifest = verify_files(dir)?;
+        Bundle::load(dir, manifest)
+    }
+
+    /// Load both models of a bundle whose files [`verify_files`] has checked.
+    pub fn load(dir: &Path, manifest: Manifest) -> Result<Bundle, BundleError> {
         let encoder = Encoder::load(dir, &manifest)?;
         let controller = Controller::load(dir, &manifest)?;
         Ok(Bundle {
@@ -100,9 +167,11 @@ impl Bundle {
         })
     }
 
+    /// The directory the bundle was loaded from.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
+    /// The bundle's validated manifest.
     pub fn manifest(&self) -> &Manifest {
         &self.manifest
     }
@@ -138,19 +207,42 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest, BundleError> {
         path: p.clone(),
         source: Box::new(e),
     })?;
-    m.validate().map_err(|e| BundleError::Field {
-        path: p,
-        field: e.field,
-        expected: e.expected,
-    })?;
+    m.validate()
+        .map_err(|source| BundleError::Field { path: p, source })?;
     Ok(m)
 }
 
-/// Check the sha256 of every file listed in `[files]`.
-pub fn verify_hashes(dir: &Path, m: &Manifest) -> Result<(), BundleError> {
+/// The manifest, and every file it lists: present, a regular file (not a symlink, FIFO or
+/// device), with the sha256 the manifest gives.
+pub fn verify_files(dir: &Path) -> Result<Manifest, BundleError> {
+    let m = read_manifest(dir)?;
     for (name, expected) in &m.files {
         let path = dir.join(name);
         let file = path.display().to_string();
+        match std::fs::symlink_metadata(&path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(BundleError::Missing {
+                    path: file,
+                    what: "listed in manifest.toml [files] but not in the bundle (truncated or partly copied?)"
+                        .into(),
+                });
+            }
+            Err(e) => {
+                return Err(BundleError::Missing {
+                    path: file,
+                    what: e.to_string(),
+                });
+            }
+            Ok(md) if !md.file_type().is_file() => {
+                let what = if md.file_type().is_symlink() {
+                    "a symlink"
+                } else {
+                    "not a regular file"
+                };
+                return Err(BundleError::NotAFile { file, what });
+            }
+            Ok(_) => {}
+        }
         let got = hash::sha256_file(&path).map_err(|e| BundleError::Missing {
             path: file.clone(),
             what: e.to_string(),
@@ -163,5 +255,5 @@ pub fn verify_hashes(dir: &Path, m: &Manifest) -> Result<(), BundleError> {
             });
         }
     }
-    Ok(())
+    Ok(m)
 }

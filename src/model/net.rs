@@ -17,9 +17,9 @@ type State = TypedSimpleState;
 
 /// Expected name and shape of one input or output.
 #[derive(Debug, Clone)]
-pub struct Port {
-    pub name: String,
-    pub shape: Vec<usize>,
+pub(crate) struct Port {
+    pub(crate) name: String,
+    pub(crate) shape: Vec<usize>,
 }
 
 impl Port {
@@ -31,7 +31,7 @@ impl Port {
     }
 }
 
-pub struct Net {
+pub(crate) struct Net {
     file: String,
     state: State,
     inputs: Vec<Arc<Tensor>>,
@@ -173,8 +173,8 @@ impl Net {
         Ok(())
     }
 
-    /// Run with the written inputs, input `k` for k in `fed` replaced by `fed_values[k]`
-    /// (state fed back from the previous run). Returns tract's outputs.
+    /// Run with the first `first` written inputs followed by `fed` (the state fed back
+    /// from the previous run, in input order). Returns tract's outputs.
     pub fn run(&mut self, first: usize, fed: &[TValue]) -> Result<TVec<TValue>, BundleError> {
         let file = &self.file;
         let inputs = &self.inputs;
@@ -202,7 +202,7 @@ impl Net {
 }
 
 /// The f32 contents of an output.
-pub fn as_f32<'a>(file: &str, v: &'a TValue) -> Result<&'a [f32], BundleError> {
+pub(crate) fn as_f32<'a>(file: &str, v: &'a TValue) -> Result<&'a [f32], BundleError> {
     let t: &'a Tensor = v;
     t.try_as_plain_ram()
         .and_then(|view| view.as_slice::<f32>())

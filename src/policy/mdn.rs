@@ -16,14 +16,20 @@ use crate::model::MdnParams;
 use crate::model::manifest::{MAX_COMPONENTS, SigmaActivation};
 use thiserror::Error;
 
+/// Why the head's outputs cannot be sampled.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum SampleError {
+    /// A parameter is NaN or infinite (or σ became so after its activation and bias).
     #[error("mixture parameter {what}[{index}] is {value} (the model produced a non-finite value)")]
     NonFinite {
+        /// Which: "mu", "sigma_raw", "alpha_logits", or "sigma" (after the activation).
         what: &'static str,
+        /// Component index.
         index: usize,
+        /// The non-finite value.
         value: f32,
     },
+    /// The component count is 0 or over `MAX_COMPONENTS`.
     #[error("mixture has {0} components; 1..={MAX_COMPONENTS} expected")]
     Size(usize),
 }
@@ -31,9 +37,13 @@ pub enum SampleError {
 /// A biased mixture, ready to sample.
 #[derive(Debug, Clone)]
 pub struct Mixture {
+    /// Number of components in use (the first `len` entries of each array).
     pub len: usize,
+    /// Mixing weights (biased softmax), summing to 1.
     pub weight: [f64; MAX_COMPONENTS],
+    /// Component means.
     pub mu: [f64; MAX_COMPONENTS],
+    /// Component standard deviations, biased.
     pub sigma: [f64; MAX_COMPONENTS],
 }
 

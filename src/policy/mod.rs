@@ -19,17 +19,29 @@ use mdn::{Mixture, SampleError};
 use rng::Rng;
 use thiserror::Error;
 
+/// Why a tick (or a task change) failed.
 #[derive(Debug, Error)]
 pub enum PolicyError {
+    /// Running the encoder or the controller failed.
     #[error(transparent)]
     Model(#[from] BundleError),
+    /// Sampling a joint failed (a non-finite mixture value or sample, a bad component count).
     #[error("joint {joint}: {source}")]
     Sample {
+        /// The joint, by index (`"joint 3"`).
         joint: &'static str,
+        /// What went wrong.
         source: SampleError,
     },
+    /// [`Policy::reset`] with a task index the model does not have.
     #[error("task {task} does not exist: the model has {tasks} tasks")]
-    NoTask { task: usize, tasks: usize },
+    NoTask {
+        /// The task index asked for.
+        task: usize,
+        /// Tasks the model has.
+        tasks: usize,
+    },
+    /// A decision was asked for with no task selected.
     #[error("no task selected (call reset(task) first)")]
     Idle,
 }
@@ -43,6 +55,8 @@ struct Layout {
     joint: Option<usize>,
 }
 
+/// The network's decision per tick: encoder, one controller step per joint, sampling.
+#[derive(Debug)]
 pub struct Policy {
     bundle: Bundle,
     layout: Layout,
@@ -92,21 +106,27 @@ impl Policy {
         }
     }
 
+    /// The bundle it runs.
     pub fn bundle(&self) -> &Bundle {
         &self.bundle
     }
+    /// Give the bundle back.
     pub fn into_bundle(self) -> Bundle {
         self.bundle
     }
+    /// Joints it predicts per tick.
     pub fn joints(&self) -> usize {
         self.joints
     }
+    /// Values in the normalised CHW image [`encode`](Self::encode) takes.
     pub fn image_len(&self) -> usize {
         self.bundle.encoder.image_len()
     }
+    /// The selected task, `None` when idle.
     pub fn task(&self) -> Option<usize> {
         self.task
     }
+    /// Set the bias *b*, clamped to 0..=10.
     pub fn set_bias(&mut self, b: f32) {
         self.bias = b.clamp(0.0, 10.0);
     }

@@ -1,6 +1,7 @@
 //! A small seeded PRNG (xoshiro256**, seeded through SplitMix64) and standard normals.
 //! Own code rather than a crate: the sampler needs a handful of lines, reproducibly.
 
+/// A seeded xoshiro256** generator; the same seed gives the same sequence.
 #[derive(Debug, Clone)]
 pub struct Rng {
     s: [u64; 4],
@@ -8,6 +9,7 @@ pub struct Rng {
 }
 
 impl Rng {
+    /// A generator whose state is filled from `seed` by SplitMix64.
     pub fn new(seed: u64) -> Rng {
         let mut z = seed;
         let mut next = || {
@@ -23,6 +25,7 @@ impl Rng {
         }
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;
         let result = s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);

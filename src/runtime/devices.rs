@@ -2,8 +2,8 @@
 //! (`armpilot run`), or the simulated board (`armpilot sim`, tests: see `crate::sim`).
 
 use super::{Devices, RuntimeError};
+use crate::board::BoardConfig;
 use crate::clock::{Clock, MonotonicClock};
-use crate::config::BoardConfig;
 use crate::servo::arm::Arm;
 use crate::servo::serial::SerialBus;
 use crate::servo::{MoveStatus, ServoBus, ServoError, ServoTarget};
@@ -48,8 +48,7 @@ pub fn open_real(board: &BoardConfig) -> Result<Devices, RuntimeError> {
     let bus: Box<dyn ServoBus> = Box::new(SerialBus::open(&board.serial)?);
     let arm = Arm::new(bus, board.arm.clone())?;
     let camera = crate::camera::open(&board.camera, clock.clone())?;
-    let (buttons, leds) =
-        crate::buttons::open(&board.buttons).map_err(|e| RuntimeError::Setup(e.to_string()))?;
+    let (buttons, leds) = crate::buttons::open(&board.buttons)?;
     Ok(Devices {
         camera,
         arm,

@@ -16,26 +16,29 @@
 //! - Overrun: counted; the next tick starts on the schedule grid (no catch-up burst).
 //!
 //! # Lifecycle
-//! [`Runtime::start`] starts the camera, warms both models up, homes the arm and
-//! reports ready (systemd `READY=1` in `armpilot run`). [`Runtime::stop`] homes (and
-//! releases when configured). Nothing on the tick path allocates: every buffer is sized
-//! in [`Runtime::new`] (`tests/alloc_loop.rs` counts).
+//! [`Runtime::new`] takes a bundle made ready by `pipeline::prepare` (checked against the
+//! board, preprocessor built, models warmed up) and sizes the loop's own buffers;
+//! [`Runtime::start`] starts the camera, sizes the frame buffer from it and homes the arm
+//! (`armpilot run` then reports ready: systemd `READY=1`). Only a started runtime has a
+//! frame buffer, so [`Runtime::tick`] before `start` is an error, never a tick on stale
+//! data. [`Runtime::stop`] homes (and releases when configured). Nothing on the tick path
+//! allocates (`tests/alloc_loop.rs` counts).
 
 pub mod devices;
 pub mod reload;
+#[cfg(feature = "sim")]
 pub mod simboard;
 pub mod state;
 pub mod stats;
 mod tick;
 
-use crate::buttons::{StatusLeds, TaskButtons};
-use crate::camera::preprocess::Preprocessor;
+use crate::board::BoardConfig;
+use crate::buttons::{ButtonError, StatusLeds, TaskButtons};
 use crate::camera::{Camera, CameraError, FrameBuf};
 use crate::clock::Clock;
-use crate::config::BoardConfig;
-use crate::model::Bundle;
-use crate::model::compat::{self, CompatError};
 use crate::model::manifest::MAX_JOINTS;
+pub use crate::pipeline::LoopSettings;
+use crate::pipeline::Pipeline;
 use crate::policy::{Policy, PolicyError};
 use crate::servo::arm::Arm;
 use crate::servo::{ServoBus, ServoError};
@@ -47,93 +50,54 @@ use thiserror::Error;
 
 pub use tick::TickOutcome;
 
+/// What stops the loop (a fault the loop handles itself — a stalled camera, a lost link,
+/// a model fault — is not an error: it is a [`TickOutcome`]).
 #[derive(Debug, Error)]
 pub enum RuntimeError {
-    #[error("bundle does not fit this board: {0}")]
-    Compat(#[from] CompatError),
+    /// The camera cannot be opened or started.
     #[error(transparent)]
     Camera(#[from] CameraError),
+    /// The servo controller cannot be opened, handshaken or homed.
     #[error(transparent)]
     Servo(#[from] ServoError),
+    /// The buttons or LEDs cannot be opened.
+    #[error(transparent)]
+    Buttons(#[from] ButtonError),
+    /// The policy refused a task change.
     #[error(transparent)]
     Policy(#[from] PolicyError),
-    #[error("{0}")]
-    Setup(String),
+    /// `tick` before `start` (or after `stop`).
+    #[error("the control loop is not started (call start() first)")]
+    NotStarted,
 }
 
 /// The devices the loop drives, real or simulated.
 pub struct Devices {
+    /// The camera the frames come from.
     pub camera: Box<dyn Camera>,
+    /// The arm, over its servo bus.
     pub arm: Arm<Box<dyn ServoBus>>,
+    /// The task-selection buttons.
     pub buttons: Box<dyn TaskButtons>,
+    /// The status LEDs.
     pub leds: Box<dyn StatusLeds>,
+    /// The clock the loop schedules ticks on.
     pub clock: Arc<dyn Clock>,
 }
 
-/// Settings resolved from the board config and the manifest.
-#[derive(Debug, Clone)]
-pub struct LoopSettings {
-    pub period: Duration,
-    pub max_frame_age: Duration,
-    pub task_time_limit: Duration,
-    pub stats_interval: Duration,
-    pub bias: f32,
-    pub seed: u64,
+/// The frame buffer a started runtime owns (sized from the camera once it has started).
+struct Running {
+    frame: FrameBuf,
 }
 
-impl LoopSettings {
-    pub fn resolve(board: &BoardConfig, bundle: &Bundle) -> LoopSettings {
-        let m = bundle.manifest();
-        let c = &board.control;
-        let rate = c.rate_hz.unwrap_or(m.control.rate_hz);
-        LoopSettings {
-            period: Duration::from_secs_f32(1.0 / rate),
-            max_frame_age: Duration::from_millis(board.camera.max_age_ms),
-            task_time_limit: Duration::from_secs_f32(c.task_time_limit_s),
-            stats_interval: Duration::from_secs_f32(c.stats_interval_s),
-            bias: c.bias.unwrap_or(m.mdn.default_bias),
-            seed: c.seed,
-        }
-    }
-}
-
-/// Model joint j drives board joint `map[j]`; the manifest maps its value to a pulse.
-#[derive(Debug, Clone, Copy)]
-struct JointMap {
-    n: usize,
-    board: [usize; MAX_JOINTS],
-    offset: [f32; MAX_JOINTS],
-    scale: [f32; MAX_JOINTS],
-}
-
-impl JointMap {
-    fn new(board: &BoardConfig, bundle: &Bundle) -> JointMap {
-        let m = bundle.manifest();
-        let mut map = JointMap {
-            n: m.joints.len(),
-            board: [0; MAX_JOINTS],
-            offset: [0.0; MAX_JOINTS],
-            scale: [0.0; MAX_JOINTS],
-        };
-        for (j, spec) in m.joints.iter().enumerate() {
-            // compat::check has made sure every model joint is a board joint.
-            map.board[j] = board.arm.joint_index(&spec.name).unwrap_or(j);
-            map.offset[j] = spec.pulse_offset;
-            map.scale[j] = spec.pulse_scale;
-        }
-        map
-    }
-}
-
+/// The control loop: `new` → `start` → `tick`… → `stop` (see the module docs).
 pub struct Runtime {
     board: BoardConfig,
-    settings: LoopSettings,
     dev: Devices,
-    policy: Policy,
-    pre: Option<Preprocessor>,
-    map: JointMap,
-    frame: FrameBuf,
-    image: Vec<f32>,
+    /// The bundle made ready for this board: policy, joint map, preprocessor, input.
+    pipe: Pipeline,
+    /// `Some` between `start` and `stop`: only a started runtime has a frame buffer.
+    running: Option<Running>,
     y: [f32; MAX_JOINTS],
     desired: [f32; MAX_JOINTS],
     state: TaskState,
@@ -143,27 +107,18 @@ pub struct Runtime {
     next_deadline: Duration,
     next_summary: Duration,
     camera_ok: bool,
-    started: bool,
     reload: Option<reload::Reloader>,
 }
 
 impl Runtime {
-    /// Check the bundle against the board and size every buffer. Opens no device.
-    pub fn new(board: BoardConfig, bundle: Bundle, dev: Devices) -> Result<Runtime, RuntimeError> {
-        compat::check(bundle.manifest(), &board)?;
-        let settings = LoopSettings::resolve(&board, &bundle);
-        let map = JointMap::new(&board, &bundle);
-        let policy = Policy::new(bundle, settings.bias, settings.seed);
-        let image = vec![0.0; policy.image_len()];
+    /// Take a prepared bundle (`pipeline::prepare`, which checked it against `board`) and
+    /// size every buffer but the frame buffer. Opens no device.
+    pub fn new(board: BoardConfig, pipe: Pipeline, dev: Devices) -> Result<Runtime, RuntimeError> {
         Ok(Runtime {
             board,
-            settings,
             dev,
-            policy,
-            pre: None,
-            map,
-            frame: FrameBuf::with_capacity(0),
-            image,
+            pipe,
+            running: None,
             y: [0.0; MAX_JOINTS],
             desired: [0.0; MAX_JOINTS],
             state: TaskState::Idle,
@@ -173,51 +128,37 @@ impl Runtime {
             next_deadline: Duration::ZERO,
             next_summary: Duration::ZERO,
             camera_ok: true,
-            started: false,
             reload: None,
         })
     }
 
-    /// Open the camera, size the frame buffer, warm up both models, home the arm.
+    /// Open the camera, size the frame buffer from it, home the arm. (The models were
+    /// warmed up by `pipeline::prepare`.)
     pub fn start(&mut self) -> Result<(), RuntimeError> {
+        if self.running.is_some() {
+            return Ok(());
+        }
         self.dev.camera.start()?;
-        self.frame = FrameBuf::with_capacity(self.dev.camera.max_frame_bytes());
-        let c = &self.board.camera;
-        self.pre = Some(Preprocessor::new(
-            &self.policy.bundle().manifest().image,
-            c.crop,
-            c.width,
-            c.height,
-        )?);
-        self.warm_up()?;
+        let frame = FrameBuf::with_capacity(self.dev.camera.max_frame_bytes());
         self.dev.arm.set_reconnect_interval(Duration::from_millis(
             self.board.serial.reconnect_interval_ms,
         ));
         self.dev.arm.start(self.dev.clock.as_ref())?;
         let now = self.dev.clock.now();
         self.next_deadline = now;
-        self.next_summary = now + self.settings.stats_interval;
+        self.next_summary = now + self.pipe.settings().stats_interval;
         self.state = TaskState::Idle;
         let _ = self.dev.leds.show(self.state.leds(), now);
-        self.started = true;
+        self.running = Some(Running { frame });
+        let m = self.pipe.policy.bundle().manifest();
         log::info!(
             "started: model {} {}, {:.1} Hz, b = {}, arm {} homed",
-            self.policy.bundle().manifest().model.name,
-            self.policy.bundle().manifest().model.version,
-            1.0 / self.settings.period.as_secs_f32(),
-            self.settings.bias,
+            m.model.name,
+            m.model.version,
+            1.0 / self.pipe.settings().period.as_secs_f32(),
+            self.pipe.settings().bias,
             self.dev.arm.firmware_version()
         );
-        Ok(())
-    }
-
-    /// A few untimed ticks of the models, so the first real tick is not the slowest.
-    fn warm_up(&mut self) -> Result<(), RuntimeError> {
-        self.policy.reset(0)?;
-        for _ in 0..3 {
-            self.policy.tick(&self.image, &mut self.y)?;
-        }
-        self.policy.clear();
         Ok(())
     }
 
@@ -238,12 +179,11 @@ impl Runtime {
 
     /// Home (release if configured) and stop the camera. Safe to call twice.
     pub fn stop(&mut self) -> Result<(), RuntimeError> {
-        if !self.started {
+        if self.running.take().is_none() {
             return Ok(());
         }
-        self.started = false;
         self.state = TaskState::Idle;
-        self.policy.clear();
+        self.pipe.policy.clear();
         let r = if self.dev.arm.is_ready() {
             self.dev.arm.shutdown(self.dev.clock.as_ref())
         } else {
@@ -258,24 +198,35 @@ impl Runtime {
         r.map_err(RuntimeError::from)
     }
 
+    /// The task state (idle, running a task, fault…).
     pub fn state(&self) -> TaskState {
         self.state
     }
+    /// The loop's per-stage timings and counters.
     pub fn stats(&self) -> &Stats {
         &self.stats
     }
+    /// The devices the loop drives.
     pub fn devices(&self) -> &Devices {
         &self.dev
     }
+    /// The devices the loop drives, mutable.
     pub fn devices_mut(&mut self) -> &mut Devices {
         &mut self.dev
     }
+    /// The loop's settings (period, bias, stats interval…).
     pub fn settings(&self) -> &LoopSettings {
-        &self.settings
+        self.pipe.settings()
     }
+    /// The running policy (bundle, sampler).
     pub fn policy(&self) -> &Policy {
-        &self.policy
+        &self.pipe.policy
     }
+    /// The prepared bundle the loop runs.
+    pub fn pipeline(&self) -> &Pipeline {
+        &self.pipe
+    }
+    /// The one-line stats summary the loop logs.
     pub fn summary(&mut self) -> String {
         self.stats.summary(&mut self.scratch)
     }
@@ -283,9 +234,11 @@ impl Runtime {
     pub fn set_reloader(&mut self, r: reload::Reloader) {
         self.reload = Some(r);
     }
+    /// The live reloader, if one is set.
     pub fn reloader(&self) -> Option<&reload::Reloader> {
         self.reload.as_ref()
     }
+    /// The board configuration the loop runs with.
     pub fn board(&self) -> &BoardConfig {
         &self.board
     }
@@ -293,15 +246,16 @@ impl Runtime {
     pub fn next_deadline(&self) -> Duration {
         self.next_deadline
     }
-    /// The frame the last acting tick used (for contact sheets and snapshots).
-    pub fn last_frame(&self) -> &FrameBuf {
-        &self.frame
+    /// The frame the last acting tick used (for contact sheets and snapshots); `None`
+    /// before `start` and after `stop`.
+    pub fn last_frame(&self) -> Option<&FrameBuf> {
+        self.running.as_ref().map(|r| &r.frame)
     }
 }
 
 impl Drop for Runtime {
     fn drop(&mut self) {
-        if self.started
+        if self.running.is_some()
             && let Err(e) = self.stop()
         {
             log::error!("stop on drop: {e}");

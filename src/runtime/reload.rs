@@ -14,11 +14,10 @@
 //! follows the new bundle (unless the board config sets one); a different control rate is
 //! refused (it needs a restart: the schedule and the servos' `T` are built on it).
 
-use super::{JointMap, LoopSettings, Runtime};
-use crate::camera::preprocess::Preprocessor;
-use crate::config::BoardConfig;
-use crate::model::{Bundle, compat};
-use crate::policy::Policy;
+use super::{LoopSettings, Runtime};
+use crate::board::BoardConfig;
+use crate::model::Manifest;
+use crate::pipeline::{self, Origin, Pipeline, PrepareError};
 use crate::store::{ServiceStatus, Store, Watcher};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,25 +25,44 @@ use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
+use thiserror::Error;
 
-/// Everything the loop swaps in at once.
+/// Everything the loop swaps in at once: the prepared bundle, and why it was loaded.
 pub struct Prepared {
-    dir: PathBuf,
     trigger: &'static str,
-    policy: Policy,
-    map: JointMap,
-    pre: Preprocessor,
-    image: Vec<f32>,
+    pipe: Pipeline,
+}
+
+/// Why a reload was refused (the old bundle keeps running).
+#[derive(Debug, Error)]
+pub enum ReloadError {
+    /// The bundle failed one of `pipeline::prepare`'s checks.
+    #[error(transparent)]
+    Prepare(#[from] PrepareError),
+    /// The bundle asks for another control rate than the loop runs at.
+    #[error(
+        "the bundle's control rate ({new_hz:.2} Hz) differs from the running one ({running_hz:.2} Hz): restart the service to change the rate"
+    )]
+    Rate {
+        /// The new bundle's rate.
+        new_hz: f32,
+        /// The running rate.
+        running_hz: f32,
+    },
 }
 
 /// The result of the last reload attempt, for tests and `status`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LastReload {
+    /// No reload attempted yet.
     None,
+    /// The bundle in this directory was swapped in by the loop.
     Loaded(PathBuf),
+    /// The bundle in this directory was refused, with the error message.
     Failed(PathBuf, String),
 }
 
+/// The housekeeping thread that prepares new bundles, and the channels to the loop.
 pub struct Reloader {
     rx: Receiver<Prepared>,
     back: SyncSender<Prepared>,
@@ -60,7 +78,7 @@ impl Reloader {
         board: BoardConfig,
         settings: LoopSettings,
         store_root: PathBuf,
-        running: &Bundle,
+        running: &Pipeline,
         hup: Arc<AtomicBool>,
         poll: Duration,
     ) -> Reloader {
@@ -71,7 +89,7 @@ impl Reloader {
         let mut status = ServiceStatus::new();
         status.record_loaded(
             running.dir(),
-            running.manifest(),
+            running.policy().bundle().manifest(),
             "startup",
             "loaded at start-up",
         );
@@ -79,7 +97,7 @@ impl Reloader {
         let (stop2, last2) = (stop.clone(), last.clone());
         let store = Store::open(&store_root).ok();
         let mut watcher = store.as_ref().map(Watcher::new);
-        let mut pending: Option<(PathBuf, crate::model::Manifest, &'static str, String)> = None;
+        let mut pending: Option<(PathBuf, Manifest, &'static str, String)> = None;
         let thread = std::thread::Builder::new()
             .name("armpilot-reload".into())
             .spawn(move || {
@@ -101,8 +119,9 @@ impl Reloader {
                     if let Some((dir, trigger)) = want {
                         match prepare(&board, &settings, &dir, trigger) {
                             Ok(p) => {
-                                let msg = format!("loaded {} {}", p.policy.bundle().manifest().model.name, p.policy.bundle().manifest().model.version);
-                                pending = Some((dir.clone(), p.policy.bundle().manifest().clone(), trigger, msg.clone()));
+                                let m = p.pipe.policy().bundle().manifest();
+                                let msg = format!("loaded {} {}", m.model.name, m.model.version);
+                                pending = Some((dir.clone(), m.clone(), trigger, msg.clone()));
                                 log::info!("reload ({trigger}): {msg} from {}; swapping in at the next tick", dir.display());
                                 if tx.send(p).is_err() {
                                     return;
@@ -110,6 +129,7 @@ impl Reloader {
                             }
                             Err(e) => {
                                 log::error!("reload ({trigger}) of {} refused, the old bundle keeps running: {e}", dir.display());
+                                let e = e.to_string();
                                 status.record_failure(&dir, trigger, e.clone());
                                 *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Failed(dir, e);
                                 write_status(&status, &store_root);
@@ -129,6 +149,7 @@ impl Reloader {
         }
     }
 
+    /// The result of the last reload attempt.
     pub fn last(&self) -> LastReload {
         self.last.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
@@ -151,46 +172,23 @@ fn write_status(s: &ServiceStatus, root: &Path) {
     }
 }
 
-/// Open, verify and check `dir` against the board, and build what the loop swaps in.
+/// `pipeline::prepare` for a store bundle, then the one check a running loop adds: the
+/// same control rate.
 fn prepare(
     board: &BoardConfig,
     s: &LoopSettings,
     dir: &Path,
     trigger: &'static str,
-) -> Result<Prepared, String> {
-    let label = dir.display().to_string();
-    crate::store::sign::check(dir, &label, &board.store.trusted_keys).map_err(|e| e.to_string())?;
-    let mut bundle = Bundle::open(dir).map_err(|e| e.to_string())?;
-    bundle.check_golden().map_err(|e| e.to_string())?;
-    let fresh = LoopSettings::resolve(board, &bundle);
+) -> Result<Prepared, ReloadError> {
+    let pipe = pipeline::prepare(board, dir, Origin::Store)?;
+    let fresh = pipe.settings();
     if fresh.period != s.period {
-        return Err(format!(
-            "the bundle's control rate ({:.2} Hz) differs from the running one ({:.2} Hz): restart the service to change the rate",
-            1.0 / fresh.period.as_secs_f32(),
-            1.0 / s.period.as_secs_f32()
-        ));
+        return Err(ReloadError::Rate {
+            new_hz: 1.0 / fresh.period.as_secs_f32(),
+            running_hz: 1.0 / s.period.as_secs_f32(),
+        });
     }
-    compat::check(bundle.manifest(), board)
-        .map_err(|e| format!("bundle does not fit this board: {e}"))?;
-    let c = &board.camera;
-    let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height)
-        .map_err(|e| e.to_string())?;
-    let map = JointMap::new(board, &bundle);
-    let mut policy = Policy::new(bundle, fresh.bias, fresh.seed);
-    let image = vec![0.0; policy.image_len()];
-    // Warm up here, not on the control thread.
-    let mut y = [0.0; crate::model::manifest::MAX_JOINTS];
-    policy.reset(0).map_err(|e| e.to_string())?;
-    policy.tick(&image, &mut y).map_err(|e| e.to_string())?;
-    policy.clear();
-    Ok(Prepared {
-        dir: dir.to_path_buf(),
-        trigger,
-        policy,
-        map,
-        pre,
-        image,
-    })
+    Ok(Prepared { trigger, pipe })
 }
 
 impl Runtime {
@@ -203,20 +201,19 @@ impl Runtime {
             Ok(p) => p,
             Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
         };
-        std::mem::swap(&mut self.policy, &mut p.policy);
-        std::mem::swap(&mut self.map, &mut p.map);
-        std::mem::swap(&mut self.image, &mut p.image);
-        if let Some(pre) = self.pre.as_mut() {
-            std::mem::swap(pre, &mut p.pre);
-        }
+        std::mem::swap(&mut self.pipe, &mut p.pipe);
         if let Some(task) = self.state.running_task()
-            && self.policy.reset(usize::from(task)).is_err()
+            && self.pipe.policy.reset(usize::from(task)).is_err()
         {
             // The new model lacks the running task: stop it safely.
             self.end_task(super::state::StopReason::Fault);
         }
         self.stats.counters.reloads += 1;
-        log::info!("bundle from {} ({}) swapped in", p.dir.display(), p.trigger);
+        log::info!(
+            "bundle from {} ({}) swapped in",
+            self.pipe.dir().display(),
+            p.trigger
+        );
         // Hand the old one back to be dropped off the control thread (the channel holds
         // two; the housekeeping thread drains it every poll).
         if let Some(r) = self.reload.as_ref() {

@@ -4,9 +4,9 @@
 //! recording LEDs, all on one clock — stepped (faster than real time) or real.
 
 use super::{Devices, RuntimeError};
+use crate::board::BoardConfig;
 use crate::buttons::{ButtonEvent, RecordingLeds, ScriptedButtons};
 use crate::clock::{Clock, MonotonicClock, SteppedClock};
-use crate::config::BoardConfig;
 use crate::servo::ServoBus;
 use crate::servo::arm::Arm;
 use crate::servo::emulator::{Emulator, SimBus, SimLink};
@@ -19,8 +19,11 @@ use std::sync::{Arc, Mutex};
 pub struct SimBoard {
     /// `Some` when time is stepped (the default); `None` with `--realtime`.
     pub stepped: Option<SteppedClock>,
+    /// The SSC-32U emulator behind the servo bus.
     pub emulator: Arc<Mutex<Emulator>>,
+    /// The servo bus's virtual USB cable (unplug it to inject a link fault).
     pub link: SimLink,
+    /// Fault injection for the simulated camera.
     pub camera: SimCameraHandle,
 }
 
@@ -58,7 +61,7 @@ pub fn open_sim(
         Box::new(emulator.clone()),
     )?;
     let camera = cam.handle();
-    let buttons = ScriptedButtons::new(presses).map_err(|e| RuntimeError::Setup(e.to_string()))?;
+    let buttons = ScriptedButtons::new(presses)?;
     let devices = Devices {
         camera: Box::new(cam),
         arm,
@@ -81,6 +84,6 @@ pub fn open_sim(
 pub const SIM_TOML: &str = include_str!("../../board/sim.toml");
 
 /// Parse the embedded simulated board config.
-pub fn sim_board_config() -> Result<BoardConfig, crate::config::ConfigError> {
+pub fn sim_board_config() -> Result<BoardConfig, crate::board::ConfigError> {
     BoardConfig::parse(SIM_TOML, "board/sim.toml (embedded)")
 }

@@ -12,6 +12,7 @@
 use crate::buttons::{ButtonEvent, LedState};
 use std::time::Duration;
 
+/// What kind of fault stopped the loop acting.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FaultKind {
     /// The servo link is down; the loop reconnects and re-homes, then goes Idle.
@@ -20,16 +21,26 @@ pub enum FaultKind {
     Model,
 }
 
+/// Where the task state machine is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TaskState {
+    /// No task running.
     Idle,
-    Running { task: u8, since: Duration },
+    /// A task is running.
+    Running {
+        /// The task, 0-based.
+        task: u8,
+        /// When it started, on the loop's clock.
+        since: Duration,
+    },
+    /// A fault; see [`FaultKind`].
     Fault(FaultKind),
 }
 
 /// What the loop must do after a transition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Action {
+    /// Nothing to do.
     None,
     /// Reset the policy to this task (LSTM state zeroed) and start acting.
     Start(u8),
@@ -40,13 +51,18 @@ pub enum Action {
 /// Why a task ended (for the log and the counters).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
+    /// The stop button.
     Button,
+    /// The task ran past its time limit.
     TimeLimit,
+    /// A model or servo fault.
     Fault,
+    /// The runtime is shutting down.
     Shutdown,
 }
 
 impl TaskState {
+    /// The LED pattern that shows this state.
     pub fn leds(&self) -> LedState {
         match self {
             TaskState::Idle => LedState::Idle,
@@ -55,6 +71,7 @@ impl TaskState {
         }
     }
 
+    /// The running task (0-based), if any.
     pub fn running_task(&self) -> Option<u8> {
         match self {
             TaskState::Running { task, .. } => Some(*task),

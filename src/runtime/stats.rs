@@ -9,14 +9,21 @@ pub const RING: usize = 1024;
 /// The stages of a tick, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
+    /// `Camera::latest`: fetching the newest frame.
     Frame = 0,
+    /// The frame → normalised CHW network input.
     Preprocess,
+    /// The image encoder network (`Policy::encode`).
     Encoder,
+    /// The controller network predicting every joint (`Policy::decide`).
     Controller,
+    /// Sending the joint command to the arm (safety stage included).
     Servo,
+    /// The whole tick, end to end.
     Tick,
 }
 
+/// Every stage, in tick order (the index of each is `stage as usize`).
 pub const STAGES: [Stage; 6] = [
     Stage::Frame,
     Stage::Preprocess,
@@ -27,6 +34,7 @@ pub const STAGES: [Stage; 6] = [
 ];
 
 impl Stage {
+    /// The stage's name in the summary line ("frame", "preprocess", ...).
     pub fn name(self) -> &'static str {
         [
             "frame",
@@ -39,6 +47,7 @@ impl Stage {
     }
 }
 
+/// The last [`RING`] durations of one stage, in µs (older samples overwritten).
 #[derive(Clone)]
 pub struct Ring {
     samples: [u32; RING], // microseconds
@@ -57,14 +66,17 @@ impl Default for Ring {
 }
 
 impl Ring {
+    /// Record one duration (stored in µs, saturating at `u32::MAX`).
     pub fn push(&mut self, d: Duration) {
         self.samples[self.next] = d.as_micros().min(u128::from(u32::MAX)) as u32;
         self.next = (self.next + 1) % RING;
         self.len = (self.len + 1).min(RING);
     }
+    /// How many samples the ring holds (at most [`RING`]).
     pub fn len(&self) -> usize {
         self.len
     }
+    /// Whether nothing has been recorded yet.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
@@ -84,6 +96,7 @@ impl Ring {
 /// Counters since start.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Counters {
+    /// Ticks run.
     pub ticks: u64,
     /// Ticks that sent a model command.
     pub commands: u64,
@@ -93,22 +106,31 @@ pub struct Counters {
     pub overruns: u64,
     /// Periods skipped because a tick (or homing) overran.
     pub skipped: u64,
+    /// Ticks whose camera read or preprocessing failed.
     pub camera_errors: u64,
+    /// Model faults (encoder or controller failed): each stops the task.
     pub model_faults: u64,
+    /// Servo link losses.
     pub link_faults: u64,
     /// Joint commands the safety stage changed (clamped, rate-limited or non-finite).
     pub safety_corrections: u64,
+    /// Bundles swapped in by a live reload.
     pub reloads: u64,
+    /// Live reloads that failed (the old bundle kept running).
     pub reload_failures: u64,
 }
 
+/// Per-stage timing rings and the counters of one control loop.
 #[derive(Clone, Default)]
 pub struct Stats {
+    /// One ring per [`Stage`], indexed by `stage as usize`.
     pub rings: [Ring; 6],
+    /// Counters since start.
     pub counters: Counters,
 }
 
 impl Stats {
+    /// Record the duration `d` of `stage`.
     pub fn record(&mut self, stage: Stage, d: Duration) {
         self.rings[stage as usize].push(d);
     }

@@ -1,5 +1,7 @@
-//! One tick of the control loop. No allocation, no formatting, no blocking I/O beyond the
-//! devices' own (one serial write; homing after a stop, which is a deliberate slow move).
+//! One tick of the control loop. No allocation and no blocking I/O beyond the devices' own
+//! (one serial write; homing after a stop, which is a deliberate slow move). Formatting
+//! happens only off the steady path: the periodic summary line (into a buffer sized at
+//! `new`) and the log line of a fault or a task change.
 
 use super::state::{Action, FaultKind, StopReason, TaskState};
 use super::stats::Stage;
@@ -26,6 +28,9 @@ pub enum TickOutcome {
 impl Runtime {
     /// One tick (does not sleep; [`Runtime::run`] sleeps to the next deadline).
     pub fn tick(&mut self) -> Result<TickOutcome, RuntimeError> {
+        if self.running.is_none() {
+            return Err(RuntimeError::NotStarted);
+        }
         let t0 = Instant::now();
         let clock = self.dev.clock.clone();
         let now = clock.now();
@@ -37,7 +42,7 @@ impl Runtime {
         self.stats.record(Stage::Tick, took);
         self.schedule();
         if now >= self.next_summary {
-            self.next_summary = now + self.settings.stats_interval;
+            self.next_summary = now + self.pipe.settings().stats_interval;
             self.stats
                 .summary_into(&mut self.scratch, &mut self.summary_buf);
             log::info!("{}", self.summary_buf);
@@ -51,7 +56,7 @@ impl Runtime {
     /// home, an injected stall), so a simulation runs the same on any machine. The real
     /// cost of each tick is in the `tick` ring either way.
     fn schedule(&mut self) {
-        let p = self.settings.period;
+        let p = self.pipe.settings().period;
         self.next_deadline += p;
         let end = self.dev.clock.now();
         if self.next_deadline < end {
@@ -68,18 +73,22 @@ impl Runtime {
         if self.state == TaskState::Fault(FaultKind::Link) {
             return Ok(self.recover_link());
         }
-        let tasks = self.policy.bundle().manifest().tasks.len();
+        let tasks = self.pipe.policy.bundle().manifest().tasks.len();
         while let Some(e) = in_device(|| self.dev.buttons.poll(now)) {
             match self.state.on_event(e, now, tasks) {
                 Action::Start(k) => {
-                    self.policy.reset(usize::from(k))?;
-                    log::info!("task {k} started");
+                    self.pipe.policy.reset(usize::from(k))?;
+                    log::info!("task {} started", u16::from(k) + 1);
                 }
                 Action::Home => return Ok(self.end_task(StopReason::Button)),
                 Action::None => {}
             }
         }
-        if self.state.on_time(now, self.settings.task_time_limit) == Action::Home {
+        if self
+            .state
+            .on_time(now, self.pipe.settings().task_time_limit)
+            == Action::Home
+        {
             return Ok(self.end_task(StopReason::TimeLimit));
         }
         if self.state.running_task().is_none() {
@@ -90,8 +99,11 @@ impl Runtime {
 
     /// Frame → network → arm, for a running task.
     fn act(&mut self) -> Result<TickOutcome, RuntimeError> {
+        let Some(running) = self.running.as_mut() else {
+            return Err(RuntimeError::NotStarted);
+        };
         let t = Instant::now();
-        let (camera, frame) = (&mut self.dev.camera, &mut self.frame);
+        let (camera, frame) = (&mut self.dev.camera, &mut running.frame);
         let got = in_device(|| camera.latest(frame));
         self.stats.record(Stage::Frame, t.elapsed());
         let fresh = match got {
@@ -100,7 +112,7 @@ impl Runtime {
                     self.camera_ok = true;
                     log::info!("camera {}: frames again", self.dev.camera.name());
                 }
-                meta.age <= self.settings.max_frame_age
+                meta.age <= self.pipe.settings().max_frame_age
             }
             Ok(None) => false,
             Err(e) => {
@@ -117,9 +129,8 @@ impl Runtime {
             return Ok(TickOutcome::Held);
         }
         let t = Instant::now();
-        if let Some(pre) = self.pre.as_mut()
-            && let Err(e) = pre.run(&self.frame, &mut self.image)
-        {
+        let pipe = &mut self.pipe;
+        if let Err(e) = pipe.pre.run(&running.frame, &mut pipe.image) {
             self.stats.counters.camera_errors += 1;
             self.stats.counters.stale += 1;
             if self.camera_ok {
@@ -130,10 +141,10 @@ impl Runtime {
         }
         self.stats.record(Stage::Preprocess, t.elapsed());
         let t = Instant::now();
-        let encoded = self.policy.encode(&self.image);
+        let encoded = pipe.policy.encode(&pipe.image);
         self.stats.record(Stage::Encoder, t.elapsed());
         let t = Instant::now();
-        let decided = encoded.and_then(|()| self.policy.decide(&mut self.y));
+        let decided = encoded.and_then(|()| pipe.policy.decide(&mut self.y));
         self.stats.record(Stage::Controller, t.elapsed());
         if let Err(e) = decided {
             self.stats.counters.model_faults += 1;
@@ -143,12 +154,17 @@ impl Runtime {
             }
             return Ok(TickOutcome::Stopped(StopReason::Fault));
         }
-        let m = &self.map;
+        let m = &self.pipe.map;
         for j in 0..m.n {
             self.desired[m.board[j]] = m.offset[j] + m.scale[j] * self.y[j];
         }
         let t = Instant::now();
-        let period_ms = self.settings.period.as_millis().min(u128::from(u16::MAX)) as u16;
+        let period_ms = self
+            .pipe
+            .settings()
+            .period
+            .as_millis()
+            .min(u128::from(u16::MAX)) as u16;
         let n = self.dev.arm.joints().len();
         let (arm, desired) = (&mut self.dev.arm, &self.desired[..n]);
         let sent = in_device(|| arm.command(desired, period_ms));
@@ -162,13 +178,21 @@ impl Runtime {
                 }
                 Ok(TickOutcome::Commanded)
             }
-            Err(e) => Ok(self.link_lost(e)),
+            Err(e) if e.is_link_down() => Ok(self.link_lost(e)),
+            Err(e) => {
+                // Not the link (a refused command): the link stays up; stop and home.
+                log::error!("{e}; stopping the task");
+                if self.state.on_fault(FaultKind::Model) == Action::Home {
+                    self.home();
+                }
+                Ok(TickOutcome::Stopped(StopReason::Fault))
+            }
         }
     }
 
     pub(super) fn end_task(&mut self, why: StopReason) -> TickOutcome {
         log::info!("task stopped ({why:?}); homing");
-        self.policy.clear();
+        self.pipe.policy.clear();
         self.home();
         TickOutcome::Stopped(why)
     }
@@ -183,7 +207,7 @@ impl Runtime {
     fn link_lost(&mut self, e: ServoError) -> TickOutcome {
         self.stats.counters.link_faults += 1;
         log::error!("{e}; stopping the task, reconnecting");
-        self.policy.clear();
+        self.pipe.policy.clear();
         self.state.on_fault(FaultKind::Link);
         TickOutcome::LinkDown
     }

@@ -42,6 +42,7 @@ pub enum ArmState {
     LinkDown,
 }
 
+/// The AL5D on a [`ServoBus`]: joints in board order, behind the safety stage.
 pub struct Arm<B: ServoBus> {
     bus: B,
     cfg: ArmConfig,
@@ -261,12 +262,15 @@ impl<B: ServoBus> Arm<B> {
         Ok(p)
     }
 
+    /// Board-order index of the joint named `name`.
     pub fn joint_index(&self, name: &str) -> Option<usize> {
         self.cfg.joint_index(name)
     }
+    /// The joints, board order.
     pub fn joints(&self) -> &[JointConfig] {
         &self.cfg.joints
     }
+    /// The `[arm]` config the arm was built with.
     pub fn config(&self) -> &ArmConfig {
         &self.cfg
     }
@@ -278,9 +282,11 @@ impl<B: ServoBus> Arm<B> {
     pub fn last_safety_report(&self) -> SafetyReport {
         self.report
     }
+    /// Where the arm stands now.
     pub fn state(&self) -> ArmState {
         self.state
     }
+    /// True when the arm is [`ArmState::Ready`] (homed, obeys [`command`](Self::command)).
     pub fn is_ready(&self) -> bool {
         self.state == ArmState::Ready
     }
@@ -288,9 +294,11 @@ impl<B: ServoBus> Arm<B> {
     pub fn firmware_version(&self) -> &str {
         &self.version
     }
+    /// The servo bus.
     pub fn bus(&self) -> &B {
         &self.bus
     }
+    /// The servo bus, mutably.
     pub fn bus_mut(&mut self) -> &mut B {
         &mut self.bus
     }

@@ -87,6 +87,7 @@ pub struct Emulator {
 }
 
 impl Emulator {
+    /// A board with every channel off (no pulses), timed by `clock`.
     pub fn new(clock: Arc<dyn Clock>) -> Emulator {
         Emulator {
             clock,
@@ -171,6 +172,7 @@ impl Emulator {
         }
     }
 
+    /// The counters so far.
     pub fn stats(&self) -> EmulatorStats {
         self.stats
     }

@@ -30,11 +30,13 @@
 //! with [`ServoError::LinkDown`] until [`arm::Arm::try_recover`] has reconnected and re-homed.
 
 pub mod arm;
+#[cfg(feature = "sim")]
 pub mod emulator;
 pub mod protocol;
 pub mod safety;
 pub mod serial;
 
+use crate::field::FieldError;
 use serde::Deserialize;
 use std::time::Duration;
 use thiserror::Error;
@@ -47,6 +49,7 @@ pub const MAX_ARM_JOINTS: usize = 8;
 /// One servo in a group move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ServoTarget {
+    /// SSC-32U channel (0..=31).
     pub channel: u8,
     /// Pulse width in µs (500..=2500 on the SSC-32U).
     pub pulse_us: u16,
@@ -57,7 +60,9 @@ pub struct ServoTarget {
 /// `Q`: is a move still in progress?
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MoveStatus {
+    /// Every servo has reached its target (`.`).
     Done,
+    /// A move is still in progress (`+`).
     Moving,
 }
 
@@ -85,61 +90,111 @@ pub trait ServoBus: Send {
     fn reconnect(&mut self) -> Result<(), ServoError>;
 }
 
+/// A servo bus or arm failure.
 #[derive(Debug, Error)]
 pub enum ServoError {
+    /// The port could not be opened (or reopened by `reconnect()`).
     #[error(
         "servo bus {port}: cannot open: {source} (is the SSC-32U plugged in, and is the user in group dialout?)"
     )]
     Open {
+        /// The port path (or `ssc32-emulator`).
         port: String,
+        /// The error from opening it.
         source: serialport::Error,
     },
+    /// Writing a command to the bus failed.
     #[error("servo bus {port}: write of {op} failed: {source} (link lost? check the USB cable)")]
     Write {
+        /// The port path (or `ssc32-emulator`).
         port: String,
+        /// The command being written.
         op: &'static str,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// Reading an answer from the bus failed.
     #[error("servo bus {port}: read of {op} failed: {source}")]
     Read {
+        /// The port path.
         port: String,
+        /// The command whose answer was being read.
         op: &'static str,
+        /// The I/O error.
         source: std::io::Error,
     },
+    /// No answer arrived within the timeout.
     #[error(
         "servo bus {port}: no answer to {op} within {timeout:?} (wrong baud rate? the SSC-32U must match serial.baud)"
     )]
     Timeout {
+        /// The port path (or `ssc32-emulator`).
         port: String,
+        /// The command that went unanswered.
         op: &'static str,
+        /// How long it waited.
         timeout: Duration,
     },
+    /// `VER` answered something that is not an SSC-32 version string.
     #[error(
         "servo bus {port}: handshake failed: VER answered {answer:?}, expected a version string like \"SSC32-V2.50USB\""
     )]
-    Handshake { port: String, answer: String },
-    #[error("servo bus {port}: unexpected answer to {op}: {answer:?}")]
-    BadAnswer {
+    Handshake {
+        /// The port path (or `ssc32-emulator`).
         port: String,
-        op: &'static str,
+        /// What `VER` answered.
         answer: String,
     },
+    /// An answer the command grammar does not allow.
+    #[error("servo bus {port}: unexpected answer to {op}: {answer:?}")]
+    BadAnswer {
+        /// The port path (or `ssc32-emulator`).
+        port: String,
+        /// The command that was answered.
+        op: &'static str,
+        /// The answer received.
+        answer: String,
+    },
+    /// A command with bad arguments, refused before anything was sent.
     #[error("servo command {op}: {what}")]
-    Invalid { op: &'static str, what: String },
+    Invalid {
+        /// The command.
+        op: &'static str,
+        /// What is wrong with it.
+        what: String,
+    },
+    /// A joint name that the board config's `[arm]` does not have.
     #[error("arm: joint {joint:?} is not in the board config")]
-    UnknownJoint { joint: String },
+    UnknownJoint {
+        /// The name asked for.
+        joint: String,
+    },
+    /// The link is held down; the arm refuses commands until it has reconnected and re-homed.
     #[error("arm: link to {port} is down; reconnecting and re-homing before obeying commands")]
-    LinkDown { port: String },
+    LinkDown {
+        /// The port path (or `ssc32-emulator`).
+        port: String,
+    },
+    /// A move was still in progress (`Q` answered moving) when the wait ran out.
     #[error(
         "arm on {port}: {op} did not finish within {waited:?} (Q still answered \"moving\"; a stalled servo?)"
     )]
     MoveTimeout {
+        /// The port path (or `ssc32-emulator`).
         port: String,
+        /// The move being waited for.
         op: &'static str,
+        /// How long it waited.
         waited: Duration,
     },
+    /// A command before the arm's handshake and home move.
     #[error("arm on {port}: not started; the handshake and home move must run before {op}")]
-    NotStarted { port: String, op: &'static str },
+    NotStarted {
+        /// The port path (or `ssc32-emulator`).
+        port: String,
+        /// The command refused.
+        op: &'static str,
+    },
 }
 
 impl ServoError {
@@ -153,6 +208,12 @@ impl ServoError {
                 | ServoError::Read { .. }
                 | ServoError::Timeout { .. }
         )
+    }
+
+    /// The link is down: it failed just now, or the arm already holds it down and
+    /// refuses commands until it has reconnected and re-homed.
+    pub fn is_link_down(&self) -> bool {
+        self.is_link_failure() || matches!(self, ServoError::LinkDown { .. })
     }
 }
 
@@ -185,10 +246,15 @@ fn default_reconnect_ms() -> u64 {
 pub struct JointConfig {
     /// Must match the model's joint names (base, shoulder, elbow, wrist, wrist_rotate, gripper).
     pub name: String,
+    /// SSC-32U channel the servo is on (0..=31).
     pub channel: u8,
+    /// Lowest pulse width allowed, in µs (500 or more).
     pub min_us: u16,
+    /// Pulse width of the joint's zero pose, in µs (the simulator's reference).
     pub centre_us: u16,
+    /// Highest pulse width allowed, in µs (2500 or less).
     pub max_us: u16,
+    /// Pulse width of the home pose, in µs.
     pub home_us: u16,
 }
 
@@ -203,69 +269,97 @@ pub struct ArmConfig {
     /// Release (go limp) after homing at shutdown. Off by default: a limp AL5D drops its arm.
     #[serde(default)]
     pub release_on_shutdown: bool,
+    /// The joints, in board order (1..=[`MAX_ARM_JOINTS`]).
     pub joints: Vec<JointConfig>,
 }
 
 const VALID_BAUDS: [u32; 4] = [9600, 38400, 57600, 115200];
 
 impl SerialConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// Check the port, baud rate and timeout.
+    pub fn validate(&self) -> Result<(), FieldError> {
         if self.port.is_empty() {
-            return Err((
-                "serial.port".into(),
-                "a device path such as /dev/ssc32".into(),
+            return Err(FieldError::new(
+                "serial.port",
+                "a device path such as /dev/ssc32",
             ));
         }
         if !VALID_BAUDS.contains(&self.baud) {
-            return Err((
-                "serial.baud".into(),
+            return Err(FieldError::new(
+                "serial.baud",
                 format!("one of the SSC-32U rates {VALID_BAUDS:?}"),
             ));
         }
         if self.timeout_ms == 0 || self.timeout_ms > 10_000 {
-            return Err(("serial.timeout_ms".into(), "1..=10000".into()));
+            return Err(FieldError::new("serial.timeout_ms", "1..=10000"));
         }
         Ok(())
     }
 }
 
 impl ArmConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
+    /// Check the step, speed and every joint's channel and limits.
+    pub fn validate(&self) -> Result<(), FieldError> {
         if self.joints.is_empty() || self.joints.len() > MAX_ARM_JOINTS {
-            return Err(("arm.joints".into(), format!("1..={MAX_ARM_JOINTS} joints")));
+            return Err(FieldError::new(
+                "arm.joints",
+                format!("1..={MAX_ARM_JOINTS} joints"),
+            ));
         }
         if self.max_step_us == 0 {
-            return Err(("arm.max_step_us".into(), "a step > 0 µs".into()));
+            return Err(FieldError::new("arm.max_step_us", "a step > 0 µs"));
         }
         if self.home_speed_us_per_s == 0 {
-            return Err(("arm.home_speed_us_per_s".into(), "a speed > 0 µs/s".into()));
+            return Err(FieldError::new(
+                "arm.home_speed_us_per_s",
+                "a speed > 0 µs/s",
+            ));
         }
         for (i, j) in self.joints.iter().enumerate() {
             let f = |k: &str| format!("arm.joints[{i}].{k}");
             if usize::from(j.channel) >= CHANNELS {
-                return Err((f("channel"), format!("0..={}", CHANNELS - 1)));
+                return Err(FieldError::new(
+                    f("channel"),
+                    format!("0..={}", CHANNELS - 1),
+                ));
             }
             if !(500 <= j.min_us && j.min_us < j.max_us && j.max_us <= 2500) {
-                return Err((f("min_us"), "500 <= min_us < max_us <= 2500".into()));
+                return Err(FieldError::new(
+                    f("min_us"),
+                    "500 <= min_us < max_us <= 2500",
+                ));
             }
             if !(j.min_us..=j.max_us).contains(&j.centre_us) {
-                return Err((f("centre_us"), format!("{}..={}", j.min_us, j.max_us)));
+                return Err(FieldError::new(
+                    f("centre_us"),
+                    format!("{}..={}", j.min_us, j.max_us),
+                ));
             }
             if !(j.min_us..=j.max_us).contains(&j.home_us) {
-                return Err((f("home_us"), format!("{}..={}", j.min_us, j.max_us)));
+                return Err(FieldError::new(
+                    f("home_us"),
+                    format!("{}..={}", j.min_us, j.max_us),
+                ));
             }
             for k in &self.joints[..i] {
                 if k.name == j.name {
-                    return Err((f("name"), "a name not used by another joint".into()));
+                    return Err(FieldError::new(
+                        f("name"),
+                        "a name not used by another joint",
+                    ));
                 }
                 if k.channel == j.channel {
-                    return Err((f("channel"), "a channel not used by another joint".into()));
+                    return Err(FieldError::new(
+                        f("channel"),
+                        "a channel not used by another joint",
+                    ));
                 }
             }
         }
         Ok(())
     }
 
+    /// Index of the joint named `name` in `joints`.
     pub fn joint_index(&self, name: &str) -> Option<usize> {
         self.joints.iter().position(|j| j.name == name)
     }

@@ -30,6 +30,7 @@ pub type Command = heapless::Vec<u8, COMMAND_CAPACITY>;
 
 /// Narrowest and widest pulse the SSC-32U outputs, in µs.
 pub const PULSE_MIN_US: u16 = 500;
+/// Widest pulse the SSC-32U outputs, in µs.
 pub const PULSE_MAX_US: u16 = 2500;
 
 /// One parsed line (what the board would execute).
@@ -39,12 +40,18 @@ pub const PULSE_MAX_US: u16 = 2500;
 pub enum Request {
     /// A group move; a target with `pulse_us == 0` releases its channel.
     GroupMove {
+        /// The servos to move, in command order.
         targets: heapless::Vec<ServoTarget, CHANNELS>,
+        /// `T`: time for the whole move in ms, if given.
         time_ms: Option<u16>,
     },
+    /// `Q`: is a move still in progress?
     Query,
+    /// `QP<ch>`: the pulse on this channel now.
     QueryPulse(u8),
+    /// `VER`: the firmware version.
     Version,
+    /// `STOP <ch>`: stop this channel where it is.
     Stop(u8),
 }
 
@@ -179,6 +186,7 @@ pub fn decode_version(answer: &[u8]) -> heapless::String<64> {
     s
 }
 
+/// Decode the one-byte answer to `QP` (pulse / 10) into µs.
 pub fn decode_pulse_byte(b: u8) -> u16 {
     u16::from(b) * 10
 }

@@ -28,6 +28,7 @@ pub struct SafetyReport {
 }
 
 impl SafetyReport {
+    /// True if the stage corrected any joint.
     pub fn any(&self) -> bool {
         self.non_finite + self.clamped + self.rate_limited > 0
     }
@@ -45,11 +46,10 @@ pub struct SafetyStage {
 impl SafetyStage {
     /// Fails (`Invalid`) on a config that [`ArmConfig::validate`] would reject.
     pub fn new(cfg: &ArmConfig) -> Result<SafetyStage, ServoError> {
-        cfg.validate()
-            .map_err(|(field, expected)| ServoError::Invalid {
-                op: "arm config",
-                what: format!("{field}: expected {expected}"),
-            })?;
+        cfg.validate().map_err(|e| ServoError::Invalid {
+            op: "arm config",
+            what: format!("{}: expected {}", e.field, e.expected),
+        })?;
         let mut s = SafetyStage {
             joints: cfg.joints.len(),
             min: [0; MAX_ARM_JOINTS],
@@ -63,6 +63,7 @@ impl SafetyStage {
         Ok(s)
     }
 
+    /// Number of joints.
     pub fn joints(&self) -> usize {
         self.joints
     }
@@ -72,6 +73,7 @@ impl SafetyStage {
         (i < self.joints).then(|| (self.min[i], self.max[i]))
     }
 
+    /// Largest change of a joint's pulse per tick, in µs (`arm.max_step_us`).
     pub fn max_step_us(&self) -> u16 {
         self.max_step
     }

@@ -55,6 +55,7 @@ impl SerialBus {
         }
     }
 
+    /// The device path (named in errors, reopened by `reconnect()`).
     pub fn path(&self) -> &str {
         &self.path
     }

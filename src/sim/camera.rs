@@ -36,6 +36,7 @@ use std::time::Duration;
 /// Where the simulated camera reads the arm's pose: the pulse each SSC-32U channel
 /// outputs now, in µs (`None`: released or never commanded).
 pub trait PulseSource: Send {
+    /// The pulse on `channel` now, µs; `None` if it outputs none.
     fn pulse_us(&self, channel: u8) -> Option<f32>;
 }
 
@@ -85,9 +86,11 @@ impl SimCameraHandle {
     pub fn replug(&self) {
         self.faults.unplugged.store(false, Ordering::SeqCst);
     }
+    /// Whether the sensor is stalled ([`SimCameraHandle::set_stalled`]).
     pub fn is_stalled(&self) -> bool {
         self.faults.stalled.load(Ordering::SeqCst)
     }
+    /// Whether the camera is unplugged ([`SimCameraHandle::unplug`]).
     pub fn is_unplugged(&self) -> bool {
         self.faults.unplugged.load(Ordering::SeqCst)
     }

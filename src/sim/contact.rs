@@ -16,13 +16,15 @@
 //! allocated in [`ContactSheet::new`]; `add` allocates only for MJPEG frames (decoding).
 //! Frames past `max_frames` are not kept (`add` returns `Ok(false)`).
 
-use crate::camera::convert::{YuvTables, check_len, to_rgb_image};
-use crate::camera::{CameraError, FrameBuf, PixelFormat};
+use crate::camera::{CameraError, FrameBuf, FrameError, PixelFormat};
+use crate::frame::convert::{YuvTables, check_len, to_rgb_image};
 use crate::servo::{ArmConfig, MAX_ARM_JOINTS};
 use image::{ImageError, ImageFormat, Rgb, RgbImage};
 use std::path::Path;
 
+/// Thumbnail width, pixels.
 pub const THUMB_W: u32 = 160;
+/// Thumbnail height, pixels.
 pub const THUMB_H: u32 = 120;
 /// Space around and between cells.
 pub const PAD: u32 = 6;
@@ -105,9 +107,11 @@ impl ContactSheet {
         }
     }
 
+    /// How many frames the sheet holds.
     pub fn len(&self) -> usize {
         self.entries.len()
     }
+    /// Whether no frame has been added yet.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }
@@ -145,9 +149,7 @@ impl ContactSheet {
         if self.entries.len() >= self.max_frames {
             return Ok(false);
         }
-        let meta = frame.meta.ok_or_else(|| {
-            CameraError::Preprocess("contact sheet: the buffer holds no frame".into())
-        })?;
+        let meta = frame.meta.ok_or(FrameError::Empty("contact sheet"))?;
         let bytes = frame.bytes();
         check_len(&meta, bytes)?;
         let (w, h) = (meta.width as usize, meta.height as usize);

@@ -41,6 +41,7 @@ pub fn with_alpha(c: Color, a: f32) -> Color {
 
 /// Fills shapes onto `pixmap`.
 pub struct Canvas<'a> {
+    /// The pixmap drawn on.
     pub pixmap: &'a mut Pixmap,
     pb: &'a mut Option<PathBuilder>,
     paint: Paint<'static>,

@@ -101,8 +101,11 @@ pub const CENTRE_POSE: JointAngles = JointAngles {
 pub struct ArmPoints {
     /// Base centre on the table.
     pub base: Vec3,
+    /// Shoulder axis, [`BASE_HEIGHT_MM`] above the base centre.
     pub shoulder: Vec3,
+    /// Elbow axis.
     pub elbow: Vec3,
+    /// Wrist axis.
     pub wrist: Vec3,
     /// On the gripper axis where the fingers start.
     pub palm: Vec3,
@@ -110,9 +113,11 @@ pub struct ArmPoints {
     pub tip: Vec3,
     /// The fingers' centre lines: root and tip of each.
     pub finger_roots: [Vec3; 2],
+    /// The fingertips: the tip of each finger's centre line.
     pub finger_tips: [Vec3; 2],
     /// Unit direction from finger 1 to finger 0.
     pub open_axis: Vec3,
+    /// Gap between the fingers, mm.
     pub opening_mm: f32,
 }
 
@@ -209,18 +214,23 @@ pub fn forward(a: &JointAngles) -> ArmPoints {
     }
 }
 
+/// `a + b`.
 pub fn add(a: Vec3, b: Vec3) -> Vec3 {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
+/// `a - b`.
 pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
+/// `a` times `k`.
 pub fn scale(a: Vec3, k: f32) -> Vec3 {
     [a[0] * k, a[1] * k, a[2] * k]
 }
+/// Dot product.
 pub fn dot(a: Vec3, b: Vec3) -> f32 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
+/// Cross product `a × b`.
 pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
     [
         a[1] * b[2] - a[2] * b[1],
@@ -228,6 +238,7 @@ pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
         a[0] * b[1] - a[1] * b[0],
     ]
 }
+/// Euclidean length.
 pub fn norm(a: Vec3) -> f32 {
     dot(a, a).sqrt()
 }

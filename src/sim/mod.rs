@@ -14,7 +14,7 @@
 //!                        ▼
 //!  SimCamera (camera.rs): Camera trait, frame slots on the shared clock, faults
 //!                        ▼
-//!  FrameBuf ──▶ camera::preprocess (the real path)      contact.rs: PNG contact sheets
+//!  FrameBuf ──▶ model::image (the real path)             contact.rs: PNG contact sheets
 //! ```
 //! - [`kinematics`]: AL5D link lengths, pulse → angle per joint from the board config,
 //!   forward kinematics to 3-D points (mm, base at the origin, z up).
@@ -32,7 +32,7 @@
 //! # use std::sync::Arc;
 //! # use armpilot::{camera::Camera, clock::{Clock, SteppedClock}, servo::emulator::Emulator};
 //! # use armpilot::sim::{SimCamera, scene::Scene};
-//! # let board = armpilot::config::BoardConfig::load("board/sim.toml".as_ref()).unwrap();
+//! # let board = armpilot::board::BoardConfig::load("board/sim.toml".as_ref()).unwrap();
 //! let clock: Arc<dyn Clock> = Arc::new(SteppedClock::new());
 //! let emulator = Emulator::shared(clock.clone()); // the same one the SimBus drives
 //! let mut cam = SimCamera::new(&board.camera, &board.arm, Scene::default(), clock, Box::new(emulator))?;

@@ -26,12 +26,14 @@ use super::draw::{Canvas, Pt, rgb, shade, with_alpha};
 use super::kinematics::{ArmPoints, Vec3, add, cross, dot, scale, sub, unit};
 use super::scene::{Scene, draw_background, on_table};
 use super::yuv::{Look, Packer};
-use crate::camera::{CameraError, FrameBuf, FrameMeta, PixelFormat};
+use crate::camera::{CameraError, FrameBuf, FrameError, FrameMeta, PixelFormat};
 use tiny_skia::{Color, PathBuilder, Pixmap};
 
 /// Where the simulated webcam sits and what it looks at (world frame, mm).
 pub const WEBCAM_EYE: Vec3 = [590.0, -330.0, 420.0];
+/// The point the simulated webcam looks at (world frame, mm).
 pub const WEBCAM_TARGET: Vec3 = [180.0, 0.0, 60.0];
+/// The simulated webcam's horizontal field of view, degrees.
 pub const WEBCAM_HFOV_DEG: f32 = 62.0;
 /// Points closer to the camera than this are not drawn.
 const NEAR_MM: f32 = 20.0;
@@ -72,6 +74,7 @@ impl View {
         View::look_at(WEBCAM_EYE, WEBCAM_TARGET, WEBCAM_HFOV_DEG, width, height)
     }
 
+    /// Where the camera is (world frame, mm).
     pub fn eye(&self) -> Vec3 {
         self.eye
     }
@@ -118,10 +121,8 @@ impl Renderer {
     /// A `width`×`height` renderer (even width for YUYV) with the [`View::webcam`] view
     /// and the [`Look::WEBCAM`] sensor look.
     pub fn new(width: u32, height: u32, scene: Scene) -> Result<Renderer, CameraError> {
-        let size_err = || {
-            CameraError::Preprocess(format!(
-                "sim camera: cannot render a {width}x{height} frame"
-            ))
+        let size_err = || CameraError::Sim {
+            what: format!("cannot render a {width}x{height} frame"),
         };
         if !width.is_multiple_of(2) {
             return Err(size_err());
@@ -137,15 +138,19 @@ impl Renderer {
         })
     }
 
+    /// Frame width, pixels.
     pub fn width(&self) -> u32 {
         self.frame.width()
     }
+    /// Frame height, pixels.
     pub fn height(&self) -> u32 {
         self.frame.height()
     }
+    /// The current view.
     pub fn view(&self) -> &View {
         &self.view
     }
+    /// The current scene.
     pub fn scene(&self) -> &Scene {
         &self.scene
     }
@@ -156,6 +161,7 @@ impl Renderer {
         self.background_ok = false;
     }
 
+    /// Replace the view (the background is redrawn on the next frame).
     pub fn set_view(&mut self, view: View) {
         self.view = view;
         self.background_ok = false;
@@ -193,7 +199,7 @@ impl Renderer {
 
     /// Bytes a frame of `format` needs.
     pub fn frame_bytes(&self, format: PixelFormat) -> Option<usize> {
-        crate::camera::convert::frame_len(format, self.width(), self.height())
+        crate::frame::convert::frame_len(format, self.width(), self.height())
             .filter(|_| format != PixelFormat::Mjpeg)
     }
 
@@ -207,24 +213,26 @@ impl Renderer {
     ) -> Result<(), CameraError> {
         let need = self
             .frame_bytes(meta.format)
-            .ok_or_else(|| CameraError::Decode {
-                format: meta.format,
-                what: "the sim camera renders only yuyv or rgb24".into(),
+            .ok_or_else(|| CameraError::Sim {
+                what: format!("renders only yuyv or rgb24, not {:?}", meta.format),
             })?;
         if (meta.width, meta.height) != (self.width(), self.height()) {
-            return Err(CameraError::Preprocess(format!(
-                "sim camera renders {}x{}, the frame asks for {}x{}",
-                self.width(),
-                self.height(),
-                meta.width,
-                meta.height
-            )));
+            return Err(CameraError::Sim {
+                what: format!(
+                    "renders {}x{}, the frame asks for {}x{}",
+                    self.width(),
+                    self.height(),
+                    meta.width,
+                    meta.height
+                ),
+            });
         }
         if out.capacity() < need {
-            return Err(CameraError::FrameTooLarge {
+            return Err(FrameError::TooLarge {
                 len: need,
                 capacity: out.capacity(),
-            });
+            }
+            .into());
         }
         self.draw(arm);
         let (rgba, packer) = (self.frame.data(), &self.packer);

@@ -21,29 +21,44 @@ use tiny_skia::Color;
 pub enum Object {
     /// A cube of side `size` standing on the table.
     Cube {
+        /// Centre on the table, mm.
         at: [f32; 2],
+        /// Side length, mm.
         size: f32,
+        /// Rotation about the vertical, radians.
         yaw: f32,
+        /// Colour, RGB.
         color: [u8; 3],
     },
     /// An upright cylinder (a disc when it is low).
     Cylinder {
+        /// Centre on the table, mm.
         at: [f32; 2],
+        /// Radius, mm.
         radius: f32,
+        /// Height, mm.
         height: f32,
+        /// Colour, RGB.
         color: [u8; 3],
     },
     /// A flat cloth, `size` = length × width, with woven stripes.
     Towel {
+        /// Centre on the table, mm.
         at: [f32; 2],
+        /// Length × width, mm.
         size: [f32; 2],
+        /// Rotation about the vertical, radians.
         yaw: f32,
+        /// Colour, RGB.
         color: [u8; 3],
     },
     /// Pliers lying flat: `at` is the pivot, `yaw` points the jaws; `grip` colours the handles.
     Pliers {
+        /// The pivot on the table, mm.
         at: [f32; 2],
+        /// Direction the jaws point, radians.
         yaw: f32,
+        /// Colour of the handles, RGB.
         grip: [u8; 3],
     },
 }
@@ -53,10 +68,13 @@ pub enum Object {
 pub struct Scene {
     /// Table top `[x0, y0, x1, y1]`, mm (the arm's base stands at the origin).
     pub table: [f32; 4],
+    /// Colour of the table top, RGB.
     pub table_color: [u8; 3],
+    /// Colour of the wall behind the table, RGB.
     pub wall_color: [u8; 3],
     /// Grid line spacing on the table, mm (0: no grid).
     pub grid_mm: f32,
+    /// What stands on the table.
     pub objects: Vec<Object>,
 }
 

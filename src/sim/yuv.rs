@@ -1,4 +1,4 @@
-//! RGB → YUYV, BT.601 limited range: the inverse of what `camera::convert` (and any UVC
+//! RGB → YUYV, BT.601 limited range: the inverse of what `frame::convert` (and any UVC
 //! driver consumer) does, so a rendered frame takes the real YUYV → RGB path.
 //!
 //! Per pixel (8-bit fixed point, rounded):
@@ -24,6 +24,7 @@ pub struct Look {
 }
 
 impl Look {
+    /// No noise, no vignette: the exact BT.601 values.
     pub const CLEAN: Look = Look {
         noise: 0,
         vignette: 0.0,
@@ -54,6 +55,7 @@ pub struct Packer {
 }
 
 impl Packer {
+    /// A packer for `width`×`height` frames with `look` (vignette gains computed here).
     pub fn new(width: u32, height: u32, look: Look) -> Packer {
         // Gain 1 − v·d² per axis (d = −1..1 from the centre), so a corner gets ≈ (1 − v)².
         let gains = |n: u32| -> Vec<u16> {
@@ -72,6 +74,7 @@ impl Packer {
         }
     }
 
+    /// The sensor look it applies.
     pub fn look(&self) -> Look {
         self.look
     }
@@ -153,7 +156,7 @@ fn hash(x: u32, y: u32, f: u32) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::convert::YuvTables;
+    use crate::frame::convert::YuvTables;
 
     /// The float BT.601 limited-range decoder (independent of the fixed-point tables).
     fn decode(y: u8, u: u8, v: u8) -> [f32; 3] {

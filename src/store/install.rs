@@ -2,9 +2,10 @@
 
 use super::fsio::{StoreLock, fsync_dir, io_err, pause_point, random_name, remove_tree, touch};
 use super::unpack::{copy_dir, unpack_tar};
-use super::{Activation, Store, StoreError, sign, verify_bundle_dir};
-use crate::config::BoardConfig;
-use crate::model::{Bundle, BundleError, Manifest, compat};
+use super::{Activation, Store, StoreError, verify_bundle_dir};
+use crate::board::BoardConfig;
+use crate::model::Manifest;
+use crate::pipeline::{self, Origin};
 use std::fs;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -19,7 +20,9 @@ pub enum Source {
     Dir(PathBuf),
     /// A tar stream: a file, or stdin for `armpilot install -`. `label` names it in errors.
     Tar {
+        /// The file's path, or `<stdin>`.
         label: String,
+        /// The tar bytes.
         reader: Box<dyn Read>,
     },
 }
@@ -43,6 +46,7 @@ impl Source {
         })
     }
 
+    /// What to call it in messages: the directory or file path, or `<stdin>`.
     pub fn label(&self) -> String {
         match self {
             Source::Dir(p) => p.display().to_string(),
@@ -63,6 +67,7 @@ pub struct InstallOptions {
 }
 
 impl InstallOptions {
+    /// Options for `board` (read from `config_path`), with the default size limit.
     pub fn new(board: BoardConfig, config_path: impl Into<String>) -> InstallOptions {
         InstallOptions {
             board,
@@ -77,18 +82,23 @@ impl InstallOptions {
 pub struct InstallReport {
     /// Directory name under `versions/`.
     pub dir_name: String,
+    /// `model.name` from its manifest.
     pub model_name: String,
+    /// `model.version` from its manifest.
     pub model_version: String,
+    /// What the activation did to `current` and `previous`.
     pub activation: Activation,
     /// The same bytes were already installed; that copy was re-verified and reused.
     pub reused: bool,
     /// The trusted key that verified `manifest.sig`, if keys are configured.
     pub signed_by: Option<String>,
+    /// Largest abs error of the golden-vector replay.
     pub golden_max_error: f32,
     /// Stale staging directories removed first (left by killed installs).
     pub cleaned_staging: usize,
-    /// Receiving + fsync, hash check, model load, golden replay.
-    pub timings: [Duration; 4],
+    /// Receiving + fsync; `pipeline::prepare` (hashes, signature, models, golden
+    /// vectors, board fit, warm-up).
+    pub timings: [Duration; 2],
 }
 
 impl Store {
@@ -132,35 +142,22 @@ impl Store {
         fsync_dir(stage)?;
         pause_point("received");
         let t1 = Instant::now();
-        // Everything below reads what is on disk now, not what was received.
-        let manifest = verify_bundle_dir(&bundle, &label)?;
-        let signed_by = sign::check(&bundle, &label, &opts.board.store.trusted_keys)?;
-        let t2 = Instant::now();
-        let model_err = |stage: &'static str| {
-            let dir = bundle.display().to_string();
-            let label = label.clone();
-            move |e: BundleError| StoreError::Model {
+        // Everything below reads what is on disk now, not what was received: the same
+        // checks `armpilot run` and live reload make (hashes, signature, models, golden
+        // vectors, fit to this board, a warm-up tick).
+        let pipe = pipeline::prepare(&opts.board, &bundle, Origin::Store).map_err(|source| {
+            StoreError::Prepare {
                 bundle: label.clone(),
-                stage,
-                what: e
-                    .to_string()
-                    .replace(&format!("{dir}/"), "")
-                    .replace(&dir, &label),
+                config: opts.config_path.clone(),
+                source: Box::new(source),
             }
-        };
-        let mut loaded = Bundle::open(&bundle).map_err(model_err("loading the models"))?;
-        let t3 = Instant::now();
-        let golden = loaded
-            .check_golden()
-            .map_err(model_err("the golden-vector check"))?;
-        drop(loaded);
-        let t4 = Instant::now();
-        pause_point("validated");
-        compat::check(&manifest, &opts.board).map_err(|e| StoreError::Compat {
-            bundle: label.clone(),
-            config: opts.config_path.clone(),
-            what: e.to_string(),
         })?;
+        let manifest = pipe.policy().bundle().manifest().clone();
+        let signed_by = pipe.signed_by().map(str::to_string);
+        let golden_max_error = pipe.golden().max_error();
+        drop(pipe);
+        let t2 = Instant::now();
+        pause_point("validated");
 
         let manifest_bytes =
             fs::read(bundle.join("manifest.toml")).map_err(io_err("read", &bundle))?;
@@ -203,9 +200,9 @@ impl Store {
             activation,
             reused,
             signed_by,
-            golden_max_error: golden.max_error(),
+            golden_max_error,
             cleaned_staging,
-            timings: [t1 - t0, t2 - t1, t3 - t2, t4 - t3],
+            timings: [t1 - t0, t2 - t1],
         })
     }
 }

@@ -84,20 +84,26 @@ pub struct Store {
 pub struct VersionInfo {
     /// Directory name under `versions/` (what `rollback` and `status` show).
     pub dir_name: String,
+    /// Its directory, `versions/<dir_name>` under the store root.
     pub path: PathBuf,
     /// `model.name` / `model.version` from its manifest ("?" if unreadable).
     pub model_name: String,
+    /// `model.version` from its manifest ("?" if unreadable).
     pub model_version: String,
     /// When it was installed (the directory's modification time).
     pub installed: SystemTime,
+    /// `current` points at it.
     pub is_current: bool,
+    /// `previous` points at it.
     pub is_previous: bool,
 }
 
 /// What `rollback` or an activation did.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Activation {
+    /// The version directory name `current` now points at.
     pub current: String,
+    /// The version directory name `previous` now points at, if any.
     pub previous: Option<String>,
     /// False when the requested version was already current (nothing changed).
     pub changed: bool,
@@ -154,9 +160,11 @@ impl Store {
         }
     }
 
+    /// The store's root directory.
     pub fn root(&self) -> &Path {
         &self.root
     }
+    /// `versions/` under the root, one directory per installed version.
     pub fn versions_dir(&self) -> PathBuf {
         self.root.join("versions")
     }

@@ -21,12 +21,11 @@
 
 use super::StoreError;
 use super::fsio::write_atomic;
-use ed25519_dalek::{Signature, Signer, SigningKey, VerifyingKey};
+pub use crate::model::sign::SIGNATURE_FILE;
+use crate::model::sign::{decode_hex_or_raw, verify};
+use ed25519_dalek::{Signer, SigningKey};
 use std::io::Read;
 use std::path::{Path, PathBuf};
-
-/// The signature file in a bundle.
-pub const SIGNATURE_FILE: &str = "manifest.sig";
 
 fn key_err(path: &Path, what: impl Into<String>) -> StoreError {
     StoreError::Key {
@@ -81,18 +80,6 @@ pub fn read_secret_key(path: &Path) -> Result<SigningKey, StoreError> {
     Ok(SigningKey::from_bytes(&seed))
 }
 
-/// `len` raw bytes, or `2 * len` hex digits surrounded by optional whitespace.
-fn decode_hex_or_raw(bytes: &[u8], len: usize) -> Option<Vec<u8>> {
-    if bytes.len() == len {
-        return Some(bytes.to_vec());
-    }
-    let text = std::str::from_utf8(bytes).ok()?.trim();
-    if text.len() != 2 * len {
-        return None;
-    }
-    hex::decode(text).ok()
-}
-
 /// `armpilot sign`: check the bundle's hashes, then write `manifest.sig` (hex) next to
 /// its manifest. Returns the public key that verifies it, hex.
 pub fn sign_bundle(key_file: &Path, bundle_dir: &Path) -> Result<String, StoreError> {
@@ -110,63 +97,11 @@ pub fn sign_bundle(key_file: &Path, bundle_dir: &Path) -> Result<String, StoreEr
     Ok(hex::encode(key.verifying_key().as_bytes()))
 }
 
-/// Check the signature of the bundle in `dir` against `trusted` (hex public keys).
+/// Check the signature of the bundle in `dir` (named `label` in errors) against `trusted`.
 /// `Ok(Some(key))`: verified by `key`; `Ok(None)`: no keys configured (not checked).
 pub fn check(dir: &Path, label: &str, trusted: &[String]) -> Result<Option<String>, StoreError> {
-    let sig_path = dir.join(SIGNATURE_FILE);
-    let bad = |what: String| StoreError::Signature {
+    verify(dir, trusted).map_err(|source| StoreError::Signature {
         bundle: label.into(),
-        what,
-    };
-    if trusted.is_empty() {
-        if sig_path.exists() {
-            log::info!(
-                "bundle {label}: has manifest.sig, but store.trusted_keys is empty: signature not checked"
-            );
-        }
-        return Ok(None);
-    }
-    let sig_bytes = match std::fs::read(&sig_path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(bad(format!(
-                "missing: the bundle is unsigned, but this robot only accepts bundles signed by one of the {} \
-                 key(s) in store.trusted_keys (sign it with `armpilot sign --key <secret key> <bundle dir>`)",
-                trusted.len()
-            )));
-        }
-        Err(e) => {
-            return Err(StoreError::Io {
-                op: "read",
-                path: sig_path,
-                source: e,
-            });
-        }
-    };
-    let raw = decode_hex_or_raw(&sig_bytes, 64).ok_or_else(|| {
-        bad(format!(
-            "expected a detached ed25519 signature (64 raw bytes or 128 hex digits), got {} bytes",
-            sig_bytes.len()
-        ))
-    })?;
-    let sig =
-        Signature::from_slice(&raw).map_err(|e| bad(format!("not an ed25519 signature: {e}")))?;
-    let manifest_path = dir.join("manifest.toml");
-    let manifest =
-        std::fs::read(&manifest_path).map_err(super::fsio::io_err("read", &manifest_path))?;
-    for (i, k) in trusted.iter().enumerate() {
-        let key_bytes: Option<[u8; 32]> = hex::decode(k).ok().and_then(|v| v.try_into().ok());
-        let Some(key) = key_bytes.and_then(|b| VerifyingKey::from_bytes(&b).ok()) else {
-            log::warn!("store.trusted_keys[{i}] is not a valid ed25519 public key; skipped");
-            continue;
-        };
-        if key.verify_strict(&manifest, &sig).is_ok() {
-            return Ok(Some(k.to_ascii_lowercase()));
-        }
-    }
-    Err(bad(format!(
-        "does not verify with any of the {} key(s) in store.trusted_keys (signed with another key, \
-         or manifest.toml changed after signing)",
-        trusted.len()
-    )))
+        source,
+    })
 }

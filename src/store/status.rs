@@ -31,7 +31,9 @@ use std::time::{SystemTime, UNIX_EPOCH};
 /// The service's state as `armpilot status` shows it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServiceStatus {
+    /// Pid of the service process that wrote this.
     pub pid: u32,
+    /// When the service started, Unix seconds.
     pub started_unix: u64,
     /// Set by [`ServiceStatus::write`].
     #[serde(default)]
@@ -39,26 +41,34 @@ pub struct ServiceStatus {
     /// The bundle the control loop is running now.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub loaded: Option<LoadedBundle>,
+    /// The outcome of the latest load or reload attempt.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_reload: Option<ReloadOutcome>,
 }
 
+/// A bundle the service has loaded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LoadedBundle {
     /// The bundle directory (resolved: `versions/<dir>`, not the `current` link).
     pub path: String,
+    /// The manifest's model name.
     pub name: String,
+    /// The manifest's model version.
     pub version: String,
+    /// When it was loaded, Unix seconds.
     pub loaded_unix: u64,
 }
 
+/// One load or reload attempt and how it went.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReloadOutcome {
+    /// When it was attempted, Unix seconds.
     pub at_unix: u64,
     /// What asked for it: "startup", "sighup", "current-changed".
     pub trigger: String,
     /// The bundle directory it tried to load.
     pub requested: String,
+    /// Whether the bundle was loaded.
     pub ok: bool,
     /// On failure, the error (the old bundle keeps running); on success, a summary.
     pub message: String,

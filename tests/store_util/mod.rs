@@ -2,7 +2,7 @@
 //! independent check (not the store's own code) that a bundle directory is complete.
 #![allow(dead_code)]
 
-use armpilot::config::BoardConfig;
+use armpilot::board::BoardConfig;
 use armpilot::store::{InstallOptions, Source, Store};
 use sha2::{Digest, Sha256};
 use std::fs;

@@ -28,6 +28,7 @@ impl SimLink {
         }
         self.0.down.store(down, Ordering::SeqCst);
     }
+    /// True while the cable is unplugged.
     pub fn is_down(&self) -> bool {
         self.0.down.load(Ordering::SeqCst)
     }
@@ -45,6 +46,7 @@ pub struct SimBus {
 pub const SIM_BUS_NAME: &str = "ssc32-emulator";
 
 impl SimBus {
+    /// A bus on `emu`, its cable plugged in.
     pub fn new(emu: Arc<Mutex<Emulator>>) -> SimBus {
         SimBus {
             emu,

@@ -70,10 +70,12 @@ impl PtyServer {
         })
     }
 
+    /// Path of the pty slave: the port for a driver to open.
     pub fn slave_path(&self) -> &Path {
         &self.slave
     }
 
+    /// The emulator being served.
     pub fn emulator(&self) -> &Arc<Mutex<Emulator>> {
         &self.emu
     }

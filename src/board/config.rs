@@ -5,19 +5,27 @@
 
 use crate::buttons::ButtonsConfig;
 use crate::camera::CameraConfig;
+use crate::field::FieldError;
 use crate::servo::{ArmConfig, SerialConfig};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
+/// The whole board config file, one field per section.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoardConfig {
+    /// `[serial]`: the SSC-32U's port and baud rate.
     pub serial: SerialConfig,
+    /// `[arm]`: the joints (channels, pulse limits) and motion limits.
     pub arm: ArmConfig,
+    /// `[camera]`: the camera backend and its format.
     pub camera: CameraConfig,
+    /// `[buttons]`: the task and stop buttons, and the LEDs.
     pub buttons: ButtonsConfig,
+    /// `[control]`: the control loop.
     pub control: ControlConfig,
+    /// `[store]`: the bundle store.
     pub store: StoreConfig,
 }
 
@@ -52,29 +60,39 @@ fn default_stats_interval() -> f32 {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StoreConfig {
+    /// The store's directory (`/var/lib/armpilot/models` on the robot).
     pub root: PathBuf,
     /// Hex ed25519 public keys; when any are listed, only bundles signed by one are accepted.
     #[serde(default)]
     pub trusted_keys: Vec<String>,
 }
 
+/// Why the board config cannot be used.
 #[derive(Debug, Error)]
 pub enum ConfigError {
     #[error("board config {path}: cannot read: {source}")]
+    /// The file cannot be read.
     Read {
+        /// The config file's path.
         path: String,
+        /// The I/O error.
         source: std::io::Error,
     },
     #[error("board config {path}: {source}")]
+    /// The file is not valid TOML for a board config (syntax, type or unknown key).
     Parse {
+        /// The config file's path.
         path: String,
+        /// The TOML error (it names the key).
         source: toml::de::Error,
     },
-    #[error("board config {path}: field {field}: expected {expected}")]
+    #[error("board config {path}: {source}")]
+    /// A value failed validation (`BoardConfig::parse` checks every section).
     Field {
+        /// The config file's path.
         path: String,
-        field: String,
-        expected: String,
+        /// Which field is wrong and what it should hold.
+        source: FieldError,
     },
 }
 
@@ -95,16 +113,14 @@ impl BoardConfig {
             path: path.to_string(),
             source,
         })?;
-        cfg.validate()
-            .map_err(|(field, expected)| ConfigError::Field {
-                path: path.to_string(),
-                field,
-                expected,
-            })?;
+        cfg.validate().map_err(|source| ConfigError::Field {
+            path: path.to_string(),
+            source,
+        })?;
         Ok(cfg)
     }
 
-    fn validate(&self) -> Result<(), (String, String)> {
+    fn validate(&self) -> Result<(), FieldError> {
         self.serial.validate()?;
         self.arm.validate()?;
         self.camera.validate()?;
@@ -113,36 +129,36 @@ impl BoardConfig {
         if let Some(r) = c.rate_hz
             && !(r.is_finite() && r > 0.0 && r <= 100.0)
         {
-            return Err(("control.rate_hz".into(), "a rate in (0, 100] Hz".into()));
+            return Err(FieldError::new("control.rate_hz", "a rate in (0, 100] Hz"));
         }
         if let Some(b) = c.bias
             && !(b.is_finite() && (0.0..=10.0).contains(&b))
         {
-            return Err(("control.bias".into(), "a bias b in 0..=10".into()));
+            return Err(FieldError::new("control.bias", "a bias b in 0..=10"));
         }
         if !(c.task_time_limit_s.is_finite()
             && c.task_time_limit_s > 0.0
             && c.task_time_limit_s <= 86_400.0)
         {
-            return Err((
-                "control.task_time_limit_s".into(),
-                "a time in (0, 86400] seconds".into(),
+            return Err(FieldError::new(
+                "control.task_time_limit_s",
+                "a time in (0, 86400] seconds",
             ));
         }
         if !(c.stats_interval_s.is_finite()
             && c.stats_interval_s > 0.0
             && c.stats_interval_s <= 86_400.0)
         {
-            return Err((
-                "control.stats_interval_s".into(),
-                "a time in (0, 86400] seconds".into(),
+            return Err(FieldError::new(
+                "control.stats_interval_s",
+                "a time in (0, 86400] seconds",
             ));
         }
         for (i, k) in self.store.trusted_keys.iter().enumerate() {
             if k.len() != 64 || !k.bytes().all(|b| b.is_ascii_hexdigit()) {
-                return Err((
+                return Err(FieldError::new(
                     format!("store.trusted_keys[{i}]"),
-                    "a 64-digit hex ed25519 public key".into(),
+                    "a 64-digit hex ed25519 public key",
                 ));
             }
         }
@@ -154,8 +170,8 @@ impl BoardConfig {
 mod tests {
     use super::*;
 
-    const AL5D: &str = include_str!("../board/al5d.toml");
-    const SIM: &str = include_str!("../board/sim.toml");
+    const AL5D: &str = include_str!("../../board/al5d.toml");
+    const SIM: &str = include_str!("../../board/sim.toml");
 
     #[test]
     fn shipped_configs_parse() {

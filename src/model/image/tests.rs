@@ -1,5 +1,5 @@
 use super::*;
-use crate::camera::FrameMeta;
+use crate::frame::FrameMeta;
 use crate::model::manifest::Layout;
 use std::time::Duration;
 
@@ -225,7 +225,8 @@ fn mjpeg_frames_are_decoded_then_resized() {
         )
         .unwrap_err();
     assert!(
-        matches!(e, CameraError::Decode { .. }) && e.to_string().contains("64x48"),
+        matches!(e, ImageError::Frame(FrameError::Decode { .. }))
+            && e.to_string().contains("64x48"),
         "{e}"
     );
 }
@@ -239,18 +240,18 @@ fn bad_frames_are_errors_not_panics() {
     assert!(
         matches!(
             e,
-            CameraError::ShortFrame {
+            ImageError::Frame(FrameError::Short {
                 need: 6144,
                 got: 6143,
                 ..
-            }
+            })
         ),
         "{e}"
     );
     let short_rgb = frame(&vec![16; 64 * 48 * 2], 64, 48, PixelFormat::Rgb24);
     assert!(matches!(
         p.run(&short_rgb, &mut out),
-        Err(CameraError::ShortFrame { need: 9216, .. })
+        Err(ImageError::Frame(FrameError::Short { need: 9216, .. }))
     ));
     let other = yuyv_const(32, 48, 16, 128, 128);
     assert!(
@@ -267,7 +268,7 @@ fn bad_frames_are_errors_not_panics() {
     let garbage = frame(&[0xff, 0xd8, 1, 2, 3], 64, 48, PixelFormat::Mjpeg);
     assert!(matches!(
         p.run(&garbage, &mut out),
-        Err(CameraError::Decode { .. })
+        Err(ImageError::Frame(FrameError::Decode { .. }))
     ));
 }
 

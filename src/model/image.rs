@@ -1,4 +1,8 @@
-//! Raw frame → the network's input: crop → resize → RGB → normalised CHW `f32`.
+//! The image contract: raw frame → the network's input (crop → resize → RGB → normalised
+//! CHW `f32`), as the manifest's `[image]` specifies it.
+//!
+//! This is part of the model layer: it reads [`FrameBuf`]s (`crate::frame`) and knows no
+//! camera; whichever backend filled the frame (V4L2, replay, the simulator) is the same to it.
 //!
 //! - Crop: `[x0, y0, x1, y1]` fractions of the raw frame (the model's `image.crop`, or
 //!   `camera.crop` for this camera mount).
@@ -11,7 +15,7 @@
 //!   When the crop is smaller than the output (upscaling) this becomes nearest-neighbour
 //!   with blended edges.
 //! - Colour: straight from the source format — YUYV pixels are converted (BT.601 limited
-//!   range, see [`super::convert`]) only inside the crop as the resize reads them; RGB24 is
+//!   range, see [`crate::frame::convert`]) only inside the crop as the resize reads them; RGB24 is
 //!   read directly; MJPEG is first decoded into a buffer allocated here.
 //! - Output: `value = (pixel/255 − mean[c]) / std[c]`, channel `c` in the model's channel
 //!   order (`mean`/`std` are indexed in that order too), written CHW into the caller's
@@ -20,11 +24,69 @@
 //! Everything (tap tables, row cache, YUV tables, decode buffer) is allocated in
 //! [`Preprocessor::new`]; [`Preprocessor::run`] allocates nothing for YUYV and RGB24.
 
-/// The whole raw frame as RGB (for snapshots; allocates). See [`super::convert`].
-pub use super::convert::to_rgb_image;
-use super::convert::{YuvTables, check_len, decode_jpeg_into};
-use super::{CameraError, FrameBuf, PixelFormat};
-use crate::model::manifest::{ChannelOrder, ImageSpec};
+use super::manifest::{ChannelOrder, ImageSpec};
+use crate::frame::convert::{YuvTables, check_len, decode_jpeg_into};
+use crate::frame::{CROP_EXPECTED, FrameBuf, FrameError, PixelFormat, crop_is_valid};
+use thiserror::Error;
+
+/// What the preprocessor refuses, at set-up or for a frame that does not match it.
+#[derive(Debug, Error)]
+pub enum ImageError {
+    /// The network input size is outside what the preprocessor builds.
+    #[error(
+        "camera preprocessing: network input {width}x{height}: expected 1..=4096 pixels a side"
+    )]
+    InputSize {
+        /// `image.width`.
+        width: usize,
+        /// `image.height`.
+        height: usize,
+    },
+    /// The camera's frame size is outside what the preprocessor builds.
+    #[error("camera preprocessing: source frame {width}x{height}: expected 1..=8192 pixels a side")]
+    SourceSize {
+        /// `camera.width`.
+        width: usize,
+        /// `camera.height`.
+        height: usize,
+    },
+    /// The crop in use (the model's, or the board's `camera.crop`) is not a valid crop.
+    #[error("camera preprocessing: crop {crop:?}: expected {CROP_EXPECTED}")]
+    Crop {
+        /// The crop that was refused.
+        crop: [f32; 4],
+    },
+    /// Normalisation constants that are not finite, or a zero std.
+    #[error("camera preprocessing: mean {mean:?} / std {std:?}: expected finite values, std > 0")]
+    Normalisation {
+        /// `image.mean`.
+        mean: [f32; 3],
+        /// `image.std`.
+        std: [f32; 3],
+    },
+    /// The output buffer is not `3·H·W` floats.
+    #[error("camera preprocessing: output buffer holds {got} floats, need {need}")]
+    Output {
+        /// Floats in the buffer given.
+        got: usize,
+        /// Floats needed.
+        need: usize,
+    },
+    /// A frame of another size than the preprocessor was built for.
+    #[error(
+        "camera preprocessing: frame is {}x{}, the preprocessor was built for {}x{}",
+        .got.0, .got.1, .built.0, .built.1
+    )]
+    FrameSize {
+        /// The frame's `(width, height)`.
+        got: (u32, u32),
+        /// The `(width, height)` given to [`Preprocessor::new`].
+        built: (usize, usize),
+    },
+    /// The frame itself is short, empty or does not decode.
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
 
 /// Fixed-point unit of one tap weight (weights of one output pixel sum to this).
 const ONE: u32 = 4096;
@@ -111,10 +173,6 @@ pub struct Preprocessor {
     rgb: Vec<u8>,
 }
 
-fn bad(what: impl Into<String>) -> CameraError {
-    CameraError::Preprocess(what.into())
-}
-
 impl Preprocessor {
     /// For `src_width`×`src_height` frames and the model's `spec`; `crop_override`
     /// (the board's `camera.crop`) replaces `spec.crop` when given.
@@ -123,33 +181,33 @@ impl Preprocessor {
         crop_override: Option<[f32; 4]>,
         src_width: u32,
         src_height: u32,
-    ) -> Result<Preprocessor, CameraError> {
+    ) -> Result<Preprocessor, ImageError> {
         let (out_w, out_h) = (spec.width, spec.height);
         if out_w == 0 || out_h == 0 || out_w > 4096 || out_h > 4096 {
-            return Err(bad(format!(
-                "network input {out_w}x{out_h}: expected 1..=4096 pixels a side"
-            )));
+            return Err(ImageError::InputSize {
+                width: out_w,
+                height: out_h,
+            });
         }
         let (src_w, src_h) = (src_width as usize, src_height as usize);
         if src_w == 0 || src_h == 0 || src_w > 8192 || src_h > 8192 {
-            return Err(bad(format!(
-                "source frame {src_w}x{src_h}: expected 1..=8192 pixels a side"
-            )));
+            return Err(ImageError::SourceSize {
+                width: src_w,
+                height: src_h,
+            });
         }
         let crop = crop_override.unwrap_or(spec.crop);
         let [x0, y0, x1, y1] = crop;
-        if !(0.0 <= x0 && x0 < x1 && x1 <= 1.0 && 0.0 <= y0 && y0 < y1 && y1 <= 1.0) {
-            return Err(bad(format!(
-                "crop {crop:?}: expected [x0, y0, x1, y1] fractions, 0 <= x0 < x1 <= 1"
-            )));
+        if !crop_is_valid(crop) {
+            return Err(ImageError::Crop { crop });
         }
         if !spec.std.iter().all(|s| s.is_finite() && *s > 0.0)
             || !spec.mean.iter().all(|m| m.is_finite())
         {
-            return Err(bad(format!(
-                "mean {:?} / std {:?}: expected finite values, std > 0",
-                spec.mean, spec.std
-            )));
+            return Err(ImageError::Normalisation {
+                mean: spec.mean,
+                std: spec.std,
+            });
         }
         let order = match spec.channel_order {
             ChannelOrder::Rgb => [0, 1, 2],
@@ -202,22 +260,21 @@ impl Preprocessor {
     }
 
     /// Write the normalised CHW network input for `frame` into `out` (`output_len` floats).
-    pub fn run(&mut self, frame: &FrameBuf, out: &mut [f32]) -> Result<(), CameraError> {
+    pub fn run(&mut self, frame: &FrameBuf, out: &mut [f32]) -> Result<(), ImageError> {
         if out.len() != self.output_len() {
-            return Err(bad(format!(
-                "output buffer holds {} floats, need {}",
-                out.len(),
-                self.output_len()
-            )));
+            return Err(ImageError::Output {
+                got: out.len(),
+                need: self.output_len(),
+            });
         }
         let meta = frame
             .meta
-            .ok_or_else(|| bad("the frame buffer holds no frame"))?;
+            .ok_or(FrameError::Empty("camera preprocessing"))?;
         if (meta.width as usize, meta.height as usize) != (self.src_w, self.src_h) {
-            return Err(bad(format!(
-                "frame is {}x{}, the preprocessor was built for {}x{}",
-                meta.width, meta.height, self.src_w, self.src_h
-            )));
+            return Err(ImageError::FrameSize {
+                got: (meta.width, meta.height),
+                built: (self.src_w, self.src_h),
+            });
         }
         let bytes = frame.bytes();
         check_len(&meta, bytes)?;

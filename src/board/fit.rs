@@ -1,28 +1,45 @@
-//! Does a bundle fit this robot? Checked before a bundle is installed or run.
+//! Does a bundle fit this robot? Checked before a bundle is installed or run (by the one
+//! `pipeline::prepare`).
 
-use super::manifest::Manifest;
-use crate::config::BoardConfig;
+use super::BoardConfig;
+use crate::model::Manifest;
 use thiserror::Error;
 
+/// Why a bundle does not fit this robot.
 #[derive(Debug, Error, PartialEq)]
 pub enum CompatError {
+    /// The model's joint names are not the board's.
     #[error(
         "bundle joints {model:?} do not match the board's joints {board:?} (same names, any order)"
     )]
     Joints {
+        /// The model's joint names, sorted.
         model: Vec<String>,
+        /// The board's joint names, sorted.
         board: Vec<String>,
     },
+    /// The model's task count differs from the board's GPIO task buttons.
     #[error("bundle has {model} tasks but the board has {board} task buttons")]
-    Tasks { model: usize, board: usize },
+    Tasks {
+        /// Tasks in the manifest.
+        model: usize,
+        /// Task buttons on the board.
+        board: usize,
+    },
+    /// A joint's pulse mapping for `y` in `[0, 1]` lies wholly outside the board's limits.
     #[error(
         "joint {joint}: the model's pulse mapping gives {lo:.0}..{hi:.0} µs for y in [0, 1], which does not overlap the board's limits {min}..{max} µs"
     )]
     Pulse {
+        /// The joint's name.
         joint: String,
+        /// Lowest pulse the mapping gives, µs.
         lo: f32,
+        /// Highest pulse the mapping gives, µs.
         hi: f32,
+        /// The board's `min_us` for the joint.
         min: u16,
+        /// The board's `max_us` for the joint.
         max: u16,
     },
 }

@@ -7,7 +7,7 @@
 //! - MJPEG: decoded with the `image` crate (zune-jpeg underneath; webcam frames without
 //!   Huffman tables get the standard MJPEG tables).
 
-use super::{CameraError, FrameBuf, FrameMeta, PixelFormat};
+use super::{FrameBuf, FrameError, FrameMeta, PixelFormat};
 use image::{ImageDecoder, RgbImage};
 
 /// The fixed-point BT.601 tables (one `i32` per code value and term).
@@ -21,6 +21,7 @@ pub struct YuvTables {
 }
 
 impl YuvTables {
+    /// Build the tables (boxed: 5 KiB of `i32`s).
     pub fn new() -> Box<YuvTables> {
         let mut t = Box::new(YuvTables {
             y: [0; 256],
@@ -72,10 +73,10 @@ pub fn frame_len(format: PixelFormat, width: u32, height: u32) -> Option<usize> 
 }
 
 /// `ShortFrame` if `bytes` is too short for `meta` (MJPEG: only non-empty is checked).
-pub fn check_len(meta: &FrameMeta, bytes: &[u8]) -> Result<(), CameraError> {
+pub fn check_len(meta: &FrameMeta, bytes: &[u8]) -> Result<(), FrameError> {
     let need = frame_len(meta.format, meta.width, meta.height).unwrap_or(1);
     if bytes.len() < need {
-        return Err(CameraError::ShortFrame {
+        return Err(FrameError::Short {
             width: meta.width,
             height: meta.height,
             format: meta.format,
@@ -86,8 +87,8 @@ pub fn check_len(meta: &FrameMeta, bytes: &[u8]) -> Result<(), CameraError> {
     Ok(())
 }
 
-fn decode_err(what: impl std::fmt::Display) -> CameraError {
-    CameraError::Decode {
+fn decode_err(what: impl std::fmt::Display) -> FrameError {
+    FrameError::Decode {
         format: PixelFormat::Mjpeg,
         what: what.to_string(),
     }
@@ -102,7 +103,7 @@ pub fn decode_jpeg_into(
     width: u32,
     height: u32,
     out: &mut [u8],
-) -> Result<(), CameraError> {
+) -> Result<(), FrameError> {
     let dec =
         image::codecs::jpeg::JpegDecoder::new(std::io::Cursor::new(bytes)).map_err(decode_err)?;
     let (w, h) = dec.dimensions();
@@ -128,10 +129,8 @@ pub fn decode_jpeg_into(
 }
 
 /// The whole frame as an RGB image (for snapshots; allocates).
-pub fn to_rgb_image(frame: &FrameBuf) -> Result<RgbImage, CameraError> {
-    let meta = frame
-        .meta
-        .ok_or_else(|| CameraError::Preprocess("the frame buffer holds no frame".into()))?;
+pub fn to_rgb_image(frame: &FrameBuf) -> Result<RgbImage, FrameError> {
+    let meta = frame.meta.ok_or(FrameError::Empty("converting to RGB"))?;
     let bytes = frame.bytes();
     check_len(&meta, bytes)?;
     let (w, h) = (meta.width as usize, meta.height as usize);
@@ -148,8 +147,14 @@ pub fn to_rgb_image(frame: &FrameBuf) -> Result<RgbImage, CameraError> {
         }
         PixelFormat::Mjpeg => decode_jpeg_into(bytes, meta.width, meta.height, &mut rgb)?,
     }
-    RgbImage::from_raw(meta.width, meta.height, rgb)
-        .ok_or_else(|| CameraError::Preprocess("RGB buffer does not match the frame size".into()))
+    // `rgb` is exactly w·h·3 bytes, so this cannot fail; say so rather than panic.
+    RgbImage::from_raw(meta.width, meta.height, rgb).ok_or(FrameError::Short {
+        width: meta.width,
+        height: meta.height,
+        format: PixelFormat::Rgb24,
+        got: 0,
+        need: w * h * 3,
+    })
 }
 
 #[cfg(test)]
@@ -229,7 +234,7 @@ mod tests {
         let e = decode_jpeg_into(&jpeg, 640, 480, &mut vec![0; 640 * 480 * 3]).unwrap_err();
         assert!(e.to_string().contains("32x16"), "{e}");
         let e = decode_jpeg_into(&jpeg[..40], 32, 16, &mut out).unwrap_err();
-        assert!(matches!(e, CameraError::Decode { .. }), "{e}");
+        assert!(matches!(e, FrameError::Decode { .. }), "{e}");
     }
 
     #[test]
@@ -245,7 +250,7 @@ mod tests {
         f.fill(&[16; 31], meta).unwrap();
         assert!(matches!(
             to_rgb_image(&f),
-            Err(CameraError::ShortFrame {
+            Err(FrameError::Short {
                 got: 31,
                 need: 32,
                 ..

@@ -1,0 +1,172 @@
+//! [`Manifest::validate`]: every check that needs nothing but the manifest itself.
+
+use super::*;
+use crate::field::check;
+use crate::frame::{CROP_EXPECTED, crop_is_valid};
+
+impl Manifest {
+    /// Every check that needs nothing but the manifest itself.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check(
+            self.format_version == FORMAT_VERSION,
+            "format_version",
+            format!(
+                "{FORMAT_VERSION} (this runtime reads format {FORMAT_VERSION}, the bundle says {})",
+                self.format_version
+            ),
+        )?;
+        check(
+            !self.model.name.is_empty(),
+            "model.name",
+            "a non-empty name",
+        )?;
+        check(
+            !self.model.version.is_empty(),
+            "model.version",
+            "a non-empty version",
+        )?;
+        let im = &self.image;
+        check(
+            (8..=1024).contains(&im.width),
+            "image.width",
+            "8..=1024 pixels",
+        )?;
+        check(
+            (8..=1024).contains(&im.height),
+            "image.height",
+            "8..=1024 pixels",
+        )?;
+        check(
+            im.std.iter().all(|s| s.is_finite() && *s > 0.0),
+            "image.std",
+            "three finite values > 0",
+        )?;
+        check(
+            im.mean.iter().all(|m| m.is_finite()),
+            "image.mean",
+            "three finite values",
+        )?;
+        check(crop_is_valid(im.crop), "image.crop", CROP_EXPECTED)?;
+        check(
+            (1..=4096).contains(&self.encoder.latent_size),
+            "encoder.latent_size",
+            "1..=4096",
+        )?;
+        check(
+            !self.tasks.is_empty() && self.tasks.len() <= MAX_TASKS,
+            "tasks",
+            format!("1..={MAX_TASKS} task names"),
+        )?;
+        check(
+            !self.joints.is_empty() && self.joints.len() <= MAX_JOINTS,
+            "joints",
+            format!("1..={MAX_JOINTS} joints"),
+        )?;
+        for (i, j) in self.joints.iter().enumerate() {
+            let field = format!("joints[{i}].pulse_scale");
+            check(
+                j.pulse_scale.is_finite() && j.pulse_scale != 0.0,
+                &field,
+                "a finite, non-zero scale",
+            )?;
+            check(
+                j.pulse_offset.is_finite(),
+                &format!("joints[{i}].pulse_offset"),
+                "a finite offset",
+            )?;
+            for k in 0..i {
+                check(
+                    self.joints[k].name != j.name,
+                    &format!("joints[{i}].name"),
+                    "a name not used by another joint",
+                )?;
+            }
+        }
+        let c = &self.controller;
+        check(
+            !c.features.is_empty(),
+            "controller.features",
+            "at least one feature block",
+        )?;
+        for (i, b) in c.features.iter().enumerate() {
+            check(
+                !c.features[..i].contains(b),
+                &format!("controller.features[{i}]"),
+                "each block at most once",
+            )?;
+        }
+        check(
+            c.features.contains(&FeatureBlock::Latent),
+            "controller.features",
+            "a list containing \"latent\" (the controller must see the camera)",
+        )?;
+        for (i, s) in c.state.iter().enumerate() {
+            check(
+                (1..=4096).contains(&s.size),
+                &format!("controller.state[{i}].size"),
+                "1..=4096",
+            )?;
+        }
+        check(
+            (1..=MAX_COMPONENTS).contains(&self.mdn.components),
+            "mdn.components",
+            format!("1..={MAX_COMPONENTS}"),
+        )?;
+        check(
+            self.mdn.default_bias.is_finite() && (0.0..=10.0).contains(&self.mdn.default_bias),
+            "mdn.default_bias",
+            "a bias b in 0..=10",
+        )?;
+        check(
+            self.control.rate_hz.is_finite()
+                && self.control.rate_hz > 0.0
+                && self.control.rate_hz <= 100.0,
+            "control.rate_hz",
+            "a rate in (0, 100] Hz",
+        )?;
+        for f in [&self.encoder.file, &self.controller.file] {
+            check(
+                self.files.contains_key(f),
+                "files",
+                format!("a sha256 entry for \"{f}\""),
+            )?;
+        }
+        for (name, h) in &self.files {
+            check(
+                h.len() == 64 && h.bytes().all(|b| b.is_ascii_hexdigit()),
+                &format!("files.\"{name}\""),
+                "a 64-digit hex sha256",
+            )?;
+            check(
+                !name.contains('/')
+                    && !name.contains('\\')
+                    && name != ".."
+                    && name != "."
+                    && name != "manifest.toml",
+                &format!("files.\"{name}\""),
+                "a plain file name inside the bundle directory",
+            )?;
+        }
+        if let Some(g) = &self.golden {
+            check(
+                self.files.contains_key(&g.file),
+                "files",
+                format!("a sha256 entry for \"{}\"", g.file),
+            )?;
+            check(
+                g.tolerance.is_finite() && g.tolerance > 0.0,
+                "golden.tolerance",
+                "a finite value > 0",
+            )?;
+            for (i, t) in g.tensors.iter().enumerate() {
+                let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+                check(
+                    n.is_some_and(|n| n <= 1 << 28),
+                    &format!("golden.tensors[{i}].shape"),
+                    "a shape of at most 2^28 values",
+                )?;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,234 @@
+//! The one way a bundle becomes something the arm can run: [`prepare`].
+//!
+//! `armpilot run` (at start), live reload (off the control thread) and `armpilot install`
+//! all call [`prepare`], so a bundle is held to the same checks whichever way it arrives:
+//!
+//! 1. the manifest is parsed and validated, and every listed file is checked — present,
+//!    a regular file (symlinks, FIFOs and devices are refused), with its sha256
+//!    (`model::verify_files`);
+//! 2. the signature, when the board lists `store.trusted_keys` and the bundle's
+//!    [`Origin`] requires one (a bundle from the store or the board config does; one the
+//!    operator names with `--bundle`, and the packaged default, do not);
+//! 3. both ONNX files loaded by tract with every shape fixed and checked, then the golden
+//!    vectors replayed;
+//! 4. the fit to this board (`board::fit`);
+//! 5. the preprocessor for this camera (crop, size), the joint map, the policy with the
+//!    board's bias and seed, and one untimed warm-up tick — so nothing of this is paid on
+//!    the control thread.
+//!
+//! The result, a [`Pipeline`], is one value: the runtime owns it and a reload swaps it
+//! whole. Errors say which step refused the bundle and keep the cause as their source.
+
+use crate::board::BoardConfig;
+use crate::board::fit::{self, CompatError};
+use crate::model::image::{ImageError, Preprocessor};
+use crate::model::manifest::MAX_JOINTS;
+use crate::model::sign::{self, SignatureError};
+use crate::model::{Bundle, BundleError, GoldenReport};
+use crate::policy::{Policy, PolicyError};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use thiserror::Error;
+
+/// Where a bundle comes from: this decides whether its signature is checked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// Named by the operator on the command line (`--bundle`): their own choice.
+    CommandLine,
+    /// The store (`current`, a reload, an install, a rollback target).
+    Store,
+    /// `control.bundle` in the board config.
+    BoardConfig,
+    /// The default bundle packaged with the binary.
+    Packaged,
+}
+
+impl Origin {
+    /// Bundles from the store or the board config must carry a trusted signature when
+    /// the board lists keys; the operator's own `--bundle` and the packaged default need not.
+    pub fn requires_signature(self) -> bool {
+        matches!(self, Origin::Store | Origin::BoardConfig)
+    }
+
+    /// How the log names it.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Origin::CommandLine => "--bundle",
+            Origin::Store => "store current",
+            Origin::BoardConfig => "control.bundle",
+            Origin::Packaged => "packaged default",
+        }
+    }
+}
+
+/// Why [`prepare`] refused a bundle: the step, with the cause as its source.
+#[derive(Debug, Error)]
+pub enum PrepareError {
+    /// The manifest, or a listed file (missing, not a regular file, wrong sha256).
+    #[error(transparent)]
+    Files(BundleError),
+    /// An ONNX model, or its contract with the manifest.
+    #[error("loading the models failed: {0}")]
+    Load(#[source] BundleError),
+    /// The signature (only when keys are configured and the origin requires one).
+    #[error("manifest.sig: {0}")]
+    Signature(#[from] SignatureError),
+    /// The golden vectors do not replay within the tolerance.
+    #[error("the golden-vector check failed: {0}")]
+    Golden(#[source] BundleError),
+    /// The bundle does not fit this board.
+    #[error("the bundle does not fit this robot: {0}")]
+    Fit(#[from] CompatError),
+    /// The image contract cannot be built for this camera.
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    /// The warm-up tick failed (a model that cannot run, or samples that are not finite).
+    #[error("the warm-up tick failed: {0}")]
+    WarmUp(#[from] PolicyError),
+}
+
+/// Settings resolved from the board config and the manifest.
+#[derive(Debug, Clone)]
+pub struct LoopSettings {
+    /// Tick period (the board's `control.rate_hz`, else the model's).
+    pub period: Duration,
+    /// Frames older than this are not acted on.
+    pub max_frame_age: Duration,
+    /// A task stops by itself after this long.
+    pub task_time_limit: Duration,
+    /// Period of the latency summary in the log.
+    pub stats_interval: Duration,
+    /// Sampling bias b (the board's, else the model's default).
+    pub bias: f32,
+    /// Seed of the sampler's RNG.
+    pub seed: u64,
+}
+
+impl LoopSettings {
+    /// The board's `[control]` and `[camera]` over the bundle's defaults.
+    pub fn resolve(board: &BoardConfig, bundle: &Bundle) -> LoopSettings {
+        let m = bundle.manifest();
+        let c = &board.control;
+        let rate = c.rate_hz.unwrap_or(m.control.rate_hz);
+        LoopSettings {
+            period: Duration::from_secs_f32(1.0 / rate),
+            max_frame_age: Duration::from_millis(board.camera.max_age_ms),
+            task_time_limit: Duration::from_secs_f32(c.task_time_limit_s),
+            stats_interval: Duration::from_secs_f32(c.stats_interval_s),
+            bias: c.bias.unwrap_or(m.mdn.default_bias),
+            seed: c.seed,
+        }
+    }
+}
+
+/// Model joint j drives board joint `board[j]`; the manifest maps its value to a pulse.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct JointMap {
+    pub(crate) n: usize,
+    pub(crate) board: [usize; MAX_JOINTS],
+    pub(crate) offset: [f32; MAX_JOINTS],
+    pub(crate) scale: [f32; MAX_JOINTS],
+}
+
+impl JointMap {
+    fn new(board: &BoardConfig, bundle: &Bundle) -> JointMap {
+        let m = bundle.manifest();
+        let mut map = JointMap {
+            n: m.joints.len(),
+            board: [0; MAX_JOINTS],
+            offset: [0.0; MAX_JOINTS],
+            scale: [0.0; MAX_JOINTS],
+        };
+        for (j, spec) in m.joints.iter().enumerate() {
+            // fit::check has made sure every model joint is a board joint.
+            map.board[j] = board.arm.joint_index(&spec.name).unwrap_or(j);
+            map.offset[j] = spec.pulse_offset;
+            map.scale[j] = spec.pulse_scale;
+        }
+        map
+    }
+}
+
+/// A bundle made ready for this board: everything the loop needs, built and warmed up.
+#[derive(Debug)]
+pub struct Pipeline {
+    dir: PathBuf,
+    origin: Origin,
+    settings: LoopSettings,
+    pub(crate) policy: Policy,
+    pub(crate) map: JointMap,
+    pub(crate) pre: Preprocessor,
+    /// The network input, written by `pre` each acting tick.
+    pub(crate) image: Vec<f32>,
+    golden: GoldenReport,
+    signed_by: Option<String>,
+}
+
+impl Pipeline {
+    /// The bundle directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+    /// Where it came from.
+    pub fn origin(&self) -> Origin {
+        self.origin
+    }
+    /// The loop settings it resolved with the board.
+    pub fn settings(&self) -> &LoopSettings {
+        &self.settings
+    }
+    /// The policy (bundle, sampler).
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+    /// The golden replay's result.
+    pub fn golden(&self) -> &GoldenReport {
+        &self.golden
+    }
+    /// The trusted key that verified the signature, when one was checked.
+    pub fn signed_by(&self) -> Option<&str> {
+        self.signed_by.as_deref()
+    }
+    /// The preprocessor for this board's camera.
+    pub fn preprocessor(&self) -> &Preprocessor {
+        &self.pre
+    }
+}
+
+/// Open the bundle in `dir` for this board (see the module docs for every step).
+pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeline, PrepareError> {
+    let manifest = crate::model::verify_files(dir).map_err(PrepareError::Files)?;
+    let signed_by = if origin.requires_signature() {
+        sign::verify(dir, &board.store.trusted_keys)?
+    } else {
+        None
+    };
+    let mut bundle = Bundle::load(dir, manifest).map_err(PrepareError::Load)?;
+    let golden = bundle.check_golden().map_err(PrepareError::Golden)?;
+    fit::check(bundle.manifest(), board)?;
+    let c = &board.camera;
+    let pre = Preprocessor::new(&bundle.manifest().image, c.crop, c.width, c.height)?;
+    let settings = LoopSettings::resolve(board, &bundle);
+    let map = JointMap::new(board, &bundle);
+    let mut policy = Policy::new(bundle, settings.bias, settings.seed);
+    let image = vec![0.0; policy.image_len()];
+    // A few untimed ticks, so the first real tick is not the slowest (and a model that
+    // cannot run is refused here, not on the control thread).
+    let mut y = [0.0; MAX_JOINTS];
+    policy.reset(0)?;
+    for _ in 0..3 {
+        policy.tick(&image, &mut y)?;
+    }
+    policy.clear();
+    Ok(Pipeline {
+        dir: dir.to_path_buf(),
+        origin,
+        settings,
+        policy,
+        map,
+        pre,
+        image,
+        golden,
+        signed_by,
+    })
+}
