@@ -24,6 +24,11 @@
 //! `armpilot servo query | jog <joint> <µs> | home | release` (see `crate::cli::servo`)
 //! talks to the board through the same [`arm::Arm`], so what works there works in the loop.
 //!
+//! # Kinematics
+//! [`kinematics`] (pulses → joint angles → the arm's 3-D points) and [`ik`] (a gripper
+//! pose → joint angles → pulses inside the board's limits, closed form) are the AL5D's
+//! geometry, for the simulator's camera, its scripted demonstrators and teleoperation.
+//!
 //! # Errors
 //! Every [`ServoError`] names the port (or `ssc32-emulator`) and the command. Link failures
 //! ([`ServoError::is_link_failure`]: open, write, read, timeout) make the arm refuse commands
@@ -32,6 +37,8 @@
 pub mod arm;
 #[cfg(feature = "sim")]
 pub mod emulator;
+pub mod ik;
+pub mod kinematics;
 pub mod protocol;
 pub mod safety;
 pub mod serial;

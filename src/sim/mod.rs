@@ -16,7 +16,7 @@
 //!                        ▼
 //!  FrameBuf ──▶ model::image (the real path)             contact.rs: PNG contact sheets
 //! ```
-//! - [`kinematics`]: AL5D link lengths, pulse → angle per joint from the board config,
+//! - [`kinematics`] (`servo::kinematics`, re-exported): AL5D link lengths, pulse → angle per joint from the board config,
 //!   forward kinematics to 3-D points (mm, base at the origin, z up).
 //! - [`render`]: the fixed webcam [`render::View`] and the [`render::Renderer`], which
 //!   owns every buffer a frame needs (no allocation per frame beyond tiny-skia's
@@ -57,7 +57,7 @@
 pub mod camera;
 pub mod contact;
 pub mod draw;
-pub mod kinematics;
+pub use crate::servo::kinematics;
 pub mod render;
 pub mod scene;
 pub mod yuv;

@@ -121,12 +121,13 @@ pub struct ArmPoints {
     pub opening_mm: f32,
 }
 
+/// One joint's calibration: its channel and `min_us`/`centre_us`/`max_us` as floats.
 #[derive(Debug, Clone, Copy)]
-struct Cal {
-    channel: u8,
-    min: f32,
-    centre: f32,
-    max: f32,
+pub(crate) struct Cal {
+    pub(crate) channel: u8,
+    pub(crate) min: f32,
+    pub(crate) centre: f32,
+    pub(crate) max: f32,
 }
 
 /// The pulse → angle calibration of one arm, from its board config.
@@ -148,6 +149,11 @@ impl ArmModel {
             });
         }
         ArmModel { joints }
+    }
+
+    /// The calibration of joint `i` (in [`JOINT_NAMES`] order), if configured.
+    pub(crate) fn calibration(&self, i: usize) -> Option<Cal> {
+        self.joints.get(i).copied().flatten()
     }
 
     /// The SSC-32U channel of joint `i` (in [`JOINT_NAMES`] order), if configured.
