@@ -6,8 +6,9 @@
 //!
 //! Dependencies point one way, bottom to top (`tests/layering.rs` checks it):
 //!
-//! - [`clock`], [`field`], [`frame`], [`alloc_probe`]: small shared types (time, a config
-//!   field error, camera frames and pixel conversions, the allocation probe).
+//! - [`clock`], [`field`], [`frame`], [`alloc_probe`], [`rng`]: small shared types (time,
+//!   a config field error, camera frames and pixel conversions, the allocation probe, the
+//!   seeded generator of the sampler and the simulator).
 //! - The model layer — [`model`] (manifest, bundle files, signatures, ONNX through tract,
 //!   golden vectors, the image contract) and [`policy`] (one tick of the network) — knows
 //!   no device, board config or button.
@@ -30,6 +31,7 @@ pub mod frame;
 pub mod model;
 pub mod pipeline;
 pub mod policy;
+pub mod rng;
 pub mod runtime;
 pub mod servo;
 #[cfg(feature = "sim")]

@@ -1,7 +1,7 @@
 //! Dependencies point one way (see `src/lib.rs`): a forbidden import fails this test, with
 //! the file, the line and the rule it breaks.
 //!
-//! Bottom to top: shared types (`clock`, `field`, `frame`, `alloc_probe`) → the model layer
+//! Bottom to top: shared types (`clock`, `field`, `frame`, `alloc_probe`, `rng`) → the model layer
 //! (`model`, `policy`) and the devices (`camera`, `servo`, `buttons`), which know nothing of
 //! each other → `sim` (the simulated devices) → `board` (config, fit) → `pipeline` →
 //! `store` → `runtime` → the binary (`main.rs`, `cli`, `logger`).
@@ -22,6 +22,7 @@ const ALL: &[&str] = &[
     "model",
     "pipeline",
     "policy",
+    "rng",
     "runtime",
     "servo",
     "sim",
@@ -30,7 +31,7 @@ const ALL: &[&str] = &[
 
 /// (files under this path, the crate modules they may name).
 fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
-    let shared = vec!["clock", "field", "frame", "alloc_probe"];
+    let shared = vec!["clock", "field", "frame", "alloc_probe", "rng"];
     let with = |extra: &[&'static str]| {
         let mut v = shared.clone();
         v.extend_from_slice(extra);
@@ -42,6 +43,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
         ("frame", with(&[])),
         ("frame.rs", with(&[])),
         ("alloc_probe.rs", with(&[])),
+        ("rng.rs", with(&[])),
         ("model", with(&["model"])),
         ("policy", with(&["model", "policy"])),
         ("camera", with(&["camera"])),

@@ -11,7 +11,7 @@
 //! (tract allocates inside its runs; see `alloc_probe`).
 
 pub mod mdn;
-pub mod rng;
+pub use crate::rng;
 
 use crate::model::manifest::{FeatureBlock, MAX_JOINTS, SigmaActivation};
 use crate::model::{Bundle, BundleError, MdnParams};
