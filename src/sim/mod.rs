@@ -60,6 +60,7 @@ pub mod draw;
 pub use crate::servo::kinematics;
 pub mod render;
 pub mod scene;
+pub mod task;
 pub mod world;
 pub mod yuv;
 

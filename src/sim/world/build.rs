@@ -44,7 +44,12 @@ fn mass(kind: &Kind) -> f32 {
 pub(super) fn walls(phys: &mut PhysicsWorld, table: [f32; 4]) {
     let [x0, y0, x1, y1] = table.map(m);
     let t = 0.05;
-    let (cx, cy, hx, hy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0, (x1 - x0) / 2.0, (y1 - y0) / 2.0);
+    let (cx, cy, hx, hy) = (
+        (x0 + x1) / 2.0,
+        (y0 + y1) / 2.0,
+        (x1 - x0) / 2.0,
+        (y1 - y0) / 2.0,
+    );
     let body = phys.insert_body(RigidBodyBuilder::fixed());
     let groups = InteractionGroups::new(WALL, Group::ALL & !ARM, InteractionTestMode::And);
     for (x, y, w, h) in [
@@ -131,7 +136,10 @@ pub(super) fn thing(phys: &mut PhysicsWorld, i: usize, s: &Spec) -> Thing {
         };
     }
     let (shape, area) = match s.kind {
-        Kind::Wrap { half } => (ColliderBuilder::cuboid(m(half), m(half)), 4.0 * m(half) * m(half)),
+        Kind::Wrap { half } => (
+            ColliderBuilder::cuboid(m(half), m(half)),
+            4.0 * m(half) * m(half),
+        ),
         Kind::Towel { half } => (
             ColliderBuilder::cuboid(m(half[0]), m(half[1])),
             4.0 * m(half[0]) * m(half[1]),
@@ -166,13 +174,11 @@ pub(super) fn arm_parts(phys: &mut PhysicsWorld) -> [(RigidBodyHandle, ColliderH
         } else {
             ColliderBuilder::capsule_x(0.01, r)
         };
-        let c = shape
-            .friction(0.8)
-            .collision_groups(InteractionGroups::new(
-                ARM,
-                Group::empty(),
-                InteractionTestMode::And,
-            ));
+        let c = shape.friction(0.8).collision_groups(InteractionGroups::new(
+            ARM,
+            Group::empty(),
+            InteractionTestMode::And,
+        ));
         let collider = insert_collider(phys, c, body);
         (body, collider)
     })

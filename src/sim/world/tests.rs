@@ -52,7 +52,10 @@ fn a_low_push_moves_the_object_in_the_pushed_direction_a_high_pass_does_not() {
     // Over the top (fingertips at 100 mm, the block is 60 mm high): nothing moves.
     sweep(&mut w, [150.0, 0.0, 100.0], [300.0, 0.0, 100.0], 0.0, 200);
     let s = w.state(0);
-    assert!((s.at[0] - 250.0).abs() < 0.01 && s.at[1].abs() < 0.01, "{s:?}");
+    assert!(
+        (s.at[0] - 250.0).abs() < 0.01 && s.at[1].abs() < 0.01,
+        "{s:?}"
+    );
     // Low, from the near side outwards: the block slides forward, not sideways.
     sweep(&mut w, [300.0, 0.0, 100.0], [170.0, 0.0, 100.0], 0.0, 100);
     sweep(&mut w, [170.0, 0.0, 100.0], [170.0, 0.0, 20.0], 0.0, 100);
@@ -65,7 +68,10 @@ fn a_low_push_moves_the_object_in_the_pushed_direction_a_high_pass_does_not() {
     let before = w.state(0).at;
     settle(&mut w, [230.0, 0.0, 20.0], 0.0);
     let after = w.state(0).at;
-    assert!((after[0] - before[0]).hypot(after[1] - before[1]) < 0.5, "{before:?} {after:?}");
+    assert!(
+        (after[0] - before[0]).hypot(after[1] - before[1]) < 0.5,
+        "{before:?} {after:?}"
+    );
 }
 
 #[test]
@@ -96,7 +102,10 @@ fn grasp_lift_carry_release() {
     settle(&mut w, [200.0, -80.0, 90.0], 30.0);
     let s = w.state(0);
     assert!(!s.held && s.lift == 0.0 && w.held().is_none(), "{s:?}");
-    assert!((s.at[0] - carried[0]).hypot(s.at[1] - carried[1]) < 2.0, "{s:?}");
+    assert!(
+        (s.at[0] - carried[0]).hypot(s.at[1] - carried[1]) < 2.0,
+        "{s:?}"
+    );
 }
 
 #[test]
@@ -127,7 +136,10 @@ fn nothing_tunnels_at_the_arms_top_speed() {
     let mut w = World::new(TABLE, &[plate], &arm_at([250.0, -150.0, 10.0], 0.0));
     sweep(&mut w, [250.0, -150.0, 10.0], [250.0, 150.0, 10.0], 0.0, 30);
     let s = w.state(0);
-    assert!(s.at[1] > 60.0, "the plate was pushed ahead, not passed through: {s:?}");
+    assert!(
+        s.at[1] > 60.0,
+        "the plate was pushed ahead, not passed through: {s:?}"
+    );
 }
 
 #[test]
@@ -145,7 +157,13 @@ fn the_same_inputs_give_the_same_trajectory_bit_for_bit() {
         let mut w = World::new(TABLE, &objs, &arm_at([150.0, 0.0, 150.0], 0.0));
         sweep(&mut w, [150.0, 0.0, 150.0], [200.0, 10.0, 20.0], 0.0, 60);
         sweep(&mut w, [200.0, 10.0, 20.0], [290.0, -40.0, 20.0], 0.0, 200);
-        sweep(&mut w, [300.0, -40.0, 20.0], [200.0, -160.0, 8.0], 10.0, 200);
+        sweep(
+            &mut w,
+            [300.0, -40.0, 20.0],
+            [200.0, -160.0, 8.0],
+            10.0,
+            200,
+        );
         (w.state(0), w.state(1), w.steps())
     };
     assert_eq!(run(), run());
@@ -173,4 +191,3 @@ fn pliers_close_when_their_handles_are_squeezed() {
     // Contacts are slightly soft: shut to within a few degrees.
     assert!(s.open < 0.06, "squeezed shut: {s:?}");
 }
-
