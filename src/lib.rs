@@ -17,8 +17,9 @@
 //!   simulated board.
 //! - [`board`]: the board config and whether a bundle fits it (above both).
 //! - [`pipeline`]: the one way a bundle is made ready to run on this board.
-//! - [`store`] (installed bundles) and [`runtime`] (the control loop) on top; the binary's
-//!   command line (`src/cli`) above everything.
+//! - [`store`] (installed bundles) and [`runtime`] (the control loop) on top, and [`eval`]
+//!   (closed-loop episodes of the paper's tasks on the simulated board; feature `sim`);
+//!   the binary's command line (`src/cli`) above everything.
 #![warn(missing_docs)]
 
 pub mod alloc_probe;
@@ -26,6 +27,8 @@ pub mod board;
 pub mod buttons;
 pub mod camera;
 pub mod clock;
+#[cfg(feature = "sim")]
+pub mod eval;
 pub mod field;
 pub mod frame;
 pub mod model;

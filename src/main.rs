@@ -31,6 +31,9 @@ enum Command {
     /// Run the whole loop on the simulated board (bundled model, scripted presses); writes a contact sheet.
     #[cfg(feature = "sim")]
     Sim(cli::sim::SimArgs),
+    /// Success rates of a policy (scripted or a bundle) on the paper's five tasks in the simulator.
+    #[cfg(feature = "sim")]
+    Eval(cli::eval::EvalArgs),
     /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
     Run(cli::run::RunArgs),
     /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
@@ -61,6 +64,8 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         #[cfg(feature = "sim")]
         Command::Sim(a) => cli::sim::run(a),
+        #[cfg(feature = "sim")]
+        Command::Eval(a) => cli::eval::run(a),
         Command::Run(a) => cli::run::run(a),
         Command::Check(a) => cli::model::check(a),
         Command::Bench(a) => cli::model::bench(a),

@@ -4,7 +4,7 @@
 //! Bottom to top: shared types (`clock`, `field`, `frame`, `alloc_probe`, `rng`) → the model layer
 //! (`model`, `policy`) and the devices (`camera`, `servo`, `buttons`), which know nothing of
 //! each other → `sim` (the simulated devices) → `board` (config, fit) → `pipeline` →
-//! `store` → `runtime` → the binary (`main.rs`, `cli`, `logger`).
+//! `store` → `runtime` → `eval` → the binary (`main.rs`, `cli`, `logger`).
 
 use std::path::{Path, PathBuf};
 
@@ -16,6 +16,7 @@ const ALL: &[&str] = &[
     "cli",
     "clock",
     "config",
+    "eval",
     "field",
     "frame",
     "logger",
@@ -67,6 +68,13 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
             with(&[
                 "runtime", "store", "pipeline", "board", "model", "policy", "camera", "servo",
                 "buttons", "sim",
+            ]),
+        ),
+        (
+            "eval",
+            with(&[
+                "eval", "runtime", "store", "pipeline", "board", "model", "policy", "camera",
+                "servo", "buttons", "sim",
             ]),
         ),
     ]

@@ -162,6 +162,7 @@ fn pure_colours_survive_render_yuyv_and_the_camera_decoder() {
             wall_color: colour,
             grid_mm: 0.0,
             objects: vec![],
+            marks: vec![],
         };
         let img = shot(&mut clean_renderer(scene), &CENTRE);
         for (x, y) in [(2, 2), (637, 3), (320, 470), (5, 240), (634, 477)] {

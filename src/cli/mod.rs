@@ -2,6 +2,8 @@
 //! parses the command line and dispatches here).
 
 pub mod camera;
+#[cfg(feature = "sim")]
+pub mod eval;
 pub mod model;
 pub mod run;
 pub mod servo;

@@ -22,7 +22,7 @@
 
 use super::kinematics::{ArmModel, forward};
 use super::render::Renderer;
-use super::scene::Scene;
+use super::scene::{Object, Scene};
 use crate::camera::{
     Camera, CameraConfig, CameraError, CameraStats, FrameBuf, FrameMeta, PixelFormat,
 };
@@ -99,6 +99,8 @@ impl SimCameraHandle {
 /// The simulated webcam.
 pub struct SimCamera {
     renderer: Renderer,
+    /// The physics' objects, copied into the renderer at each frame.
+    objects: Option<Arc<Mutex<Vec<Object>>>>,
     model: ArmModel,
     pulses: Box<dyn PulseSource>,
     clock: Arc<dyn Clock>,
@@ -138,6 +140,7 @@ impl SimCamera {
         }
         Ok(SimCamera {
             renderer: Renderer::new(cfg.width, cfg.height, scene)?,
+            objects: None,
             model: ArmModel::new(arm),
             pulses,
             clock,
@@ -153,6 +156,13 @@ impl SimCamera {
             stall_reported: false,
             stats: CameraStats::default(),
         })
+    }
+
+    /// Draw the objects in `objects` (kept up to date by whoever steps the physics) in
+    /// every frame, over the scene's table.
+    pub fn with_objects(mut self, objects: Arc<Mutex<Vec<Object>>>) -> SimCamera {
+        self.objects = Some(objects);
+        self
     }
 
     /// The fault-injection handle.
@@ -267,6 +277,10 @@ impl Camera for SimCamera {
             height: self.renderer.height(),
             format: self.format,
         };
+        if let Some(objects) = &self.objects {
+            let o = objects.lock().unwrap_or_else(|e| e.into_inner());
+            self.renderer.set_objects(&o);
+        }
         let pulses = &self.pulses;
         let arm = forward(&self.model.angles(|ch| pulses.pulse_us(ch)));
         if let Err(e) = self.renderer.render(&arm, out, meta) {

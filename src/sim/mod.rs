@@ -1,5 +1,7 @@
-//! The simulated board's camera: AL5D kinematics and a rendered webcam, so `armpilot sim`
-//! runs the real preprocessing path (YUYV → RGB → crop/resize → network) on frames that
+//! The simulated board: the objects on the table as rigid bodies the arm pushes and
+//! grasps ([`world`]), the paper's five tasks and their tests ([`task`]), scripted
+//! demonstrators ([`demo`]), and a rendered webcam, so `armpilot sim` and `armpilot eval`
+//! run the real preprocessing path (YUYV → RGB → crop/resize → network) on frames that
 //! look like a webcam's.
 //!
 //! # Maintainer's manual
@@ -26,6 +28,9 @@
 //!   `Arc<Mutex<Emulator>>` and for a plain `Arc<Mutex<[Option<f32>; 32]>>`), and
 //!   [`SimCameraHandle`] for stalls and unplugs.
 //! - [`contact`]: [`ContactSheet`], thumbnails plus joint-pulse bars in a grid PNG.
+//! - [`world`]: rapier2d bodies of the task objects, the arm's kinematic colliders, the
+//!   grasp rule; stepped at 200 Hz by `eval::episode`, which also copies the objects into
+//!   the camera ([`SimCamera::with_objects`]) so every frame shows them where they are.
 //!
 //! # Using it
 //! ```no_run
@@ -56,6 +61,8 @@
 
 pub mod camera;
 pub mod contact;
+/// Scripted demonstrators of the paper's tasks (ground truth + inverse kinematics).
+pub mod demo;
 pub mod draw;
 pub use crate::servo::kinematics;
 pub mod render;

@@ -24,7 +24,7 @@
 
 use super::draw::{Canvas, Pt, rgb, shade, with_alpha};
 use super::kinematics::{ArmPoints, Vec3, add, cross, dot, scale, sub, unit};
-use super::scene::{Scene, draw_background, on_table};
+use super::scene::{Object, Scene, draw_background, draw_objects, on_table};
 use super::yuv::{Look, Packer};
 use crate::camera::{CameraError, FrameBuf, FrameError, FrameMeta, PixelFormat};
 use tiny_skia::{Color, PathBuilder, Pixmap};
@@ -110,6 +110,8 @@ impl View {
 pub struct Renderer {
     view: View,
     scene: Scene,
+    /// Objects that move (the physics' objects), drawn every frame over the background.
+    moving: Vec<Object>,
     background: Pixmap,
     frame: Pixmap,
     pb: Option<PathBuilder>,
@@ -130,6 +132,7 @@ impl Renderer {
         Ok(Renderer {
             view: View::webcam(width, height),
             scene,
+            moving: Vec::new(),
             background: Pixmap::new(width, height).ok_or_else(size_err)?,
             frame: Pixmap::new(width, height).ok_or_else(size_err)?,
             pb: Some(PathBuilder::with_capacity(256, 1024)),
@@ -161,6 +164,14 @@ impl Renderer {
         self.background_ok = false;
     }
 
+    /// The objects that move, drawn every frame over the cached background (the table,
+    /// its marks and the scene's own objects). Reuses its buffer: no allocation once it
+    /// has held as many objects.
+    pub fn set_objects(&mut self, objects: &[Object]) {
+        self.moving.clear();
+        self.moving.extend_from_slice(objects);
+    }
+
     /// Replace the view (the background is redrawn on the next frame).
     pub fn set_view(&mut self, view: View) {
         self.view = view;
@@ -190,6 +201,13 @@ impl Renderer {
         self.frame
             .data_mut()
             .copy_from_slice(self.background.data());
+        if !self.moving.is_empty() {
+            draw_objects(
+                &mut Canvas::new(&mut self.frame, &mut self.pb),
+                &self.view,
+                &self.moving,
+            );
+        }
         draw_arm(
             &mut Canvas::new(&mut self.frame, &mut self.pb),
             &self.view,

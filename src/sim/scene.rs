@@ -14,7 +14,11 @@
 use super::draw::{Canvas, Pt, rgb, shade, with_alpha};
 use super::kinematics::{Vec3, add, dot, scale, sub, unit};
 use super::render::View;
+pub use super::task::Mark;
 use tiny_skia::Color;
+
+mod things;
+pub use things::objects_of;
 
 /// One object on the table (positions in mm on the table plane, yaw in radians).
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +64,54 @@ pub enum Object {
         yaw: f32,
         /// Colour of the handles, RGB.
         grip: [u8; 3],
+        /// Angle between the two halves, radians (0: closed).
+        open: f32,
+    },
+    /// A flat square of bubble wrap.
+    Wrap {
+        /// Centre on the table, mm.
+        at: [f32; 2],
+        /// Half the side, mm.
+        half: f32,
+        /// Rotation about the vertical, radians.
+        yaw: f32,
+        /// Height of its underside above the table (lifted by the gripper), mm.
+        lift: f32,
+    },
+    /// A round plate with a rim.
+    Plate {
+        /// Centre on the table, mm.
+        at: [f32; 2],
+        /// Radius, mm.
+        radius: f32,
+        /// Height, mm.
+        height: f32,
+    },
+    /// A rectangular box.
+    Block {
+        /// Centre on the table, mm.
+        at: [f32; 2],
+        /// Half length and half width, mm.
+        half: [f32; 2],
+        /// Height, mm.
+        height: f32,
+        /// Rotation about the vertical, radians.
+        yaw: f32,
+        /// Colour, RGB.
+        color: [u8; 3],
+    },
+    /// A towel held up by the gripper (a towel on the table is [`Object::Towel`]).
+    HeldTowel {
+        /// Centre, mm.
+        at: [f32; 2],
+        /// Length × width, mm.
+        size: [f32; 2],
+        /// Rotation about the vertical, radians.
+        yaw: f32,
+        /// Height of its underside above the table, mm.
+        lift: f32,
+        /// Colour, RGB.
+        color: [u8; 3],
     },
 }
 
@@ -76,6 +128,8 @@ pub struct Scene {
     pub grid_mm: f32,
     /// What stands on the table.
     pub objects: Vec<Object>,
+    /// Tape marks on the table (targets of the tasks).
+    pub marks: Vec<Mark>,
 }
 
 impl Default for Scene {
@@ -110,8 +164,10 @@ impl Default for Scene {
                     at: [140.0, -230.0],
                     yaw: 2.2,
                     grip: [230, 120, 30],
+                    open: 0.35,
                 },
             ],
+            marks: vec![],
         }
     }
 }
@@ -195,8 +251,14 @@ fn shadow(cv: &mut Canvas, view: &View, foot: &[Vec3], top: &[Vec3]) {
     polygon3(cv, view, &pts, Color::from_rgba8(40, 30, 20, 70));
 }
 
-/// Draws the wall, the table and the objects.
+/// Draws the wall, the table, its tape marks and the scene's objects.
 pub fn draw_background(cv: &mut Canvas, view: &View, scene: &Scene) {
+    draw_table(cv, view, scene);
+    draw_objects(cv, view, &scene.objects);
+}
+
+/// Draws the wall, the table with its grid and the tape marks.
+fn draw_table(cv: &mut Canvas, view: &View, scene: &Scene) {
     cv.pixmap.fill(col(scene.wall_color));
     let [x0, y0, x1, y1] = scene.table;
     let table = col(scene.table_color);
@@ -229,27 +291,33 @@ pub fn draw_background(cv: &mut Canvas, view: &View, scene: &Scene) {
             .filter_map(|(a, b)| Some((view.project(a)?, view.project(b)?)));
         cv.lines(segs, 0.55, with_alpha(shade(table, 0.6), 0.35));
     }
-    for o in &scene.objects {
-        if let Object::Towel { .. } = o {
-            draw_object(cv, view, o);
-        }
+    things::draw_marks(cv, view, &scene.marks);
+}
+
+/// Flat things on the table first (towels, wraps, plates' shadows), then shadows, then the
+/// solid objects far to near, then what is held in the air.
+pub fn draw_objects(cv: &mut Canvas, view: &View, objects: &[Object]) {
+    let flat = |o: &Object| matches!(o, Object::Towel { .. } | Object::Wrap { lift: 0.0, .. });
+    let air = |o: &Object| {
+        matches!(o, Object::HeldTowel { .. })
+            || matches!(o, Object::Wrap { lift, .. } if *lift > 0.0)
+    };
+    for o in objects.iter().filter(|o| flat(o)) {
+        draw_object(cv, view, o);
     }
-    for o in &scene.objects {
+    for o in objects {
         shadow_of(cv, view, o);
     }
-    let mut solids: Vec<&Object> = scene
-        .objects
-        .iter()
-        .filter(|o| !matches!(o, Object::Towel { .. }))
-        .collect();
-    let depth = |o: &Object| match o {
-        Object::Cube { at, .. }
-        | Object::Cylinder { at, .. }
-        | Object::Pliers { at, .. }
-        | Object::Towel { at, .. } => view.depth([at[0], at[1], 0.0]),
+    let mut solids: Vec<&Object> = objects.iter().filter(|o| !flat(o) && !air(o)).collect();
+    let depth = |o: &Object| {
+        let at = things::centre(o);
+        view.depth([at[0], at[1], 0.0])
     };
     solids.sort_by(|a, b| depth(b).total_cmp(&depth(a)));
     for o in solids {
+        draw_object(cv, view, o);
+    }
+    for o in objects.iter().filter(|o| air(o)) {
         draw_object(cv, view, o);
     }
 }
@@ -290,7 +358,32 @@ fn shadow_of(cv: &mut Canvas, view: &View, o: &Object) {
                 &circle_pts(at, radius, height, 32),
             );
         }
-        Object::Towel { .. } | Object::Pliers { .. } => {}
+        Object::Block {
+            at,
+            half,
+            height,
+            yaw,
+            ..
+        } => {
+            shadow(
+                cv,
+                view,
+                &things::block_corners(at, half, yaw, 0.0),
+                &things::block_corners(at, half, yaw, height),
+            );
+        }
+        Object::Plate { at, radius, height } => {
+            shadow(
+                cv,
+                view,
+                &circle_pts(at, radius, 0.0, 32),
+                &circle_pts(at, radius, height, 32),
+            );
+        }
+        Object::Towel { .. }
+        | Object::Pliers { .. }
+        | Object::Wrap { .. }
+        | Object::HeldTowel { .. } => {}
     }
 }
 
@@ -378,19 +471,34 @@ fn draw_object(cv: &mut Canvas, view: &View, o: &Object) {
                 shade(c, 1.2),
             );
         }
-        Object::Pliers { at, yaw, grip } => {
+        Object::Wrap { .. }
+        | Object::Plate { .. }
+        | Object::Block { .. }
+        | Object::HeldTowel { .. } => {
+            things::draw(cv, view, o);
+        }
+        Object::Pliers {
+            at,
+            yaw,
+            grip,
+            open,
+        } => {
             let p = |u: f32, v: f32| view.project(local(at, yaw, u, v, 5.0));
             let r = |mm: f32| view.radius_px(local(at, yaw, 0.0, 0.0, 5.0), mm);
             let metal = rgb(150, 152, 158);
-            let (Some(o), Some(jaw_a), Some(jaw_b)) = (p(0.0, 0.0), p(42.0, 2.5), p(42.0, -2.5))
+            // Each half is a straight lever through the pivot, opened by `open`.
+            let (sh, ch) = (open / 2.0).sin_cos();
+            let jy = 42.0 * sh + 1.5;
+            let (Some(o), Some(jaw_a), Some(jaw_b)) =
+                (p(0.0, 0.0), p(42.0 * ch, jy), p(42.0 * ch, -jy))
             else {
                 return;
             };
             let (Some(h1), Some(h2), Some(g1), Some(g2)) = (
-                p(-115.0, 20.0),
-                p(-115.0, -20.0),
-                p(-38.0, 8.0),
-                p(-38.0, -8.0),
+                p(-115.0 * ch, 115.0 * sh + 5.0),
+                p(-115.0 * ch, -115.0 * sh - 5.0),
+                p(-38.0 * ch, 38.0 * sh + 5.0),
+                p(-38.0 * ch, -38.0 * sh - 5.0),
             ) else {
                 return;
             };

@@ -11,12 +11,14 @@
 //! # The arm
 //! Four parts of the arm are kinematic colliders, moved every physics step to where the
 //! forward kinematics of the emulator's interpolated pulses puts them: the two fingertips
-//! (discs of the finger's radius), the gripper body (a capsule from the wrist to the
-//! fingertips) and the forearm (elbow to wrist). A part touches an object only while its
+//! (discs of the finger's radius), the gripper body (a capsule from the wrist to the palm,
+//! where the fingers start: between the fingers is empty) and the forearm (elbow to wrist). A part touches an object only while its
 //! lowest point is below the object's top, so an arm passing over an object leaves it
-//! alone and a gripper lowered beside it pushes it. Flat things (bubble wrap, towel, 10 mm
-//! or less) are touched by the arm and the walls only: other objects slide over and under
-//! them, and a wrap dropped onto a plate stays in it.
+//! alone and a gripper lowered beside it pushes it. The soft things (bubble wrap, towel)
+//! are squashed by the fingers rather than pushed: no part of the arm collides with them
+//! (the gripper takes them by the grasp rule below). Flat things (10 mm or less: the wrap
+//! and the towel) collide with the walls only: other objects slide over and under them,
+//! and a wrap dropped onto a plate stays in it.
 //!
 //! # Grasping (a "magic" rule, as simulators of cheap grippers do)
 //! A graspable object (bubble wrap, towel) is taken when the fingers close below
@@ -35,7 +37,7 @@
 //! inputs give the same trajectory bit for bit (rapier is deterministic on one machine;
 //! no parallel solver).
 
-mod build;
+pub mod build;
 
 use crate::servo::kinematics::{ArmPoints, FINGER_HALF_MM};
 use rapier2d::prelude::*;
@@ -206,7 +208,7 @@ impl World {
         let segs = [
             (arm.finger_tips[0], arm.finger_tips[0]),
             (arm.finger_tips[1], arm.finger_tips[1]),
-            (arm.wrist, arm.tip),
+            (arm.wrist, arm.palm),
             (arm.elbow, arm.wrist),
         ];
         for (k, (a, b)) in segs.iter().enumerate() {
@@ -225,7 +227,7 @@ impl World {
             let low = a[2].min(b[2]) - if k < 2 { r } else { 0.0 };
             let mut filter = Group::empty();
             for t in &self.things {
-                if low < t.kind.height() {
+                if low < t.kind.height() && !t.kind.graspable() {
                     filter |= t.group;
                 }
             }

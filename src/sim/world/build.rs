@@ -82,6 +82,9 @@ fn dynamic(at: Vector, yaw: f32) -> RigidBodyBuilder {
         .linear_damping(super::DAMPING)
         .angular_damping(super::DAMPING)
         .ccd_enabled(true)
+        // A sleeping body is not woken by a kinematic finger pressing into it once its
+        // contact filter changes; a handful of bodies costs nothing to keep awake.
+        .can_sleep(false)
 }
 
 /// Object `i` of `s`: its body (and for pliers the second half and the hinge).

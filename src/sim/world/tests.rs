@@ -95,7 +95,7 @@ fn grasp_lift_carry_release() {
     sweep(&mut w, [250.0, 50.0, 12.0], [200.0, -80.0, 90.0], 0.0, 300);
     let s = w.state(0);
     assert!(s.held && s.lift > 70.0, "{s:?}");
-    // Between the fingers, where they took it (the closing fingers nudge it a little).
+    // Between the fingers, where they took it.
     assert!((s.at[0] - 200.0).hypot(s.at[1] + 80.0) < 8.0, "{s:?}");
     let carried = s.at;
     // Open: let go where it is; it rests on the table.

@@ -1,0 +1,193 @@
+//! `armpilot eval`: success rates of a policy on the paper's tasks in the simulator.
+//!
+//! `--policy scripted` runs the scripted demonstrators; `--policy DIR` a bundle through the
+//! whole runtime. One row per task: successes/N, the 95 % Wilson interval, the median time
+//! to success. `--json FILE` writes every episode. The exit status says whether the
+//! evaluation ran, not whether the policy succeeded.
+
+use anyhow::{Context, Result, bail};
+use armpilot::eval::{self, Outcome, Policy, Summary};
+use armpilot::runtime::simboard::sim_board_config;
+use armpilot::sim::task::Task;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    /// `scripted` (the demonstrators) or a bundle directory.
+    #[arg(long, default_value = "scripted")]
+    pub policy: String,
+    /// `all`, or a task number 1..=5.
+    #[arg(long, default_value = "all")]
+    pub task: String,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 25)]
+    pub episodes: usize,
+    /// Seed of the trials (use seeds the training set never saw).
+    #[arg(long, default_value_t = 1_000_000)]
+    pub seed: u64,
+    /// Write every episode's outcome here as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Control rate of a bundle policy, Hz (default: the bundle's).
+    #[arg(long)]
+    pub rate: Option<f32>,
+    /// Worker threads (default: all cores). The result does not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The tasks `--task` names.
+pub fn parse_tasks(s: &str) -> Result<Vec<Task>> {
+    if s == "all" {
+        return Ok(Task::ALL.to_vec());
+    }
+    let n: usize = s
+        .parse()
+        .with_context(|| format!("--task {s:?}: expected all or a task number 1..=5"))?;
+    Task::from_number(n)
+        .map(|t| vec![t])
+        .with_context(|| format!("--task {n}: tasks are numbered 1..=5"))
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    let tasks = parse_tasks(&a.task)?;
+    if a.episodes == 0 || a.episodes > 100_000 {
+        bail!("--episodes {}: expected 1..=100000", a.episodes);
+    }
+    if let Some(r) = a.rate
+        && !(r.is_finite() && r > 0.0 && r <= 100.0)
+    {
+        bail!("--rate {r}: expected a rate in (0, 100] Hz");
+    }
+    let bundle = (a.policy != "scripted").then(|| PathBuf::from(&a.policy));
+    if let Some(b) = &bundle
+        && !b.join("manifest.toml").is_file()
+    {
+        bail!(
+            "--policy {}: expected `scripted` or a bundle directory (no manifest.toml there)",
+            b.display()
+        );
+    }
+    let policy = match &bundle {
+        Some(b) => Policy::Bundle(b),
+        None => Policy::Scripted,
+    };
+    let board = sim_board_config()?;
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let total = tasks.len() * a.episodes;
+    let tty = std::io::stderr().is_terminal();
+    let wall = Instant::now();
+    let tally = Mutex::new(vec![(0usize, 0usize); 5]);
+    let progress = |o: &Outcome, done: usize| {
+        let mut t = tally.lock().unwrap_or_else(|e| e.into_inner());
+        let row = &mut t[o.task.index()];
+        row.0 += 1;
+        row.1 += usize::from(o.success);
+        let per: Vec<String> = tasks
+            .iter()
+            .map(|k| {
+                let (n, s) = t[k.index()];
+                format!("T{} {s}/{n}", k.number())
+            })
+            .collect();
+        let el = wall.elapsed().as_secs_f64();
+        let eta = el / done as f64 * (total - done) as f64;
+        let line = format!(
+            "{done}/{total} episodes  {}  {:.0} s, ETA {:.0} s",
+            per.join("  "),
+            el,
+            eta
+        );
+        let mut e = std::io::stderr().lock();
+        if tty {
+            let _ = write!(e, "\r{line}\x1b[K");
+            if done == total {
+                let _ = writeln!(e);
+            }
+        } else if done == total || done.is_multiple_of((total / 10).max(1)) {
+            let _ = writeln!(e, "{line}");
+        }
+    };
+    let outcomes = eval::run_all(
+        &board, &tasks, a.episodes, a.seed, policy, a.rate, threads, &progress,
+    )?;
+    let rows = eval::summarize(&tasks, &outcomes);
+    println!(
+        "policy {} · {} episodes per task · seed {} · {:.1} s wall on {threads} thread(s)",
+        a.policy,
+        a.episodes,
+        a.seed,
+        wall.elapsed().as_secs_f64()
+    );
+    println!(
+        "{:<16} {:>9} {:>7} {:>15} {:>12}",
+        "task", "successes", "rate", "95% Wilson", "median time"
+    );
+    for r in &rows {
+        println!(
+            "T{} {:<13} {:>4}/{:<4} {:>6.0}% {:>6.0}–{:<6.0}% {:>11}",
+            r.task.number(),
+            r.task.name(),
+            r.successes,
+            r.episodes,
+            100.0 * r.successes as f64 / r.episodes.max(1) as f64,
+            100.0 * r.wilson95.0,
+            100.0 * r.wilson95.1,
+            r.median_time_s
+                .map_or("-".to_string(), |t| format!("{t:.1} s"))
+        );
+    }
+    if let Some(path) = &a.json {
+        std::fs::write(path, to_json(&a, &rows, &outcomes))
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("episodes: {}", path.display());
+    }
+    Ok(())
+}
+
+/// `{"policy": …, "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
+/// "wilson95": [lo, hi], "median_time_s": t, "outcomes": [{"seed": …, "success": …,
+/// "time_to_success_s": …, "seconds": …}]}]}`
+fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
+    let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
+    let tasks: Vec<String> = rows
+        .iter()
+        .map(|r| {
+            let eps: Vec<String> = outcomes
+                .iter()
+                .filter(|o| o.task == r.task)
+                .map(|o| {
+                    format!(
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}}}",
+                        o.seed,
+                        o.success,
+                        num(o.time_to_success),
+                        o.seconds
+                    )
+                })
+                .collect();
+            format!(
+                "{{\"task\": {}, \"name\": \"{}\", \"episodes\": {}, \"successes\": {}, \"wilson95\": [{:.4}, {:.4}], \"median_time_s\": {}, \"outcomes\": [{}]}}",
+                r.task.number(),
+                r.task.name(),
+                r.episodes,
+                r.successes,
+                r.wilson95.0,
+                r.wilson95.1,
+                num(r.median_time_s),
+                eps.join(", ")
+            )
+        })
+        .collect();
+    let policy = a.policy.replace('\\', "\\\\").replace('"', "\\\"");
+    format!(
+        "{{\"policy\": \"{policy}\", \"seed\": {}, \"tasks\": [{}]}}\n",
+        a.seed,
+        tasks.join(", ")
+    )
+}

@@ -1,0 +1,241 @@
+//! Scripted demonstrators: the teachers of the paper's tasks in the simulator.
+//!
+//! Each demonstrator sees the simulator's ground truth (the objects' poses, the judge's
+//! progress) and moves the gripper like a person teleoperating the arm would: it plans a
+//! few moves of the end effector (tip position, wrist roll, opening) from what it sees,
+//! follows them at its own pace, and plans again when they are done — so a push that
+//! overshoots or a grasp that slips is corrected on the next plan. It is called at the
+//! demonstration rate (30 Hz, as the paper recorded) and answers with pulses through the
+//! one inverse kinematics ([`crate::servo::ik`]), which the episode sends through the
+//! safety stage and the SSC-32U protocol like any command.
+//!
+//! Demonstrations vary the way the paper's did: each episode draws its own speed, its
+//! pauses before a grasp, and where there is more than one way (push the box at either
+//! end, approach the towel from either side, rub once or twice) which way. When the task
+//! is done the arm returns to its home pose.
+
+mod plans;
+
+use super::task::{Judge, Setup, Task};
+use super::world::World;
+use crate::rng::Rng;
+use crate::servo::ik::Target;
+use crate::servo::kinematics::ArmModel;
+use std::collections::VecDeque;
+use std::f32::consts::PI;
+
+/// Where the gripper should be: tip position (mm), wrist roll (rad), opening (mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    /// Point between the fingertips, mm.
+    pub tip: [f32; 3],
+    /// Wrist roll, radians (0: fingers open across the arm's plane).
+    pub roll: f32,
+    /// Gap between the fingers, mm.
+    pub open: f32,
+}
+
+/// One step of a plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Move {
+    /// Go to the pose at `speed` mm/s (the roll and the fingers at their own rates).
+    To(Pose, f32),
+    /// Stay for this many seconds.
+    Wait(f32),
+}
+
+/// How this episode's demonstrator moves (drawn per episode).
+#[derive(Debug, Clone, Copy)]
+struct Style {
+    /// Travel speed, mm/s.
+    speed: f32,
+    /// Slower speed near objects, mm/s.
+    slow: f32,
+    /// Pause before closing on an object, s.
+    pause: f32,
+}
+
+/// A scripted demonstrator for one episode (see the module docs).
+pub struct Demonstrator {
+    task: Task,
+    model: ArmModel,
+    style: Style,
+    queue: VecDeque<Move>,
+    now: Pose,
+    state: plans::State,
+    home: [f32; 6],
+    pulses: [f32; 6],
+    homing: bool,
+    finished: bool,
+    /// Ticks whose pose the inverse kinematics could not reach (the arm held).
+    pub unreachable: u32,
+}
+
+/// Roll speed, rad/s, and finger speed, mm/s.
+const ROLL_SPEED: f32 = 1.2;
+const FINGER_SPEED: f32 = 30.0;
+/// Pulse speed of the final return home, µs/s.
+const HOME_SPEED: f32 = 500.0;
+
+impl Demonstrator {
+    /// A demonstrator for `task` drawn from `seed`; the arm is at `pulses` (JOINT_NAMES
+    /// order, its home) and `model` is its calibration.
+    pub fn new(task: Task, seed: u64, model: ArmModel, pulses: [f32; 6]) -> Demonstrator {
+        let mut rng = Rng::new(seed.wrapping_mul(0xA24B_AED4_963E_E407) ^ 0x5EED);
+        let speed = 70.0 + 60.0 * rng.uniform() as f32;
+        let style = Style {
+            speed,
+            slow: 0.45 * speed,
+            pause: 0.2 + 0.6 * rng.uniform() as f32,
+        };
+        let state = plans::State::new(task, &mut rng);
+        Demonstrator {
+            task,
+            model,
+            style,
+            queue: VecDeque::new(),
+            now: Pose {
+                tip: [200.0, 0.0, 150.0],
+                roll: 0.0,
+                open: 0.0,
+            },
+            state,
+            home: pulses,
+            pulses,
+            homing: false,
+            finished: false,
+            unreachable: 0,
+        }
+        .with_start()
+    }
+
+    fn with_start(mut self) -> Demonstrator {
+        // Start from where the home pulses put the tip, moving first to a pose above the table.
+        let a = self.model.angles(|ch| self.home_for_channel(ch));
+        let p = crate::servo::kinematics::forward(&a);
+        self.now = Pose {
+            tip: p.tip,
+            roll: 0.0,
+            open: 0.0,
+        };
+        self.queue.push_back(Move::To(
+            Pose {
+                tip: [200.0, 0.0, 120.0],
+                roll: 0.0,
+                open: 0.0,
+            },
+            self.style.speed,
+        ));
+        self
+    }
+
+    fn home_for_channel(&self, ch: u8) -> Option<f32> {
+        (0..6)
+            .find(|i| self.model.channel(*i) == Some(ch))
+            .map(|i| self.home[i])
+    }
+
+    /// The task it demonstrates.
+    pub fn task(&self) -> Task {
+        self.task
+    }
+
+    /// Done: the task was finished (or given up) and the arm is home.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// One control tick of `dt` seconds: the pulses to command (JOINT_NAMES order).
+    pub fn tick(&mut self, dt: f32, world: &World, judge: &Judge, setup: &Setup) -> [f32; 6] {
+        if self.homing {
+            let mut done = true;
+            for i in 0..6 {
+                let d = self.home[i] - self.pulses[i];
+                let step = HOME_SPEED * dt;
+                self.pulses[i] += d.clamp(-step, step);
+                done &= (self.home[i] - self.pulses[i]).abs() < 0.5;
+            }
+            self.finished = done;
+            return self.pulses;
+        }
+        if self.queue.is_empty() {
+            let moves = plans::plan(self, world, judge, setup);
+            if moves.is_empty() {
+                self.homing = true;
+                return self.pulses;
+            }
+            self.queue.extend(moves);
+        }
+        self.advance(dt);
+        if let Some(p) = self.solve(&self.now) {
+            self.pulses = p;
+        } else {
+            self.unreachable += 1;
+        }
+        self.pulses
+    }
+
+    /// Follow the front of the queue for `dt`.
+    fn advance(&mut self, dt: f32) {
+        let Some(m) = self.queue.front_mut() else {
+            return;
+        };
+        match m {
+            Move::Wait(t) => {
+                *t -= dt;
+                if *t <= 0.0 {
+                    self.queue.pop_front();
+                }
+            }
+            Move::To(goal, speed) => {
+                let (goal, speed) = (*goal, *speed);
+                let d = [0, 1, 2].map(|i| goal.tip[i] - self.now.tip[i]);
+                let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let step = speed * dt;
+                if len <= step {
+                    self.now.tip = goal.tip;
+                } else {
+                    for (v, di) in self.now.tip.iter_mut().zip(d) {
+                        *v += di * step / len;
+                    }
+                }
+                let toward = |v: f32, g: f32, s: f32| v + (g - v).clamp(-s, s);
+                self.now.roll = toward(self.now.roll, goal.roll, ROLL_SPEED * dt);
+                self.now.open = toward(self.now.open, goal.open, FINGER_SPEED * dt);
+                if len <= step && self.now.roll == goal.roll && self.now.open == goal.open {
+                    self.queue.pop_front();
+                }
+            }
+        }
+    }
+
+    /// Pulses for `p`, the gripper pointing as steeply down as the arm allows.
+    fn solve(&self, p: &Pose) -> Option<[f32; 6]> {
+        (0..=14).find_map(|k| {
+            let t = Target {
+                tip: p.tip,
+                pitch: -PI / 2.0 + k as f32 * 5f32.to_radians(),
+                roll: p.roll,
+                opening_mm: p.open,
+            };
+            self.model.solve(&t).ok()
+        })
+    }
+
+    /// The roll that turns the fingers' opening direction to `angle` (world, radians)
+    /// for a gripper pointing down at the tip `at`, within the wrist's range.
+    pub(crate) fn roll_for(&self, at: [f32; 2], angle: f32) -> f32 {
+        // Pointing down, the fingers open along π/2 + base − roll.
+        let base = at[1].atan2(at[0]);
+        let r = super::world::wrap_angle(PI / 2.0 + base - angle);
+        // Either direction across the fingers does; take one the wrist reaches (about
+        // −1.15..=1.6 rad on the AL5D of board/sim.toml), else the nearer end.
+        let alt = super::world::wrap_angle(r + PI);
+        let ok = |x: f32| (-1.1..=1.55).contains(&x);
+        match (ok(r), ok(alt)) {
+            (true, _) => r,
+            (false, true) => alt,
+            _ => r.clamp(-1.1, 1.55),
+        }
+    }
+}
