@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-TASKS = ["pick_place", "push_to_pose", "push_cloth", "close_pliers", "pick_towel"]
+TASKS = ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
 JOINTS = ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
 
 

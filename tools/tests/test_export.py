@@ -82,7 +82,7 @@ def check_bundle(d: Path) -> dict:
         check_keys(t, "golden.tensors")
 
     assert m["format_version"] == 1
-    assert m["tasks"] == ["pick_place", "push_to_pose", "push_cloth", "close_pliers", "pick_towel"]
+    assert m["tasks"] == ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
     assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
     assert m["joints"][-1]["pulse_offset"] == 2400.0 and m["joints"][-1]["pulse_scale"] == -1400.0
     assert m["controller"]["features"] == ["latent", "task", "prev_joint", "joint_index"]
