@@ -177,16 +177,20 @@ pub fn run(
         let arm = arm_now(&model, &emulator);
         world.step(&arm);
         judge.observe(&world);
-        render_objects.clear();
-        scene::objects_of(&world, &mut render_objects);
-        if let Driver::Bundle(_) = driver {
+        // The drawable objects, only where something draws them (the camera of a bundle
+        // policy, a picture hook): a scripted episode without pictures skips this.
+        let frame_due = frames.is_some() && now >= next_frame;
+        let camera = matches!(driver, Driver::Bundle(_));
+        if camera || frame_due {
+            render_objects.clear();
+            scene::objects_of(&world, &mut render_objects);
+        }
+        if camera {
             let mut o = objects.lock().unwrap_or_else(|e| e.into_inner());
             o.clear();
             o.extend_from_slice(&render_objects);
         }
-        if let Some((every, hook)) = frames.as_mut()
-            && now >= next_frame
-        {
+        if frame_due && let Some((every, hook)) = frames.as_mut() {
             hook(t, &arm, &render_objects);
             next_frame += *every;
         }

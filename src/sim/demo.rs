@@ -88,7 +88,7 @@ impl Demonstrator {
             slow: 0.45 * speed,
             pause: 0.2 + 0.6 * rng.uniform() as f32,
         };
-        let state = plans::State::new(task, &mut rng);
+        let state = plans::State::new(&mut rng);
         Demonstrator {
             task,
             model,

@@ -348,4 +348,4 @@ pub fn wrap_angle(a: f32) -> f32 {
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

@@ -2,7 +2,7 @@
 
 use super::{Demonstrator, Move, Pose};
 use crate::rng::Rng;
-use crate::sim::task::{CLOSED_RAD, Goal, Judge, Setup, Task};
+use crate::sim::task::{CLOSED_RAD, Goal, Judge, Setup};
 use crate::sim::world::build::HANDLE_RADIUS_MM;
 use crate::sim::world::{Kind, World, wrap_angle};
 use std::f32::consts::FRAC_PI_2;
@@ -24,7 +24,7 @@ pub(super) struct State {
 }
 
 impl State {
-    pub(super) fn new(_task: Task, rng: &mut Rng) -> State {
+    pub(super) fn new(rng: &mut Rng) -> State {
         State {
             plans: 0,
             side: if rng.uniform() < 0.5 { -1.0 } else { 1.0 },

@@ -1,22 +1,8 @@
 use super::*;
-use crate::servo::ik::{Target, inverse};
-use crate::servo::kinematics::{ArmPoints, forward};
 use crate::sim::world::World;
-use std::f32::consts::FRAC_PI_2;
+use crate::sim::world::tests::arm_at;
 
 const TABLE: [f32; 4] = [-160.0, -380.0, 560.0, 380.0];
-
-fn arm_at(tip: [f32; 3], open: f32) -> ArmPoints {
-    forward(
-        &inverse(&Target {
-            tip,
-            pitch: -FRAC_PI_2,
-            roll: 0.0,
-            opening_mm: open,
-        })
-        .unwrap(),
-    )
-}
 
 /// `setup` with its objects replaced by `objects` (hand-placed), in a world with the arm
 /// parked high.

@@ -5,8 +5,9 @@ use std::f32::consts::FRAC_PI_2;
 
 const TABLE: [f32; 4] = [-160.0, -380.0, 560.0, 380.0];
 
-/// The arm with its tip at `tip`, pointing down, fingers `open` mm apart.
-fn arm_at(tip: [f32; 3], open: f32) -> ArmPoints {
+/// The arm with its tip at `tip`, pointing down, fingers `open` mm apart (also used by
+/// the task tests).
+pub(crate) fn arm_at(tip: [f32; 3], open: f32) -> ArmPoints {
     forward(
         &inverse(&Target {
             tip,
