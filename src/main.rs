@@ -28,7 +28,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the whole loop on the simulated board (bundled model, scripted presses); writes a contact sheet.
+    /// One episode of a task on the simulated board through the whole loop (bundled model); writes a contact sheet.
     #[cfg(feature = "sim")]
     Sim(cli::sim::SimArgs),
     /// Success rates of a policy (scripted or a bundle) on the paper's five tasks in the simulator.
@@ -38,7 +38,7 @@ enum Command {
     Run(cli::run::RunArgs),
     /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
     Check(cli::model::CheckArgs),
-    /// Latency of the encoder, a controller step and a policy tick; allocations per tick.
+    /// Latency of the encoder, a controller step and a policy tick; allocations per tick; `--sim`: the simulator's speed.
     Bench(cli::model::BenchArgs),
     /// Install a model bundle (directory, tar file, or `-` for a tar on stdin), validate it and make it current.
     Install(cli::store::InstallArgs),

@@ -60,3 +60,115 @@ fn eval_refuses_bad_arguments_by_name() {
         "{e}"
     );
 }
+
+#[test]
+fn eval_gif_writes_one_picture_per_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("gifs");
+    let out = common::armpilot()
+        .args([
+            "eval",
+            "--policy",
+            "scripted",
+            "--task",
+            "4",
+            "--episodes",
+            "2",
+        ])
+        .args(["--seed", "11", "--gif", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), 2, "{names:?}");
+    for n in &names {
+        assert!(
+            n.starts_with("T4-close_pliers-seed") && n.ends_with("-success.gif"),
+            "{n}"
+        );
+        let bytes = std::fs::read(dir.join(n)).unwrap();
+        assert_eq!(&bytes[..6], b"GIF89a", "{n}");
+    }
+}
+
+#[test]
+fn sim_runs_one_episode_of_the_task_asked_for() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sheet = tmp.path().join("sheet.png");
+    let out = common::armpilot()
+        .args(["sim", "--task", "3", "--seconds", "3", "--seed", "4"])
+        .args(["--sheet", sheet.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("task T3 push_box (seed 4)"), "{stdout}");
+    assert!(stdout.contains("outcome: none yet"), "{stdout}");
+    // 3 s at 4 Hz: the task pressed at 0 s, then a command every tick.
+    assert!(stdout.contains("12 commands"), "{stdout}");
+    assert!(image::open(&sheet).is_ok(), "contact sheet written");
+}
+
+#[test]
+fn sim_refuses_bad_tasks_and_times_by_name() {
+    let run = |args: &[&str]| {
+        let out = common::armpilot().arg("sim").args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    assert!(run(&["--task", "0"]).contains("--task 0: tasks are numbered 1..=5"));
+    assert!(run(&["--task", "6"]).contains("--task 6"));
+    // Times too large for a Duration are refused, not a panic.
+    let e = run(&["--press", "1@1e20"]);
+    assert!(
+        e.contains("--press \"1@1e20\"") && !e.contains("panicked"),
+        "{e}"
+    );
+    let e = run(&["--press", "stop@1e30"]);
+    assert!(
+        e.contains("--press \"stop@1e30\"") && !e.contains("panicked"),
+        "{e}"
+    );
+    assert!(run(&["--seconds", "1e20"]).contains("--seconds"));
+}
+
+#[test]
+fn bench_sim_reports_the_speed_of_each_part() {
+    let out = common::armpilot()
+        .args(["bench", "--sim", "--seconds", "0.5", "--iterations", "3"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for want in [
+        "whole loop, bundle at 4 Hz",
+        "whole loop, bundle at 30 Hz",
+        "scripted demonstrators at 30 Hz",
+        "× real time",
+        "physics",
+        "camera frame 640×480 YUYV, T5 towel_rub",
+    ] {
+        assert!(stdout.contains(want), "{want} in {stdout}");
+    }
+    // Half a simulated second per task, five tasks, at each rate.
+    assert!(
+        stdout.contains("   2 s simulated") || stdout.contains("   3 s simulated"),
+        "{stdout}"
+    );
+}

@@ -2,7 +2,8 @@
 //!
 //! `--policy scripted` runs the scripted demonstrators; `--policy DIR` a bundle through the
 //! whole runtime. One row per task: successes/N, the 95 % Wilson interval, the median time
-//! to success. `--json FILE` writes every episode. The exit status says whether the
+//! to success. `--json FILE` writes every episode, `--gif DIR` an animated picture of each
+//! (`eval::gif`). The exit status says whether the
 //! evaluation ran, not whether the policy succeeded.
 
 use anyhow::{Context, Result, bail};
@@ -34,6 +35,9 @@ pub struct EvalArgs {
     /// Control rate of a bundle policy, Hz (default: the bundle's).
     #[arg(long)]
     pub rate: Option<f32>,
+    /// Write an animated GIF of every episode into this directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub gif: Option<PathBuf>,
     /// Worker threads (default: all cores). The result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -113,9 +117,20 @@ pub fn run(a: EvalArgs) -> Result<()> {
             let _ = writeln!(e, "{line}");
         }
     };
-    let outcomes = eval::run_all(
-        &board, &tasks, a.episodes, a.seed, policy, a.rate, threads, &progress,
-    )?;
+    if let Some(d) = &a.gif {
+        std::fs::create_dir_all(d)
+            .with_context(|| format!("--gif {}: cannot create the directory", d.display()))?;
+    }
+    let plan = eval::Plan {
+        tasks: &tasks,
+        episodes: a.episodes,
+        seed: a.seed,
+        policy,
+        rate_hz: a.rate,
+        threads,
+        gif: a.gif.as_deref(),
+    };
+    let outcomes = eval::run_all(&board, &plan, &progress)?;
     let rows = eval::summarize(&tasks, &outcomes);
     println!(
         "policy {} · {} episodes per task · seed {} · {:.1} s wall on {threads} thread(s)",
@@ -146,6 +161,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
         std::fs::write(path, to_json(&a, &rows, &outcomes))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("episodes: {}", path.display());
+    }
+    if let Some(d) = &a.gif {
+        println!(
+            "pictures: {}/T*-*-seed*-{{success,failure}}.gif",
+            d.display()
+        );
     }
     Ok(())
 }

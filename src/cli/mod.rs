@@ -9,4 +9,6 @@ pub mod run;
 pub mod servo;
 #[cfg(feature = "sim")]
 pub mod sim;
+#[cfg(feature = "sim")]
+pub mod simbench;
 pub mod store;

@@ -33,6 +33,15 @@ pub struct BenchArgs {
     /// Timed iterations per figure.
     #[arg(long, default_value_t = 200)]
     pub iterations: usize,
+    /// Benchmark the simulator instead: the whole loop at 4 and 30 Hz, the scripted
+    /// demonstrators, a camera frame (simulated seconds per wall second, one core).
+    #[cfg(feature = "sim")]
+    #[arg(long)]
+    pub sim: bool,
+    /// With `--sim`: simulated seconds per task at most.
+    #[cfg(feature = "sim")]
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
 }
 
 /// Validate a bundle and replay its golden vectors; an error (exit 1) on any mismatch.
@@ -105,6 +114,16 @@ fn time(n: usize, mut f: impl FnMut() -> Result<()>) -> Result<(Duration, Durati
 pub fn bench(args: BenchArgs) -> Result<()> {
     let dir = args.bundle.unwrap_or_else(default_bundle_dir);
     let n = args.iterations.max(1);
+    #[cfg(feature = "sim")]
+    if args.sim {
+        if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 1e4) {
+            bail!(
+                "--seconds {}: expected (0, 10000] simulated seconds",
+                args.seconds
+            );
+        }
+        return super::simbench::bench_sim(&dir, args.seconds, n);
+    }
     let t0 = Instant::now();
     let mut b = Bundle::open(&dir)?;
     println!(

@@ -1,30 +1,42 @@
-//! `armpilot sim`: the whole product on the simulated board.
+//! `armpilot sim`: the whole product on the simulated board, one episode of a task.
 //!
 //! The bundled model (or `--bundle`), the embedded simulated board (`board/sim.toml`, or
-//! `--config`), scripted button presses, for `--seconds` of simulated time — faster than
-//! real time unless `--realtime`. Prints the per-stage latency summary and writes a
+//! `--config`), the trial of `--task N` (default 1) drawn from `--seed`, the task's button
+//! pressed at the start (or `--press`), until the task's test holds, its time limit or
+//! `--seconds` — faster than real time unless `--realtime`. The objects move under the
+//! arm (`sim::world`). Prints the per-stage latency summary and the outcome, and writes a
 //! contact sheet PNG of what the camera saw, with the commanded joints as bars.
 
 use crate::cli::model::default_bundle_dir;
 use anyhow::{Context, Result, bail};
 use armpilot::board::BoardConfig;
 use armpilot::buttons::ButtonEvent;
-use armpilot::pipeline::{self, Origin};
-use armpilot::runtime::simboard::{open_sim, sim_board_config};
-use armpilot::runtime::{Runtime, TickOutcome};
+use armpilot::eval::{Episode, Policy};
+use armpilot::runtime::simboard::sim_board_config;
 use armpilot::sim::ContactSheet;
+use armpilot::sim::task::Task;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// The longest simulated run and the latest press, s.
+const MAX_SECONDS: f64 = 1e6;
+
 #[derive(clap::Args, Debug)]
 pub struct SimArgs {
-    /// Simulated seconds to run.
-    #[arg(long, default_value_t = 20.0)]
-    pub seconds: f64,
+    /// The task of the episode, 1..=5 (the paper's numbering).
+    #[arg(long, default_value_t = 1)]
+    pub task: usize,
+    /// The trial's seed (where the objects start).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated seconds to run at most (default: the task's time limit).
+    #[arg(long)]
+    pub seconds: Option<f64>,
     /// Control rate in Hz (default: the model's, 4 Hz as in the paper).
     #[arg(long)]
     pub rate: Option<f32>,
-    /// Button presses `TASK@SECONDS` (task 1-based) or `stop@SECONDS`; default `1@1`.
+    /// Button presses `TASK@SECONDS` (task 1-based) or `stop@SECONDS`; default: the
+    /// episode's task at 0 s.
     #[arg(long = "press", value_name = "TASK@S")]
     pub presses: Vec<String>,
     /// Run in real time instead of as fast as possible.
@@ -52,8 +64,8 @@ pub fn parse_press(s: &str) -> Result<(Duration, ButtonEvent)> {
     let t: f64 = at
         .parse()
         .with_context(|| format!("--press {s:?}: {at:?} is not a number of seconds"))?;
-    if !(t.is_finite() && t >= 0.0) {
-        bail!("--press {s:?}: the time must be >= 0 s");
+    if !(t.is_finite() && (0.0..=MAX_SECONDS).contains(&t)) {
+        bail!("--press {s:?}: the time must be 0..={MAX_SECONDS} s");
     }
     let e = if what.eq_ignore_ascii_case("stop") {
         ButtonEvent::Stop
@@ -74,78 +86,101 @@ pub fn run(args: SimArgs) -> Result<()> {
         Some(p) => BoardConfig::load(p)?,
         None => sim_board_config()?,
     };
-    if let Some(r) = args.rate {
-        if !(r.is_finite() && r > 0.0 && r <= 100.0) {
-            bail!("--rate {r}: expected a rate in (0, 100] Hz");
-        }
-        board.control.rate_hz = Some(r);
-    }
     if let Some(b) = args.bias {
         if !(b.is_finite() && (0.0..=10.0).contains(&b)) {
             bail!("--bias {b}: expected a bias b in 0..=10");
         }
         board.control.bias = Some(b);
     }
-    if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 1e6) {
-        bail!(
-            "--seconds {}: expected a time in (0, 1e6] seconds",
-            args.seconds
-        );
+    if let Some(r) = args.rate
+        && !(r.is_finite() && r > 0.0 && r <= 100.0)
+    {
+        bail!("--rate {r}: expected a rate in (0, 100] Hz");
     }
-    let presses = if args.presses.is_empty() {
-        vec!["1@1".to_string()]
-    } else {
-        args.presses.clone()
-    };
-    let mut script = presses
+    let task = Task::from_number(args.task)
+        .with_context(|| format!("--task {}: tasks are numbered 1..=5", args.task))?;
+    let seconds = args.seconds.unwrap_or(task.time_limit().as_secs_f64());
+    if !(seconds.is_finite() && seconds > 0.0 && seconds <= MAX_SECONDS) {
+        bail!("--seconds {seconds}: expected a time in (0, {MAX_SECONDS}] seconds");
+    }
+    let mut script = args
+        .presses
         .iter()
         .map(|p| parse_press(p))
         .collect::<Result<Vec<_>>>()?;
+    if script.is_empty() {
+        script.push((Duration::ZERO, ButtonEvent::Task(task.index() as u8)));
+    }
     script.sort_by_key(|p| p.0);
-    let (dir, origin) = match &args.bundle {
-        Some(b) => (b.clone(), Origin::CommandLine),
-        None => (default_bundle_dir(), Origin::Packaged),
-    };
-    let pipe = pipeline::prepare(&board, &dir, origin)
-        .with_context(|| format!("bundle {}", dir.display()))?;
-    let (devices, _sim) = open_sim(&board, &script, args.realtime)?;
-    let mut rt = Runtime::new(board.clone(), pipe, devices)?;
+    let dir = args.bundle.clone().unwrap_or_else(default_bundle_dir);
     let wall = Instant::now();
-    rt.start()?;
+    let mut ep = Episode::new(
+        &board,
+        task,
+        args.seed,
+        Policy::Bundle(&dir),
+        args.rate,
+        Some(&script),
+    )
+    .with_context(|| format!("bundle {}", dir.display()))?;
+    let rt = ep.runtime().context("a bundle episode has a runtime")?;
     let period = rt.settings().period;
-    let total_ticks = (args.seconds / period.as_secs_f64()).ceil().max(1.0) as u64;
+    let total_ticks = (seconds / period.as_secs_f64()).ceil().max(1.0) as u64;
     let mut sheet = ContactSheet::new(6, 24, &board.arm);
     let every = (total_ticks / 24).max(1);
-    let until = rt.devices().clock.now() + Duration::from_secs_f64(args.seconds);
+    let until = Duration::from_secs_f64(seconds);
     let mut n = 0u64;
-    while rt.devices().clock.now() < until {
-        let outcome = rt.tick()?;
-        if outcome == TickOutcome::Commanded
-            && n.is_multiple_of(every)
-            && let Some(frame) = rt.last_frame()
-        {
-            let pulses = rt.devices().arm.last_commanded().to_vec();
-            sheet.add_labelled(frame, &pulses, n)?;
+    let outcome = loop {
+        let s = ep.step()?;
+        if s.ticked {
+            let rt = ep.runtime().context("a bundle episode has a runtime")?;
+            if s.commanded
+                && n.is_multiple_of(every)
+                && let Some(frame) = rt.last_frame()
+            {
+                let pulses = rt.devices().arm.last_commanded().to_vec();
+                sheet.add_labelled(frame, &pulses, n)?;
+            }
+            n += 1;
         }
-        n += 1;
-        let next = rt.next_deadline();
-        rt.devices().clock.sleep_until(next);
-    }
-    rt.stop()?;
+        if args.realtime {
+            let ahead = ep.elapsed().saturating_sub(wall.elapsed());
+            std::thread::sleep(ahead);
+        }
+        if s.done.is_some() || (args.seconds.is_some() && ep.elapsed() >= until) {
+            break s.done;
+        }
+    };
     let took = wall.elapsed();
+    let simulated = ep.elapsed().as_secs_f64();
+    let rt = ep.runtime_mut().context("a bundle episode has a runtime")?;
+    rt.stop()?;
     let s = rt.stats().counters;
     println!(
-        "simulated {:.1} s at {:.1} Hz in {:.2} s wall ({:.1}x real time): {} ticks, {} commands, {} stale, {} overruns",
-        args.seconds,
+        "task T{} {} (seed {}): simulated {simulated:.1} s at {:.1} Hz in {:.2} s wall ({:.1}x real time): {} ticks, {} commands, {} stale, {} overruns",
+        task.number(),
+        task.name(),
+        args.seed,
         1.0 / period.as_secs_f64(),
         took.as_secs_f64(),
-        args.seconds / took.as_secs_f64(),
+        simulated / took.as_secs_f64(),
         s.ticks,
         s.commands,
         s.stale,
         s.overruns
     );
     println!("per stage, ms p50/p99: {}", rt.summary());
+    match outcome {
+        Some(o) if o.success => println!(
+            "outcome: success after {:.1} s",
+            o.time_to_success.unwrap_or(o.seconds)
+        ),
+        Some(o) => println!(
+            "outcome: failure (not done within the {:.0} s limit)",
+            o.seconds
+        ),
+        None => println!("outcome: none yet (stopped at --seconds {seconds})"),
+    }
     if let Some(parent) = args.sheet.parent() {
         std::fs::create_dir_all(parent).ok();
     }

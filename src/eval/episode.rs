@@ -23,9 +23,10 @@ use crate::sim::scene::{Object, Scene};
 use crate::sim::task::{Judge, Setup, Task};
 use crate::sim::world::{PHYSICS_HZ, World};
 use crate::sim::{SimCamera, scene};
+
 use std::path::Path;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The task's test must hold this long for a success (an object at rest, not passing by).
 pub const SETTLE: Duration = Duration::from_millis(500);
@@ -75,8 +76,295 @@ fn arm_now(model: &ArmModel, emu: &Arc<Mutex<Emulator>>) -> ArmPoints {
     forward(&model.angles(|ch| e.pulse_at(ch)))
 }
 
-/// Run one episode of `task` from `seed` on `board` with `policy`; `rate_hz` overrides
-/// the bundle's control rate. `frames` (if any) sees the world every `frame_every`.
+/// One step of an episode: what happened in it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stepped {
+    /// The controller ran in this step (a scripted command or a runtime tick).
+    pub ticked: bool,
+    /// That tick commanded the arm.
+    pub commanded: bool,
+    /// The episode ended in this step (or before): how.
+    pub done: Option<Outcome>,
+}
+
+/// Where the wall time of an episode went (for `armpilot bench --sim`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTimes {
+    /// Physics steps taken.
+    pub steps: u64,
+    /// Controller ticks taken.
+    pub ticks: u64,
+    /// Physics: the world's step and the judge.
+    pub physics: Duration,
+    /// The controller: the demonstrator and `Arm`, or the whole runtime tick (the camera's
+    /// rendering included).
+    pub control: Duration,
+    /// Gathering the drawable objects for the camera.
+    pub objects: Duration,
+}
+
+/// A running episode, stepped one physics step at a time ([`Episode::step`]); [`run`]
+/// runs one to its end.
+pub struct Episode {
+    board: BoardConfig,
+    task: Task,
+    seed: u64,
+    setup: Setup,
+    clock: SteppedClock,
+    emulator: Arc<Mutex<Emulator>>,
+    model: ArmModel,
+    /// What the simulated camera draws (bundle policies).
+    shared_objects: Arc<Mutex<Vec<Object>>>,
+    driver: Driver,
+    world: World,
+    judge: Judge,
+    arm: ArmPoints,
+    t0: Duration,
+    next_tick: Duration,
+    since: Option<Duration>,
+    commands: u64,
+    objects: Vec<Object>,
+    objects_fresh: bool,
+    done: Option<Outcome>,
+    times: StepTimes,
+}
+
+impl Episode {
+    /// Set up the trial of `task` from `seed` on `board`, controlled by `policy`;
+    /// `rate_hz` overrides a bundle's control rate, `presses` the buttons a bundle's
+    /// runtime sees (default: the task's button at the start).
+    pub fn new(
+        board: &BoardConfig,
+        task: Task,
+        seed: u64,
+        policy: Policy,
+        rate_hz: Option<f32>,
+        presses: Option<&[(Duration, ButtonEvent)]>,
+    ) -> Result<Episode, EvalError> {
+        let setup = Setup::new(task, seed);
+        let clock = SteppedClock::new();
+        let shared: Arc<dyn Clock> = Arc::new(clock.clone());
+        let emulator = Emulator::shared(shared.clone());
+        let model = ArmModel::new(&board.arm);
+        let shared_objects: Arc<Mutex<Vec<Object>>> = Arc::new(Mutex::new(Vec::new()));
+        let driver = match policy {
+            Policy::Scripted => {
+                let bus: Box<dyn ServoBus> = Box::new(SimBus::new(emulator.clone()));
+                let mut arm = Arm::new(bus, board.arm.clone())?;
+                arm.start(shared.as_ref())?;
+                let home = home_pulses(board);
+                Driver::Scripted(
+                    Box::new(Demonstrator::new(task, seed, model.clone(), home)),
+                    Box::new(arm),
+                )
+            }
+            Policy::Bundle(dir) => {
+                let mut board = board.clone();
+                board.control.seed = seed;
+                if let Some(r) = rate_hz {
+                    board.control.rate_hz = Some(r);
+                }
+                board.control.task_time_limit_s = task.time_limit().as_secs_f32() + 5.0;
+                let pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
+                let bus: Box<dyn ServoBus> = Box::new(SimBus::new(emulator.clone()));
+                let arm = Arm::new(bus, board.arm.clone())?;
+                let camera = SimCamera::new(
+                    &board.camera,
+                    &board.arm,
+                    scene_for(&setup),
+                    shared.clone(),
+                    Box::new(emulator.clone()),
+                )?
+                .with_objects(shared_objects.clone());
+                let start = [(Duration::ZERO, ButtonEvent::Task(task.index() as u8))];
+                let dev = Devices {
+                    camera: Box::new(camera),
+                    arm,
+                    buttons: Box::new(ScriptedButtons::new(presses.unwrap_or(&start))?),
+                    leds: Box::new(RecordingLeds::default()),
+                    clock: shared.clone(),
+                };
+                let mut rt = Runtime::new(board, pipe, dev)?;
+                rt.start()?;
+                Driver::Bundle(Box::new(rt))
+            }
+        };
+        let arm = arm_now(&model, &emulator);
+        let world = World::new(Scene::default().table, &setup.objects, &arm);
+        let judge = Judge::new(&setup);
+        let t0 = clock.now();
+        Ok(Episode {
+            board: board.clone(),
+            task,
+            seed,
+            setup,
+            clock,
+            emulator,
+            model,
+            shared_objects,
+            driver,
+            world,
+            judge,
+            arm,
+            t0,
+            next_tick: t0,
+            since: None,
+            commands: 0,
+            objects: Vec::new(),
+            objects_fresh: false,
+            done: None,
+            times: StepTimes::default(),
+        })
+    }
+
+    /// One physics step ([`PHYSICS_HZ`]), and the controller's tick when it is due.
+    /// After the episode has ended it changes nothing and returns its outcome again.
+    pub fn step(&mut self) -> Result<Stepped, EvalError> {
+        let mut s = Stepped {
+            ticked: false,
+            commanded: false,
+            done: self.done,
+        };
+        if self.done.is_some() {
+            return Ok(s);
+        }
+        let now = self.clock.now();
+        let t = now - self.t0;
+        if now >= self.next_tick {
+            let start = Instant::now();
+            let demo_period = Duration::from_secs_f32(1.0 / DEMO_HZ);
+            s.ticked = true;
+            match &mut self.driver {
+                Driver::Scripted(demo, arm) => {
+                    let p = demo.tick(
+                        demo_period.as_secs_f32(),
+                        &self.world,
+                        &self.judge,
+                        &self.setup,
+                    );
+                    self.next_tick += demo_period;
+                    if demo.finished() {
+                        self.done = Some(outcome(self.task, self.seed, None, t, self.commands));
+                        s.done = self.done;
+                        return Ok(s);
+                    }
+                    let desired = board_order(&self.board, &p);
+                    arm.command(
+                        &desired[..self.board.arm.joints.len()],
+                        demo_period.as_millis() as u16,
+                    )?;
+                    s.commanded = true;
+                }
+                Driver::Bundle(rt) => {
+                    s.commanded = rt.tick()? == crate::runtime::TickOutcome::Commanded;
+                    self.next_tick = rt.next_deadline();
+                }
+            }
+            self.commands += u64::from(s.commanded);
+            self.times.ticks += 1;
+            self.times.control += start.elapsed();
+        }
+        let start = Instant::now();
+        self.clock.advance(Duration::from_secs(1) / PHYSICS_HZ);
+        self.arm = arm_now(&self.model, &self.emulator);
+        self.world.step(&self.arm);
+        self.judge.observe(&self.world);
+        let success = self.judge.success(&self.world);
+        self.times.steps += 1;
+        self.times.physics += start.elapsed();
+        self.objects_fresh = false;
+        if matches!(self.driver, Driver::Bundle(_)) {
+            // The camera of a bundle policy draws the objects where the physics has them.
+            let start = Instant::now();
+            self.refresh_objects();
+            let mut o = self
+                .shared_objects
+                .lock()
+                .unwrap_or_else(|e| e.into_inner());
+            o.clear();
+            o.extend_from_slice(&self.objects);
+            self.times.objects += start.elapsed();
+        }
+        if success {
+            let start = *self.since.get_or_insert(t);
+            if t - start >= SETTLE {
+                self.done = Some(outcome(self.task, self.seed, Some(start), t, self.commands));
+            }
+        } else {
+            self.since = None;
+        }
+        if self.done.is_none() && t >= self.task.time_limit() {
+            let t = self.clock.now() - self.t0;
+            self.done = Some(outcome(self.task, self.seed, None, t, self.commands));
+        }
+        s.done = self.done;
+        Ok(s)
+    }
+
+    fn refresh_objects(&mut self) {
+        if !self.objects_fresh {
+            self.objects.clear();
+            scene::objects_of(&self.world, &mut self.objects);
+            self.objects_fresh = true;
+        }
+    }
+
+    /// Simulated time since the episode started.
+    pub fn elapsed(&self) -> Duration {
+        self.clock.now() - self.t0
+    }
+    /// The task.
+    pub fn task(&self) -> Task {
+        self.task
+    }
+    /// The trial: initial poses, marks, goal.
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+    /// The scene the camera sees before the objects are drawn: the table and the marks.
+    pub fn scene(&self) -> Scene {
+        scene_for(&self.setup)
+    }
+    /// Where the arm is now.
+    pub fn arm(&self) -> &ArmPoints {
+        &self.arm
+    }
+    /// The objects as the camera draws them, where the physics has them now.
+    pub fn objects(&mut self) -> &[Object] {
+        self.refresh_objects();
+        &self.objects
+    }
+    /// The physics.
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+    /// The runtime of a bundle policy (`None` for the scripted demonstrator).
+    pub fn runtime(&self) -> Option<&Runtime> {
+        match &self.driver {
+            Driver::Bundle(rt) => Some(rt),
+            Driver::Scripted(..) => None,
+        }
+    }
+    /// The runtime of a bundle policy, mutably (to stop it, or for its summary).
+    pub fn runtime_mut(&mut self) -> Option<&mut Runtime> {
+        match &mut self.driver {
+            Driver::Bundle(rt) => Some(rt),
+            Driver::Scripted(..) => None,
+        }
+    }
+    /// Where the wall time went so far.
+    pub fn times(&self) -> &StepTimes {
+        &self.times
+    }
+    /// The outcome, once the episode has ended.
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.done
+    }
+}
+
+/// Run one episode of `task` from `seed` on `board` with `policy` to its end; `rate_hz`
+/// overrides the bundle's control rate. `frames` (if any) sees the world every
+/// `frame_every`.
 pub fn run(
     board: &BoardConfig,
     task: Task,
@@ -85,129 +373,22 @@ pub fn run(
     rate_hz: Option<f32>,
     mut frames: Option<(Duration, FrameHook)>,
 ) -> Result<Outcome, EvalError> {
-    let setup = Setup::new(task, seed);
-    let clock = SteppedClock::new();
-    let shared: Arc<dyn Clock> = Arc::new(clock.clone());
-    let emulator = Emulator::shared(shared.clone());
-    let model = ArmModel::new(&board.arm);
-    let objects: Arc<Mutex<Vec<Object>>> = Arc::new(Mutex::new(Vec::new()));
-    let mut driver = match policy {
-        Policy::Scripted => {
-            let bus: Box<dyn ServoBus> = Box::new(SimBus::new(emulator.clone()));
-            let mut arm = Arm::new(bus, board.arm.clone())?;
-            arm.start(shared.as_ref())?;
-            let home = home_pulses(board);
-            Driver::Scripted(
-                Box::new(Demonstrator::new(task, seed, model.clone(), home)),
-                Box::new(arm),
-            )
-        }
-        Policy::Bundle(dir) => {
-            let mut board = board.clone();
-            board.control.seed = seed;
-            if let Some(r) = rate_hz {
-                board.control.rate_hz = Some(r);
-            }
-            board.control.task_time_limit_s = task.time_limit().as_secs_f32() + 5.0;
-            let pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
-            let bus: Box<dyn ServoBus> = Box::new(SimBus::new(emulator.clone()));
-            let arm = Arm::new(bus, board.arm.clone())?;
-            let camera = SimCamera::new(
-                &board.camera,
-                &board.arm,
-                scene_for(&setup),
-                shared.clone(),
-                Box::new(emulator.clone()),
-            )?
-            .with_objects(objects.clone());
-            let press = [(Duration::ZERO, ButtonEvent::Task(task.index() as u8))];
-            let dev = Devices {
-                camera: Box::new(camera),
-                arm,
-                buttons: Box::new(ScriptedButtons::new(&press)?),
-                leds: Box::new(RecordingLeds::default()),
-                clock: shared.clone(),
-            };
-            let mut rt = Runtime::new(board, pipe, dev)?;
-            rt.start()?;
-            Driver::Bundle(Box::new(rt))
-        }
-    };
-    let mut world = World::new(
-        scene::Scene::default().table,
-        &setup.objects,
-        &arm_now(&model, &emulator),
-    );
-    let mut judge = Judge::new(&setup);
-    let step = Duration::from_secs(1) / PHYSICS_HZ;
-    let demo_period = Duration::from_secs_f32(1.0 / DEMO_HZ);
-    let t0 = clock.now();
-    let limit = task.time_limit();
-    let (mut next_tick, mut next_frame) = (t0, t0);
-    let mut since: Option<Duration> = None;
-    let mut commands = 0;
-    let mut render_objects = Vec::new();
+    let mut ep = Episode::new(board, task, seed, policy, rate_hz, None)?;
+    let mut next_frame = Duration::ZERO;
     loop {
-        let now = clock.now();
-        let t = now - t0;
-        if now >= next_tick {
-            let acted = match &mut driver {
-                Driver::Scripted(demo, arm) => {
-                    let p = demo.tick(demo_period.as_secs_f32(), &world, &judge, &setup);
-                    next_tick += demo_period;
-                    if demo.finished() {
-                        break;
-                    }
-                    let desired = board_order(board, &p);
-                    arm.command(
-                        &desired[..board.arm.joints.len()],
-                        demo_period.as_millis() as u16,
-                    )?;
-                    true
-                }
-                Driver::Bundle(rt) => {
-                    let o = rt.tick()?;
-                    next_tick = rt.next_deadline();
-                    o == crate::runtime::TickOutcome::Commanded
-                }
-            };
-            commands += u64::from(acted);
-        }
-        clock.advance(step);
-        let arm = arm_now(&model, &emulator);
-        world.step(&arm);
-        judge.observe(&world);
-        // The drawable objects, only where something draws them (the camera of a bundle
-        // policy, a picture hook): a scripted episode without pictures skips this.
-        let frame_due = frames.is_some() && now >= next_frame;
-        let camera = matches!(driver, Driver::Bundle(_));
-        if camera || frame_due {
-            render_objects.clear();
-            scene::objects_of(&world, &mut render_objects);
-        }
-        if camera {
-            let mut o = objects.lock().unwrap_or_else(|e| e.into_inner());
-            o.clear();
-            o.extend_from_slice(&render_objects);
-        }
-        if frame_due && let Some((every, hook)) = frames.as_mut() {
-            hook(t, &arm, &render_objects);
+        let t = ep.elapsed();
+        let s = ep.step()?;
+        if let Some((every, hook)) = frames.as_mut()
+            && t >= next_frame
+        {
+            let arm = *ep.arm();
+            hook(t, &arm, ep.objects());
             next_frame += *every;
         }
-        if judge.success(&world) {
-            let start = *since.get_or_insert(t);
-            if t - start >= SETTLE {
-                return Ok(outcome(task, seed, Some(start), t, commands));
-            }
-        } else {
-            since = None;
-        }
-        if t >= limit {
-            break;
+        if let Some(o) = s.done {
+            return Ok(o);
         }
     }
-    let t = clock.now() - t0;
-    Ok(outcome(task, seed, None, t, commands))
 }
 
 enum Driver {

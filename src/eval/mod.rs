@@ -6,13 +6,19 @@
 //! parallel on all cores; every episode's result depends on its task and seed only, so the
 //! summary is the same for any thread count. [`Summary`] gives per task the successes, a
 //! 95 % Wilson score interval and the median time to success.
+//!
+//! An [`Episode`] can also be stepped by hand, one physics step at a time (`armpilot sim`
+//! shows one that way, `armpilot bench --sim` times one); [`gif`] draws one as an animated
+//! picture ([`run_one`] with a directory, `armpilot eval --gif`).
 
 pub mod episode;
+pub mod gif;
 
-pub use episode::{Outcome, Policy};
+pub use episode::{Episode, Outcome, Policy, StepTimes, Stepped};
 
 use crate::board::BoardConfig;
 use crate::sim::task::Task;
+use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use thiserror::Error;
@@ -35,6 +41,15 @@ pub enum EvalError {
     /// The scripted buttons cannot be built.
     #[error(transparent)]
     Buttons(#[from] crate::buttons::ButtonError),
+    /// An episode's picture (`--gif`) cannot be written.
+    #[error("episode picture {path}: {source} (is the --gif directory writable, with space left?)")]
+    Gif {
+        /// The picture's file.
+        path: std::path::PathBuf,
+        /// What failed.
+        #[source]
+        source: image::ImageError,
+    },
 }
 
 /// The seed of episode `k` of `task` in an evaluation seeded `seed`.
@@ -44,20 +59,71 @@ pub fn episode_seed(seed: u64, task: Task, k: usize) -> u64 {
         .wrapping_add(k as u64)
 }
 
-/// Run `episodes` episodes of each of `tasks` on `threads` threads; `progress` is called
-/// (from any thread) after each episode with the outcome and how many are done.
-// The command line's options, one to one: a struct would only rename them.
-#[allow(clippy::too_many_arguments)]
-pub fn run_all(
+/// What [`run_all`] runs.
+#[derive(Debug, Clone, Copy)]
+pub struct Plan<'a> {
+    /// The tasks, in this order.
+    pub tasks: &'a [Task],
+    /// Episodes per task.
+    pub episodes: usize,
+    /// The evaluation's seed ([`episode_seed`] gives each episode's).
+    pub seed: u64,
+    /// Who controls the arm.
+    pub policy: Policy<'a>,
+    /// A bundle's control rate, overriding the bundle's.
+    pub rate_hz: Option<f32>,
+    /// Worker threads (the result does not depend on it).
+    pub threads: usize,
+    /// Write an animated picture of every episode into this directory ([`gif`]).
+    pub gif: Option<&'a Path>,
+}
+
+/// One episode, with its picture when `gif` names a directory.
+pub fn run_one(
     board: &BoardConfig,
-    tasks: &[Task],
-    episodes: usize,
+    task: Task,
     seed: u64,
     policy: Policy,
     rate_hz: Option<f32>,
-    threads: usize,
+    gif: Option<&Path>,
+) -> Result<Outcome, EvalError> {
+    let Some(dir) = gif else {
+        return episode::run(board, task, seed, policy, rate_hz, None);
+    };
+    let setup = crate::sim::task::Setup::new(task, seed);
+    let mut scene = crate::sim::scene::Scene::default();
+    scene.objects.clear();
+    scene.marks = setup.marks;
+    let mut pic = gif::EpisodeGif::new(dir, task, seed, scene)?;
+    let mut hook = |t: std::time::Duration, arm: &_, objects: &[_]| pic.frame(t, arm, objects);
+    let o = episode::run(
+        board,
+        task,
+        seed,
+        policy,
+        rate_hz,
+        Some((gif::EpisodeGif::every(), &mut hook)),
+    )?;
+    pic.finish(&o)?;
+    Ok(o)
+}
+
+/// Run `plan.episodes` episodes of each of `plan.tasks`; `progress` is called (from any
+/// thread) after each episode with the outcome and how many are done.
+pub fn run_all(
+    board: &BoardConfig,
+    plan: &Plan,
     progress: &(dyn Fn(&Outcome, usize) + Sync),
 ) -> Result<Vec<Outcome>, EvalError> {
+    let Plan {
+        tasks,
+        episodes,
+        seed,
+        policy,
+        rate_hz,
+        threads,
+        gif,
+    } = *plan;
     let jobs: Vec<(Task, u64)> = tasks
         .iter()
         .flat_map(|t| (0..episodes).map(move |k| (*t, episode_seed(seed, *t, k))))
@@ -74,7 +140,7 @@ pub fn run_all(
                     let Some(&(task, seed)) = jobs.get(i) else {
                         return;
                     };
-                    let r = episode::run(board, task, seed, policy, rate_hz, None);
+                    let r = run_one(board, task, seed, policy, rate_hz, gif);
                     if let Ok(o) = &r {
                         progress(o, done.fetch_add(1, Ordering::SeqCst) + 1);
                     }

@@ -26,17 +26,16 @@ fn seeds_differ_per_task_and_episode() {
 #[test]
 fn the_scripted_demonstrators_succeed_on_a_small_seeded_set() {
     let board = crate::runtime::simboard::sim_board_config().unwrap();
-    let out = run_all(
-        &board,
-        &Task::ALL,
-        3,
-        42,
-        Policy::Scripted,
-        None,
-        2,
-        &|_, _| {},
-    )
-    .unwrap();
+    let plan = Plan {
+        tasks: &Task::ALL,
+        episodes: 3,
+        seed: 42,
+        policy: Policy::Scripted,
+        rate_hz: None,
+        threads: 2,
+        gif: None,
+    };
+    let out = run_all(&board, &plan, &|_, _| {}).unwrap();
     assert_eq!(out.len(), 15);
     for o in &out {
         assert!(o.success, "{o:?}");
@@ -44,17 +43,8 @@ fn the_scripted_demonstrators_succeed_on_a_small_seeded_set() {
         assert!(t > 1.0 && t < o.task.time_limit().as_secs_f32(), "{o:?}");
     }
     // The same seeds on one thread give the same outcomes.
-    let again = run_all(
-        &board,
-        &Task::ALL,
-        3,
-        42,
-        Policy::Scripted,
-        None,
-        1,
-        &|_, _| {},
-    )
-    .unwrap();
+    let one = Plan { threads: 1, ..plan };
+    let again = run_all(&board, &one, &|_, _| {}).unwrap();
     assert_eq!(out, again);
     let rows = summarize(&Task::ALL, &out);
     assert!(rows.iter().all(|r| r.episodes == 3 && r.successes == 3));
@@ -73,4 +63,68 @@ fn a_policy_that_does_nothing_fails_every_task() {
         "{o:?}"
     );
     assert!(o.commands > 100, "the runtime commanded the arm: {o:?}");
+}
+
+#[test]
+fn a_gif_of_an_episode_is_written_and_decodes() {
+    use image::AnimationDecoder;
+    let board = crate::runtime::simboard::sim_board_config().unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let o = run_one(
+        &board,
+        Task::ClosePliers,
+        5,
+        Policy::Scripted,
+        None,
+        Some(tmp.path()),
+    )
+    .unwrap();
+    assert!(o.success, "{o:?}");
+    let names: Vec<String> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        ["T4-close_pliers-seed5-success.gif"],
+        "no temporary file left"
+    );
+    let file = std::fs::File::open(tmp.path().join(&names[0])).unwrap();
+    let dec = image::codecs::gif::GifDecoder::new(std::io::BufReader::new(file)).unwrap();
+    let frames = dec.into_frames().collect_frames().unwrap();
+    // One frame per 0.1 s of the episode, and the held outcome.
+    let want = (o.seconds * gif::FPS as f32).round() as usize + 1;
+    assert!(
+        frames.len().abs_diff(want) <= 2,
+        "{} frames, {o:?}",
+        frames.len()
+    );
+    let (w, h) = frames[0].buffer().dimensions();
+    assert_eq!((w, h), (gif::WIDTH, gif::HEIGHT));
+    // The arm moves: the first and the last views differ.
+    assert_ne!(frames[1].buffer(), frames[frames.len() - 2].buffer());
+    // The held outcome frame has green text in its bottom strip (SUCCESS).
+    let last = frames.last().unwrap().buffer();
+    let green = last
+        .enumerate_pixels()
+        .filter(|(_, y, p)| *y >= gif::HEIGHT - 24 && p.0[1] > 200 && p.0[0] < 140)
+        .count();
+    assert!(green > 50, "{green} green caption pixels");
+}
+
+#[test]
+fn a_gif_directory_that_cannot_be_written_is_an_error_naming_the_file() {
+    let board = crate::runtime::simboard::sim_board_config().unwrap();
+    let missing = std::path::Path::new("/nonexistent/gifs");
+    let e = run_one(
+        &board,
+        Task::PickPlace,
+        1,
+        Policy::Scripted,
+        None,
+        Some(missing),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("/nonexistent/gifs/T1-pick_place-seed1-"), "{e}");
 }
