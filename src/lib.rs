@@ -15,10 +15,13 @@
 //! - The devices — [`camera`], [`servo`], [`buttons`] — each a trait with a real and a
 //!   simulated backend; they know no model. [`sim`] (cargo feature `sim`) is the
 //!   simulated board.
-//! - [`board`]: the board config and whether a bundle fits it (above both).
+//! - [`board`]: the board config and whether a bundle fits it (above both); [`dataset`]:
+//!   the demonstration format (episodes of images and commanded pulses), which knows the
+//!   arm's joints but no model.
 //! - [`pipeline`]: the one way a bundle is made ready to run on this board.
 //! - [`store`] (installed bundles) and [`runtime`] (the control loop) on top, and [`eval`]
-//!   (closed-loop episodes of the paper's tasks on the simulated board; feature `sim`);
+//!   (closed-loop episodes of the paper's tasks on the simulated board; feature `sim`),
+//!   [`record`] (demonstrations into a dataset);
 //!   the binary's command line (`src/cli`) above everything.
 #![warn(missing_docs)]
 
@@ -27,6 +30,7 @@ pub mod board;
 pub mod buttons;
 pub mod camera;
 pub mod clock;
+pub mod dataset;
 #[cfg(feature = "sim")]
 pub mod eval;
 pub mod field;
@@ -34,6 +38,7 @@ pub mod frame;
 pub mod model;
 pub mod pipeline;
 pub mod policy;
+pub mod record;
 pub mod rng;
 pub mod runtime;
 pub mod servo;

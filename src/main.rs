@@ -34,6 +34,11 @@ enum Command {
     /// Success rates of a policy (scripted or a bundle) on the paper's five tasks in the simulator.
     #[cfg(feature = "sim")]
     Eval(cli::eval::EvalArgs),
+    /// Record demonstrations into a dataset (`--sim`: the simulator's scripted demonstrators).
+    #[cfg(feature = "sim")]
+    Record(cli::record::RecordArgs),
+    /// Inspect a dataset: `info DIR` (what it holds), `check DIR` (every step valid).
+    Dataset(cli::dataset::DatasetArgs),
     /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
     Run(cli::run::RunArgs),
     /// Validate a model bundle and replay its golden vectors (exit 1 on any mismatch).
@@ -66,6 +71,9 @@ fn main() -> anyhow::Result<()> {
         Command::Sim(a) => cli::sim::run(a),
         #[cfg(feature = "sim")]
         Command::Eval(a) => cli::eval::run(a),
+        #[cfg(feature = "sim")]
+        Command::Record(a) => cli::record::record(a),
+        Command::Dataset(a) => cli::dataset::dataset(a),
         Command::Run(a) => cli::run::run(a),
         Command::Check(a) => cli::model::check(a),
         Command::Bench(a) => cli::model::bench(a),

@@ -3,8 +3,8 @@
 //!
 //! Bottom to top: shared types (`clock`, `field`, `frame`, `alloc_probe`, `rng`) → the model layer
 //! (`model`, `policy`) and the devices (`camera`, `servo`, `buttons`), which know nothing of
-//! each other → `sim` (the simulated devices) → `board` (config, fit) → `pipeline` →
-//! `store` → `runtime` → `eval` → the binary (`main.rs`, `cli`, `logger`).
+//! each other → `sim` (the simulated devices) → `board` (config, fit), `dataset` → `pipeline` →
+//! `store` → `runtime` → `eval` → `record` → the binary (`main.rs`, `cli`, `logger`).
 
 use std::path::{Path, PathBuf};
 
@@ -16,6 +16,7 @@ const ALL: &[&str] = &[
     "cli",
     "clock",
     "config",
+    "dataset",
     "eval",
     "field",
     "frame",
@@ -23,6 +24,7 @@ const ALL: &[&str] = &[
     "model",
     "pipeline",
     "policy",
+    "record",
     "rng",
     "runtime",
     "servo",
@@ -55,6 +57,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
             "board",
             with(&["board", "model", "camera", "servo", "buttons"]),
         ),
+        ("dataset", with(&["dataset", "servo"])),
         (
             "pipeline.rs",
             with(&["pipeline", "board", "model", "policy", "camera", "servo"]),
@@ -66,15 +69,22 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
         (
             "runtime",
             with(&[
-                "runtime", "store", "pipeline", "board", "model", "policy", "camera", "servo",
-                "buttons", "sim",
+                "runtime", "store", "pipeline", "board", "dataset", "model", "policy", "camera",
+                "servo", "buttons", "sim",
             ]),
         ),
         (
             "eval",
             with(&[
-                "eval", "runtime", "store", "pipeline", "board", "model", "policy", "camera",
-                "servo", "buttons", "sim",
+                "eval", "runtime", "store", "pipeline", "board", "dataset", "model", "policy",
+                "camera", "servo", "buttons", "sim",
+            ]),
+        ),
+        (
+            "record",
+            with(&[
+                "record", "eval", "runtime", "store", "pipeline", "board", "dataset", "model",
+                "policy", "camera", "servo", "buttons", "sim",
             ]),
         ),
     ]

@@ -10,7 +10,6 @@ use anyhow::{Context, Result, bail};
 use armpilot::eval::{self, Outcome, Policy, Summary};
 use armpilot::runtime::simboard::sim_board_config;
 use armpilot::sim::task::Task;
-use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Instant;
@@ -84,7 +83,6 @@ pub fn run(a: EvalArgs) -> Result<()> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let total = tasks.len() * a.episodes;
-    let tty = std::io::stderr().is_terminal();
     let wall = Instant::now();
     let tally = Mutex::new(vec![(0usize, 0usize); 5]);
     let progress = |o: &Outcome, done: usize| {
@@ -107,15 +105,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             el,
             eta
         );
-        let mut e = std::io::stderr().lock();
-        if tty {
-            let _ = write!(e, "\r{line}\x1b[K");
-            if done == total {
-                let _ = writeln!(e);
-            }
-        } else if done == total || done.is_multiple_of((total / 10).max(1)) {
-            let _ = writeln!(e, "{line}");
-        }
+        super::progress::show(done, total, &line);
     };
     if let Some(d) = &a.gif {
         std::fs::create_dir_all(d)

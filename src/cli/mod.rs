@@ -2,9 +2,14 @@
 //! parses the command line and dispatches here).
 
 pub mod camera;
+pub mod dataset;
 #[cfg(feature = "sim")]
 pub mod eval;
 pub mod model;
+#[cfg(feature = "sim")]
+pub mod progress;
+#[cfg(feature = "sim")]
+pub mod record;
 pub mod run;
 pub mod servo;
 #[cfg(feature = "sim")]

@@ -8,7 +8,8 @@
 //!   simulated seconds per wall second, split into physics, the control tick (rendering
 //!   included; its own stages from the runtime's summary) and the rest;
 //! - the scripted demonstrators at 30 Hz (physics and inverse kinematics, no camera);
-//! - one 640×480 YUYV camera frame with each task's objects on the table.
+//! - one 640×480 YUYV camera frame with each task's objects on the table;
+//! - one stored dataset frame (128×128 RGB) encoded as JPEG and as PNG.
 
 use anyhow::{Context, Result};
 use armpilot::board::BoardConfig;
@@ -115,7 +116,49 @@ fn frames(board: &BoardConfig, n: usize) -> Result<()> {
             p99.as_secs_f64() * 1e3,
             ep.objects().len()
         );
+        if task == Task::PickPlace {
+            stored_frame(board, &buf, n)?;
+        }
     }
+    Ok(())
+}
+
+/// Bytes and time of one stored dataset frame (128×128 RGB) as JPEG and as PNG.
+fn stored_frame(board: &BoardConfig, frame: &FrameBuf, n: usize) -> Result<()> {
+    use image::ExtendedColorType::Rgb8;
+    use image::ImageEncoder;
+    let spec = armpilot::record::image_spec(board);
+    let mut pre = armpilot::model::image::Preprocessor::new(&spec, None, 640, 480)?;
+    let mut rgb = vec![0u8; pre.output_len()];
+    pre.run_rgb(frame, &mut rgb)?;
+    let (w, h) = (spec.width as u32, spec.height as u32);
+    let mut out = Vec::new();
+    let mut time = |png: bool| -> Result<(Duration, usize)> {
+        let mut v = Vec::with_capacity(n);
+        for _ in 0..n {
+            out.clear();
+            let t = Instant::now();
+            if png {
+                image::codecs::png::PngEncoder::new(&mut out).write_image(&rgb, w, h, Rgb8)?;
+            } else {
+                image::codecs::jpeg::JpegEncoder::new_with_quality(
+                    &mut out,
+                    armpilot::dataset::JPEG_QUALITY,
+                )
+                .encode(&rgb, w, h, Rgb8)?;
+            }
+            v.push(t.elapsed());
+        }
+        Ok((super::model::percentiles(&mut v).0, out.len()))
+    };
+    let (jt, jb) = time(false)?;
+    let (pt, pb) = time(true)?;
+    println!(
+        "dataset frame {w}×{h} RGB: JPEG q{} {jb} bytes in {:.3} ms; PNG {pb} bytes in {:.3} ms (median)",
+        armpilot::dataset::JPEG_QUALITY,
+        jt.as_secs_f64() * 1e3,
+        pt.as_secs_f64() * 1e3
+    );
     Ok(())
 }
 

@@ -11,6 +11,7 @@
 use super::EvalError;
 use crate::board::BoardConfig;
 use crate::buttons::{ButtonEvent, RecordingLeds, ScriptedButtons};
+use crate::camera::{Camera, FrameBuf};
 use crate::clock::{Clock, SteppedClock};
 use crate::pipeline::{self, Origin};
 use crate::runtime::{Devices, Runtime};
@@ -27,6 +28,8 @@ use crate::sim::{SimCamera, scene};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+mod access;
 
 /// The task's test must hold this long for a success (an object at rest, not passing by).
 pub const SETTLE: Duration = Duration::from_millis(500);
@@ -127,6 +130,8 @@ pub struct Episode {
     objects_fresh: bool,
     done: Option<Outcome>,
     times: StepTimes,
+    /// A camera on a scripted episode (recording demonstrations), and its last frame.
+    camera: Option<(Box<SimCamera>, FrameBuf)>,
 }
 
 impl Episode {
@@ -214,7 +219,20 @@ impl Episode {
             objects_fresh: false,
             done: None,
             times: StepTimes::default(),
+            camera: None,
         })
+    }
+
+    fn share_objects(&mut self) {
+        let start = Instant::now();
+        self.refresh_objects();
+        let mut o = self
+            .shared_objects
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        o.clear();
+        o.extend_from_slice(&self.objects);
+        self.times.objects += start.elapsed();
     }
 
     /// One physics step ([`PHYSICS_HZ`]), and the controller's tick when it is due.
@@ -236,6 +254,9 @@ impl Episode {
             s.ticked = true;
             match &mut self.driver {
                 Driver::Scripted(demo, arm) => {
+                    if let Some((cam, buf)) = &mut self.camera {
+                        cam.latest(buf)?;
+                    }
                     let p = demo.tick(
                         demo_period.as_secs_f32(),
                         &self.world,
@@ -273,17 +294,9 @@ impl Episode {
         self.times.steps += 1;
         self.times.physics += start.elapsed();
         self.objects_fresh = false;
-        if matches!(self.driver, Driver::Bundle(_)) {
-            // The camera of a bundle policy draws the objects where the physics has them.
-            let start = Instant::now();
-            self.refresh_objects();
-            let mut o = self
-                .shared_objects
-                .lock()
-                .unwrap_or_else(|e| e.into_inner());
-            o.clear();
-            o.extend_from_slice(&self.objects);
-            self.times.objects += start.elapsed();
+        if matches!(self.driver, Driver::Bundle(_)) || self.camera.is_some() {
+            // The camera draws the objects where the physics has them.
+            self.share_objects();
         }
         if success {
             let start = *self.since.get_or_insert(t);
@@ -307,58 +320,6 @@ impl Episode {
             scene::objects_of(&self.world, &mut self.objects);
             self.objects_fresh = true;
         }
-    }
-
-    /// Simulated time since the episode started.
-    pub fn elapsed(&self) -> Duration {
-        self.clock.now() - self.t0
-    }
-    /// The task.
-    pub fn task(&self) -> Task {
-        self.task
-    }
-    /// The trial: initial poses, marks, goal.
-    pub fn setup(&self) -> &Setup {
-        &self.setup
-    }
-    /// The scene the camera sees before the objects are drawn: the table and the marks.
-    pub fn scene(&self) -> Scene {
-        scene_for(&self.setup)
-    }
-    /// Where the arm is now.
-    pub fn arm(&self) -> &ArmPoints {
-        &self.arm
-    }
-    /// The objects as the camera draws them, where the physics has them now.
-    pub fn objects(&mut self) -> &[Object] {
-        self.refresh_objects();
-        &self.objects
-    }
-    /// The physics.
-    pub fn world(&self) -> &World {
-        &self.world
-    }
-    /// The runtime of a bundle policy (`None` for the scripted demonstrator).
-    pub fn runtime(&self) -> Option<&Runtime> {
-        match &self.driver {
-            Driver::Bundle(rt) => Some(rt),
-            Driver::Scripted(..) => None,
-        }
-    }
-    /// The runtime of a bundle policy, mutably (to stop it, or for its summary).
-    pub fn runtime_mut(&mut self) -> Option<&mut Runtime> {
-        match &mut self.driver {
-            Driver::Bundle(rt) => Some(rt),
-            Driver::Scripted(..) => None,
-        }
-    }
-    /// Where the wall time went so far.
-    pub fn times(&self) -> &StepTimes {
-        &self.times
-    }
-    /// The outcome, once the episode has ended.
-    pub fn outcome(&self) -> Option<Outcome> {
-        self.done
     }
 }
 

@@ -267,6 +267,46 @@ impl Preprocessor {
                 need: self.output_len(),
             });
         }
+        let (w, plane) = (self.out_w, self.out_w * self.out_h);
+        let (order, scale, offset) = (self.order, self.scale, self.offset);
+        self.resize(frame, |oy, acc| {
+            let line = oy * w;
+            for c in 0..3 {
+                let (k, sc, off) = (order[c], scale[c], offset[c]);
+                let dst = &mut out[c * plane + line..c * plane + line + w];
+                for (ox, d) in dst.iter_mut().enumerate() {
+                    *d = acc[3 * ox + k] as f32 * sc + off;
+                }
+            }
+        })
+    }
+
+    /// The same crop and resize as [`run`](Self::run), written as 8-bit RGB, row-major
+    /// HWC (`3·H·W` bytes, R G B whatever the model's channel order): the picture the
+    /// network sees, before normalisation, as the recorder stores it.
+    pub fn run_rgb(&mut self, frame: &FrameBuf, out: &mut [u8]) -> Result<(), ImageError> {
+        if out.len() != self.output_len() {
+            return Err(ImageError::Output {
+                got: out.len(),
+                need: self.output_len(),
+            });
+        }
+        let w3 = self.out_w * 3;
+        let half = (256 * ONE / 2) as u64;
+        self.resize(frame, |oy, acc| {
+            for (d, a) in out[oy * w3..(oy + 1) * w3].iter_mut().zip(acc) {
+                *d = ((*a as u64 + half) / (256 * ONE) as u64).min(255) as u8;
+            }
+        })
+    }
+
+    /// Crop and area-average `frame`; `emit(oy, acc)` gets each output row as RGB
+    /// accumulators (`out_w*3`, [`ACC_PER_CODE`] units per code value).
+    fn resize(
+        &mut self,
+        frame: &FrameBuf,
+        mut emit: impl FnMut(usize, &[u32]),
+    ) -> Result<(), ImageError> {
         let meta = frame
             .meta
             .ok_or(FrameError::Empty("camera preprocessing"))?;
@@ -290,7 +330,6 @@ impl Preprocessor {
             }
         };
         *row_of = [usize::MAX; 2];
-        let plane = self.out_w * self.out_h;
         for oy in 0..self.out_h {
             self.acc.fill(0);
             for (sy, wy) in self.yt.of(oy) {
@@ -314,14 +353,7 @@ impl Preprocessor {
                     *a += wy * *h;
                 }
             }
-            let line = oy * self.out_w;
-            for c in 0..3 {
-                let (k, sc, off) = (self.order[c], self.scale[c], self.offset[c]);
-                let dst = &mut out[c * plane + line..c * plane + line + self.out_w];
-                for (ox, d) in dst.iter_mut().enumerate() {
-                    *d = self.acc[3 * ox + k] as f32 * sc + off;
-                }
-            }
+            emit(oy, &self.acc);
         }
         Ok(())
     }

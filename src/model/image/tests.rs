@@ -292,3 +292,42 @@ fn setup_is_checked() {
     p.run(&yuyv_const(64, 48, 235, 128, 128), &mut out).unwrap();
     all_near(&out, [1.0; 3], 1e-6);
 }
+
+#[test]
+fn the_rgb_picture_is_the_network_input_before_normalisation() {
+    // A gradient RGB24 frame, a BGR model with its own mean/std: run_rgb gives R G B
+    // bytes, HWC, that normalise to what run gives (within rounding to a byte).
+    let (w, h) = (40u32, 30u32);
+    let bytes: Vec<u8> = (0..w * h)
+        .flat_map(|i| {
+            let (x, y) = (i % w, i / w);
+            [(x * 6) as u8, (y * 8) as u8, ((x + y) * 3) as u8]
+        })
+        .collect();
+    let f = frame(&bytes, w, h, PixelFormat::Rgb24);
+    let s = spec(16, 12, ChannelOrder::Bgr, [0.4, 0.5, 0.6], [0.2, 0.25, 0.3]);
+    let mut p = Preprocessor::new(&s, None, w, h).unwrap();
+    let mut net = vec![0.0; p.output_len()];
+    let mut rgb = vec![0u8; p.output_len()];
+    p.run(&f, &mut net).unwrap();
+    p.run_rgb(&f, &mut rgb).unwrap();
+    let plane = 16 * 12;
+    for i in 0..plane {
+        for c in 0..3 {
+            // Output channel c of a BGR model is RGB component 2 - c.
+            let k = 2 - c;
+            let from_rgb = (rgb[3 * i + k] as f32 / 255.0 - s.mean[c]) / s.std[c];
+            let d = (from_rgb - net[c * plane + i]).abs();
+            assert!(
+                d <= 0.5 / 255.0 / s.std[c] + 1e-5,
+                "pixel {i} channel {c}: {d}"
+            );
+        }
+    }
+    assert!(rgb.iter().any(|v| *v > 100), "not all dark");
+    let mut short = vec![0u8; 10];
+    assert!(matches!(
+        p.run_rgb(&f, &mut short),
+        Err(ImageError::Output { got: 10, .. })
+    ));
+}

@@ -1,0 +1,114 @@
+//! `armpilot record --sim`: the scripted demonstrators, recorded.
+//!
+//! Each episode is a seeded trial of a task ([`crate::eval::episode_seed`], the same
+//! seeds `eval` uses for the same `--seed`: record with one seed, evaluate with another).
+//! The demonstrator drives the arm at 30 Hz through the safety stage and the SSC-32U
+//! protocol into the emulator; at every tick the simulated camera's frame (taken before
+//! the command, as the robot's loop sees it) is preprocessed and stored with the
+//! commanded pulses. The episode ends as `eval` ends it (the task's test held for
+//! [`crate::eval::episode::SETTLE`], or the time limit) and is marked with the judge's
+//! outcome. Episode `k` of the plan gets number `first + k` whatever the thread count, so
+//! a dataset recorded from a seed is the same on any machine.
+
+use super::{RecordError, image_spec};
+use crate::board::BoardConfig;
+use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step};
+use crate::eval::{Episode, Policy, episode_seed};
+use crate::model::image::Preprocessor;
+use crate::sim::task::Task;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// What to record.
+#[derive(Debug, Clone, Copy)]
+pub struct SimPlan<'a> {
+    /// The tasks, in this order.
+    pub tasks: &'a [Task],
+    /// Episodes per task.
+    pub episodes: usize,
+    /// The recording's seed.
+    pub seed: u64,
+    /// Worker threads (the dataset does not depend on it).
+    pub threads: usize,
+}
+
+/// Record one scripted episode of `task` from `seed` as episode `index` of `ds`.
+pub fn record_episode(
+    board: &BoardConfig,
+    ds: &Dataset,
+    index: u32,
+    task: Task,
+    seed: u64,
+) -> Result<EpisodeMeta, RecordError> {
+    let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
+    ep.attach_camera()?;
+    let spec = image_spec(board);
+    let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
+    let mut rgb = vec![0u8; pre.output_len()];
+    let mut w = ds.begin(index, task.number() as u8, "sim-scripted", Some(seed))?;
+    loop {
+        let t = ep.elapsed();
+        let s = ep.step()?;
+        if s.commanded
+            && let Some(frame) = ep.frame()
+        {
+            pre.run_rgb(frame, &mut rgb)?;
+            w.push(&Step {
+                t,
+                pulses: ep.commanded(),
+                rgb: &rgb,
+                flags: 0,
+            })?;
+        }
+        if let Some(o) = s.done {
+            let outcome = if o.success {
+                Outcome::Success
+            } else {
+                Outcome::Failure
+            };
+            return Ok(w.finish(outcome)?);
+        }
+    }
+}
+
+/// Record `plan` into `ds`, numbering from the dataset's next episode; `progress` is
+/// called (from any thread) after each episode with it and how many are done. The first
+/// error stops the recording (episodes already finished stay).
+pub fn record_all(
+    board: &BoardConfig,
+    ds: &Dataset,
+    plan: &SimPlan,
+    progress: &(dyn Fn(&EpisodeMeta, usize) + Sync),
+) -> Result<Vec<EpisodeMeta>, RecordError> {
+    let first = ds.next_index()?;
+    let jobs: Vec<(Task, u64)> = plan
+        .tasks
+        .iter()
+        .flat_map(|t| (0..plan.episodes).map(move |k| (*t, episode_seed(plan.seed, *t, k))))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<EpisodeMeta, RecordError>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..plan.threads.max(1).min(jobs.len().max(1)) {
+            s.spawn(|| {
+                while !failed.load(Ordering::SeqCst) {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&(task, seed)) = jobs.get(i) else {
+                        return;
+                    };
+                    let r = record_episode(board, ds, first + i as u32, task, seed);
+                    match &r {
+                        Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),
+                        Err(_) => failed.store(true, Ordering::SeqCst),
+                    }
+                    results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
+                }
+            });
+        }
+    });
+    let results = results.into_inner().unwrap_or_else(|e| e.into_inner());
+    results.into_iter().flatten().collect()
+}

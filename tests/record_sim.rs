@@ -1,0 +1,185 @@
+//! `armpilot record --sim` and `armpilot dataset`: recorded datasets check, are the same
+//! for any thread count, survive SIGKILL, stop cleanly when the disk fills.
+
+mod common;
+
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+fn record(out: &Path, args: &[&str]) -> Command {
+    let mut c = common::armpilot();
+    c.args(["record", "--sim", "--out", out.to_str().unwrap()])
+        .args(args);
+    c
+}
+
+fn ok(o: Output) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+fn dataset(what: &str, dir: &Path) -> Output {
+    common::armpilot()
+        .args(["dataset", what, dir.to_str().unwrap()])
+        .output()
+        .unwrap()
+}
+
+fn episode_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for n in 0.. {
+        let e = dir.join(format!("episodes/{n:06}"));
+        if !e.exists() {
+            break;
+        }
+        for f in ["steps.csv", "frames.mjpg"] {
+            out.push((format!("{n:06}/{f}"), std::fs::read(e.join(f)).unwrap()));
+        }
+    }
+    out
+}
+
+#[test]
+fn record_sim_writes_a_dataset_that_checks_and_is_the_same_on_any_thread_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let common = ["--task", "4", "--episodes", "2", "--seed", "8"];
+    let s = ok(record(&a, &common)
+        .args(["--threads", "1"])
+        .output()
+        .unwrap());
+    assert!(s.contains("recorded 2 episodes (2 marked success)"), "{s}");
+    assert!(s.contains("bytes per frame"), "{s}");
+    ok(record(&b, &common)
+        .args(["--threads", "2"])
+        .output()
+        .unwrap());
+    let (fa, fb) = (episode_files(&a), episode_files(&b));
+    assert_eq!(fa.len(), 4);
+    for ((na, da), (nb, db)) in fa.iter().zip(&fb) {
+        assert_eq!(na, nb);
+        assert!(da == db, "{na} differs between 1 and 2 threads");
+    }
+    let s = ok(dataset("check", &a));
+    assert!(s.contains("2 episodes, every step ok"), "{s}");
+    let s = ok(dataset("info", &a));
+    assert!(
+        s.contains("T4 close_pliers") && s.contains("total 2 episodes"),
+        "{s}"
+    );
+    // Appending continues the numbering; a different task set would be refused.
+    ok(
+        record(&a, &["--task", "1", "--episodes", "1", "--seed", "9"])
+            .output()
+            .unwrap(),
+    );
+    assert!(a.join("episodes/000002").is_dir());
+    let s = ok(dataset("info", &a));
+    assert!(s.contains("total 3 episodes"), "{s}");
+}
+
+#[test]
+fn record_sim_killed_mid_episode_keeps_every_finished_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let mut child = record(&d, &["--task", "1", "--episodes", "50", "--threads", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !d.join("episodes/000001").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no episode recorded"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Somewhere inside the next episode.
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let s = ok(dataset("check", &d));
+    assert!(s.contains("every step ok"), "{s}");
+    let s = ok(dataset("info", &d));
+    assert!(
+        s.contains("unfinished recording"),
+        "the killed episode is hidden: {s}"
+    );
+    // The next append removes the leftover and goes on.
+    ok(record(&d, &["--task", "2", "--episodes", "1"])
+        .output()
+        .unwrap());
+    let s = ok(dataset("info", &d));
+    assert!(!s.contains("unfinished"), "{s}");
+    ok(dataset("check", &d));
+}
+
+#[test]
+fn record_sim_stops_cleanly_when_a_file_cannot_grow() {
+    // RLIMIT_FSIZE makes writes past 1.8 MB fail (EFBIG), as a full disk makes them fail
+    // (ENOSPC): T1's episode fits, T2's frames do not.
+    if common::emulated() {
+        return; // qemu-user applies the limit to its own files too
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let mut c = record(&d, &["--task", "all", "--episodes", "1", "--seed", "3"]);
+    c.args(["--threads", "1"]);
+    // SAFETY: only async-signal-safe calls (setrlimit, signal) between fork and exec.
+    unsafe {
+        c.pre_exec(|| {
+            let lim = libc::rlimit {
+                rlim_cur: 1_800_000,
+                rlim_max: 1_800_000,
+            };
+            libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let o = c.output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains(".recording-000001/frames.mjpg") && e.contains("writing"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+    let s = ok(dataset("check", &d));
+    assert!(s.contains("1 episodes, every step ok"), "{s}");
+    let s = ok(dataset("info", &d));
+    assert!(
+        !s.contains("unfinished"),
+        "the failed episode removed itself: {s}"
+    );
+}
+
+#[test]
+fn record_refuses_to_start_on_a_nearly_full_disk_and_bad_arguments() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let o = record(&d, &["--min-free-mib", "100000000000"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("MiB free on its disk"), "{e}");
+    assert!(!d.exists(), "nothing written");
+    let o = record(&d, &["--task", "7"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--task 7"));
+    let o = dataset("check", &tmp.path().join("none"));
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("none/dataset.json") && e.contains("reading"),
+        "{e}"
+    );
+}
