@@ -67,13 +67,25 @@ def load_checkpoint(net: ArmPilotNet, path: str) -> None:
                 continue
             raise SystemExit(f"{path}: no '{part}.*' keys (expected an ArmPilotNet state_dict)")
         getattr(net, part).load_state_dict(sub, strict=True)
-    other = sorted({k.split(".")[0] for k in sd} - {"encoder", "controller", "generator"})
+    other = sorted({k.split(".")[0] for k in sd} - {"encoder", "controller", "generator", "config"})
     if other:
         print(f"note: ignoring checkpoint entries {other}", file=sys.stderr)
 
 
+def checkpoint_config(path: str | None) -> Config:
+    """The network sizes a trainer saved with its checkpoint (``{"config": {...}}``), or
+    the default sizes."""
+    if not path:
+        return Config()
+    sd = torch.load(path, map_location="cpu", weights_only=True)
+    c = sd.get("config") if isinstance(sd, dict) else None
+    if not isinstance(c, dict):
+        return Config()
+    return Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in c.items()})
+
+
 def build_net(seed: int, checkpoint: str | None) -> ArmPilotNet:
-    net = init_seeded(ArmPilotNet(Config()), seed)
+    net = init_seeded(ArmPilotNet(checkpoint_config(checkpoint)), seed)
     if checkpoint:
         load_checkpoint(net, checkpoint)
     return net.eval()

@@ -1,0 +1,1 @@
+"""Train the paper's network on an armpilot dataset (see train.py)."""

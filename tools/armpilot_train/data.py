@@ -1,0 +1,96 @@
+"""Training data from an armpilot dataset: 4 Hz sequences with offset copies, split by episode.
+
+The recorder stores steps at ~30 Hz (the paper's rate). The model runs at ``rate`` Hz
+(4, as in the paper), so each episode becomes ``offsets`` sequences at that rate, each
+starting ``k / (rate * offsets)`` seconds later (the paper's 8 offset copies). Tick ``k`` of
+a sequence pairs the picture at ``t_k`` with the commanded joints at ``t_{k+1}``: where the
+arm should be one tick later (the last tick keeps its own command).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_dataset import Dataset  # noqa: E402
+
+
+@dataclass
+class Sequence:
+    episode: int          # position in Split.episodes
+    task: int             # 0-based one-hot index
+    frames: np.ndarray    # (T,) frame indices into the episode's steps
+    targets: np.ndarray   # (T, J) model values y of the next tick
+
+
+@dataclass
+class Split:
+    episodes: list        # armpilot_dataset.Episode objects (successful ones)
+    train: list           # per training episode, its offset copies (lists of Sequence)
+    val: list             # per validation episode, its first copy (Sequence)
+
+    def epoch(self, rng) -> list:
+        """One pass: every training episode once, at a random offset copy."""
+        return [copies[rng.integers(len(copies))] for copies in self.train]
+
+
+def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:
+    """Indices of the steps nearest to offset_s, offset_s + 1/rate, ... within the episode."""
+    times = np.arange(offset_s, t_s[-1] + 1e-9, 1.0 / rate)
+    idx = np.searchsorted(t_s, times)
+    idx = np.clip(idx, 0, len(t_s) - 1)
+    return idx
+
+
+def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
+    out = []
+    for o in range(offsets):
+        idx = tick_indices(ep.t_s, rate, o / (rate * offsets))
+        if len(idx) < 2:
+            continue
+        nxt = np.concatenate([idx[1:], idx[-1:]])
+        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32)))
+    return out
+
+
+def load(path: str, rate: float, offsets: int, val_fraction: float, seed: int,
+         only_task: int | None = None, successes_only: bool = True) -> Split:
+    """Every (successful) episode of the dataset at ``path``; 1 - val_fraction of the
+    episodes of each task train, the rest validate (split by episode, seeded)."""
+    ds = Dataset(path)
+    rng = np.random.default_rng(seed)
+    episodes, train, val = [], [], []
+    by_task: dict[int, list] = {}
+    for ep in ds.episodes():
+        if successes_only and ep.meta["outcome"] != "success":
+            continue
+        task = ep.meta["task"] - 1
+        if only_task is not None and task != only_task:
+            continue
+        by_task.setdefault(task, []).append(ep)
+    for task in sorted(by_task):
+        eps = by_task[task]
+        order = rng.permutation(len(eps))
+        n_val = int(round(len(eps) * val_fraction)) if len(eps) > 1 else 0
+        for rank, i in enumerate(order):
+            pos = len(episodes)
+            episodes.append(eps[i])
+            seqs = sequences_of(eps[i], pos, task, rate, offsets)
+            if not seqs:
+                continue
+            if rank < n_val:
+                val.append(seqs[0])
+            else:
+                train.append(seqs)
+    if not train:
+        raise SystemExit(f"{path}: no successful episodes to train on")
+    return Split(episodes, train, val)
+
+
+def normalise(images_u8: np.ndarray) -> np.ndarray:
+    """uint8 (N, H, W, 3) -> float32 (N, 3, H, W) in [-1, 1] (x / 127.5 - 1, the manifest's)."""
+    return images_u8.transpose(0, 3, 1, 2).astype(np.float32) / 127.5 - 1.0

@@ -1,0 +1,117 @@
+"""Training-only networks and losses: the VAE-GAN discriminator, a sequence form of the
+controller (TorchScript, sharing the exported controller's parameters), the MDN loss."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from typing import List, Tuple
+
+import torch
+from torch import nn
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.model import Controller  # noqa: E402
+
+
+class Discriminator(nn.Module):
+    """Larsen et al.'s discriminator: 4 convs 5x5 (stride 1, 2, 2, 2) then a linear layer.
+    ``features`` is the third conv's output, where the reconstruction is compared."""
+
+    def __init__(self, channels=(32, 128, 256, 256), image_size: int = 128):
+        super().__init__()
+        c = channels
+        self.c1 = nn.Sequential(nn.Conv2d(3, c[0], 5, 1, 2), nn.ReLU())
+        self.c2 = nn.Sequential(nn.Conv2d(c[0], c[1], 5, 2, 2), nn.BatchNorm2d(c[1]), nn.ReLU())
+        self.c3 = nn.Sequential(nn.Conv2d(c[1], c[2], 5, 2, 2), nn.BatchNorm2d(c[2]), nn.ReLU())
+        self.c4 = nn.Sequential(nn.Conv2d(c[2], c[3], 5, 2, 2), nn.BatchNorm2d(c[3]), nn.ReLU())
+        side = image_size // 8
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(c[3] * side * side, 512), nn.ReLU(), nn.Linear(512, 1))
+
+    def forward(self, x: torch.Tensor):
+        f3 = self.c3(self.c2(self.c1(x)))
+        return self.fc(self.c4(f3)), f3
+
+
+@torch.jit.script
+def _sequence(features: torch.Tensor, ws: List[torch.Tensor], ln_w: List[torch.Tensor],
+              ln_b: List[torch.Tensor], n: int, f: int) -> torch.Tensor:
+    """The LSTM layers over all steps: (B, S, F) -> the concatenated layer outputs (B, S, L*n).
+    ln_w/ln_b hold, per layer, the four gate LayerNorms then the cell LayerNorm."""
+    b, s = features.shape[0], features.shape[1]
+    layers = len(ws)
+    xw: List[torch.Tensor] = []
+    hs: List[torch.Tensor] = []
+    cs: List[torch.Tensor] = []
+    for k in range(layers):
+        xw.append(torch.matmul(features, ws[k][:, :f].t()))
+        hs.append(features.new_zeros(b, n))
+        cs.append(features.new_zeros(b, n))
+    outs: List[torch.Tensor] = []
+    for t in range(s):
+        below = features.new_zeros(b, n)
+        layer_out: List[torch.Tensor] = []
+        for k in range(layers):
+            w = ws[k]
+            pre = xw[k][:, t]
+            if k > 0:
+                pre = pre + torch.matmul(below, w[:, f:f + n].t()) + torch.matmul(hs[k], w[:, f + n:].t())
+            else:
+                pre = pre + torch.matmul(hs[k], w[:, f:].t())
+            gates: List[torch.Tensor] = []
+            for g in range(4):
+                gates.append(torch.layer_norm(pre[:, g * n:(g + 1) * n], [n], ln_w[5 * k + g], ln_b[5 * k + g], 1e-5))
+            c_new = torch.sigmoid(gates[1]) * cs[k] + torch.sigmoid(gates[0]) * torch.tanh(gates[2])
+            h_new = torch.sigmoid(gates[3]) * torch.tanh(torch.layer_norm(c_new, [n], ln_w[5 * k + 4], ln_b[5 * k + 4], 1e-5))
+            hs[k] = h_new
+            cs[k] = c_new
+            layer_out.append(h_new)
+            below = h_new
+        outs.append(torch.cat(layer_out, dim=1))
+    return torch.stack(outs, dim=1)
+
+
+class SeqController(nn.Module):
+    """The controller run over whole sequences of steps, sharing ``ctl``'s parameters.
+
+    features (B, S, F) -> mu, sigma_raw, alpha_logits (B, S, M), the same maths as S calls
+    of ``Controller.forward`` from a zero state (``tests/test_train.py`` checks it). The
+    features' share of every layer's input projection is computed for all steps at once;
+    only the recurrent part loops, in TorchScript.
+    """
+
+    def __init__(self, ctl: Controller):
+        super().__init__()
+        self.ctl = ctl
+
+    def forward(self, features: torch.Tensor):
+        ctl = self.ctl
+        ws = [c.linear.weight for c in ctl.cells]
+        ln_w, ln_b = [], []
+        for c in ctl.cells:
+            for ln in list(c.ln_gates) + [c.ln_cell]:
+                ln_w.append(ln.weight)
+                ln_b.append(ln.bias)
+        h = _sequence(features, ws, ln_w, ln_b, ctl.cfg.lstm_cells, ctl.cfg.feature_size)
+        y = ctl.head(ctl.dropout(h))
+        m = ctl.cfg.components
+        return y[..., :m], y[..., m:2 * m], y[..., 2 * m:]
+
+
+def mdn_nll(mu, sigma_raw, alpha_logits, target, mask):
+    """Mean negative log-likelihood of ``target`` (B, S) under the mixture (sigma = exp(raw),
+    alpha = softmax(logits)), over the steps where ``mask`` is 1."""
+    sigma_raw = sigma_raw.clamp(min=math.log(1e-4), max=math.log(10.0))
+    log_alpha = torch.log_softmax(alpha_logits, dim=-1)
+    z = (target.unsqueeze(-1) - mu) * torch.exp(-sigma_raw)
+    log_n = -0.5 * z * z - sigma_raw - 0.5 * math.log(2 * math.pi)
+    nll = -torch.logsumexp(log_alpha + log_n, dim=-1)
+    return (nll * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def kl_loss(mean, logvar, image_size: int):
+    """The paper's KL term: the Gaussian KL summed over the latent, batch mean, divided by
+    image_size^2 * 3 * 60 (roboinstruct-2's scaling)."""
+    kl = -0.5 * torch.sum(1 + logvar - mean.pow(2) - logvar.exp(), dim=1).mean()
+    return kl / (image_size * image_size * 3 * 60)

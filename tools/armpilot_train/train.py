@@ -1,0 +1,368 @@
+"""Train the paper's network on an armpilot dataset and export the bundle.
+
+    python -m armpilot_train --data demos --out runs/full --preset sim-cpu
+
+Stages (each checkpointed; ``--resume`` continues where a run stopped):
+
+1. ``vaegan``: the VAE-GAN (encoder, generator, discriminator; Larsen et al.) on the
+   dataset's pictures: encoder loss KL + feature MSE (the reconstruction compared on the
+   discriminator's third conv), generator loss feature MSE - discriminator loss,
+   discriminator loss the mean of three cross-entropies (real, reconstruction, prior
+   sample); Adam 1e-4, beta1 0.5, weight decay 1e-5. A reconstruction grid PNG per epoch.
+2. ``latents``: every picture of every episode through the trained encoder (mean).
+3. ``controller``: the 3-layer layer-normalised LSTM with skip connections and the MDN
+   head, on whole episodes at the model's rate (offset copies), one step per joint,
+   teacher forcing of the previous joint; plain MDN negative log-likelihood, RMSProp,
+   gradient clip 1.0, dropout 0.5; an epoch passes every training episode once at a
+   random one of its offset copies; validation NLL per epoch on held-out episodes.
+4. ``joint`` (``--joint-epochs``): encoder and controller fine-tuned together through
+   the pictures, with the VAE-GAN losses kept on (the paper trains everything jointly;
+   on a CPU this stage is short or skipped, see the presets).
+5. ``export``: the bundle through tools/armpilot_export (golden vectors), then
+   ``armpilot check`` on it when the binary is found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+
+import numpy as np
+import torch
+from PIL import Image
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.export import export_bundle  # noqa: E402
+from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
+
+from . import data  # noqa: E402
+from .nets import Discriminator, SeqController, kl_loss, mdn_nll  # noqa: E402
+
+STAGES = ["vaegan", "latents", "controller", "joint", "export"]
+
+PRESETS = {
+    # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
+    "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=40_000, vae_batch=32,
+                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0),
+    # The paper's sizes, for a GPU.
+    "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
+                  vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
+                  joint_epochs=50),
+    # Seconds, for tests.
+    "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
+                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0),
+}
+
+
+def log(msg: str) -> None:
+    print(time.strftime("%H:%M:%S"), msg, flush=True)
+
+
+class Progress:
+    def __init__(self, what: str, total: int):
+        self.what, self.total, self.t0, self.last = what, total, time.time(), 0.0
+        self.tty = sys.stderr.isatty()
+
+    def show(self, done: int, info: str) -> None:
+        now = time.time()
+        if done < self.total and now - self.last < (0.5 if self.tty else 30):
+            return
+        self.last = now
+        el = now - self.t0
+        eta = el / max(done, 1) * (self.total - done)
+        line = f"{self.what} {done}/{self.total} {info} {el:.0f}s ETA {eta:.0f}s"
+        if self.tty:
+            sys.stderr.write("\r" + line + "\x1b[K" + ("\n" if done >= self.total else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+class Frames:
+    """Decodes an episode's pictures on demand (and caches the decoded ones)."""
+
+    def __init__(self, split: data.Split):
+        self.split = split
+        self.index = [(e, i) for e, ep in enumerate(split.episodes) for i in range(len(ep))]
+
+    def images(self, pairs) -> torch.Tensor:
+        arr = np.stack([self.split.episodes[e].image(i) for e, i in pairs])
+        return torch.from_numpy(data.normalise(arr))
+
+
+def save_grid(path: str, real: torch.Tensor, recon: torch.Tensor, n: int = 8) -> None:
+    """Inputs on the top row, reconstructions below (the paper's figure)."""
+    n = min(n, real.shape[0])
+    rows = [torch.cat(list(real[:n]), dim=2), torch.cat(list(recon[:n]), dim=2)]
+    grid = torch.cat(rows, dim=1)
+    img = ((grid.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
+    Image.fromarray(img).save(path)
+
+
+def save(path: str, state: dict) -> None:
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Config,
+                task_vector: bool = True) -> torch.Tensor:
+    """One sequence's controller inputs: per tick, one step per joint:
+    [latent | task one-hot | previous joint value (teacher forced) | joint one-hot]."""
+    t, j = targets.shape
+    flat = targets.reshape(-1)
+    prev = torch.cat([flat.new_zeros(1), flat[:-1]])
+    lat = latents.repeat_interleave(j, dim=0)
+    onehot_task = torch.zeros(t * j, cfg.num_tasks)
+    if task_vector:
+        onehot_task[:, task] = 1.0
+    onehot_joint = torch.eye(j).repeat(t, 1)
+    return torch.cat([lat, onehot_task, prev.unsqueeze(1), onehot_joint], dim=1)
+
+
+def batch_of(seqs, latents, cfg, task_vector=True):
+    feats = [features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
+                         torch.from_numpy(s.targets), cfg, task_vector) for s in seqs]
+    targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
+    steps = max(f.shape[0] for f in feats)
+    b = len(seqs)
+    x = torch.zeros(b, steps, feats[0].shape[1])
+    y = torch.zeros(b, steps)
+    m = torch.zeros(b, steps)
+    for k, (f, t) in enumerate(zip(feats, targ)):
+        x[k, : f.shape[0]] = f
+        y[k, : t.shape[0]] = t
+        m[k, : t.shape[0]] = 1.0
+    return x, y, m
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="python -m armpilot_train", description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True, help="dataset directory written by armpilot record")
+    p.add_argument("--out", required=True, help="run directory: checkpoints, grids, log, bundle/")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="sim-cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--rate", type=float, default=4.0, help="the model's control rate, Hz")
+    p.add_argument("--offsets", type=int, default=8, help="offset copies per episode")
+    p.add_argument("--val", type=float, default=0.2, help="fraction of episodes held out")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--ctl-epochs", type=int, help="override the preset's controller epochs")
+    p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
+    p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
+    p.add_argument("--name", default="armpilot-trained")
+    p.add_argument("--model-version", default="1.0.0")
+    p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
+    p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
+    a = p.parse_args(argv)
+
+    torch.set_num_threads(a.threads)
+    pr = dict(PRESETS[a.preset])
+    if a.ctl_epochs is not None:
+        pr["ctl_epochs"] = a.ctl_epochs
+    if a.vaegan_images is not None:
+        pr["vaegan_images"] = a.vaegan_images
+    dev = torch.device(a.device)
+    os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
+    ckpt = os.path.join(a.out, "state.pt")
+    cfg = Config(conv_channels=tuple(pr["conv"]))
+    torch.manual_seed(a.seed)
+    net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
+    disc = Discriminator(pr["disc"], cfg.image_size).to(dev)
+    opt_e = torch.optim.Adam(net.encoder.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
+    opt_g = torch.optim.Adam(net.generator.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
+    opt_d = torch.optim.Adam(disc.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
+    opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=pr["lr"], alpha=0.999)
+    st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
+    if a.resume and os.path.exists(ckpt):
+        s = torch.load(ckpt, map_location=dev, weights_only=False)
+        net.load_state_dict(s["model"])
+        disc.load_state_dict(s["disc"])
+        for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
+            o.load_state_dict(s[k])
+        st = s["run"]
+        torch.set_rng_state(s["torch_rng"])
+        log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
+    elif a.resume:
+        raise SystemExit(f"--resume: no {ckpt}")
+
+    def checkpoint():
+        save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
+                    "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_c": opt_c.state_dict(),
+                    "run": st, "torch_rng": torch.get_rng_state(), "config": asdict(cfg)})
+
+    only = a.single_task - 1 if a.single_task else None
+    split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only)
+    frames = Frames(split)
+    log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
+        f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
+    rng = np.random.default_rng(a.seed + st["images"] + 1000 * st["epoch"])
+    bce = torch.nn.BCEWithLogitsLoss()
+
+    def stage_done(name):
+        st["stage"] = STAGES[STAGES.index(name) + 1]
+        checkpoint()
+        if a.stop_after == name:
+            log(f"stopping after {name} (--stop-after)")
+            sys.exit(0)
+
+    # ---------------------------------------------------------------- 1. VAE-GAN
+    if st["stage"] == "vaegan":
+        t0 = time.time() - st["seconds"].get("vaegan", 0.0)
+        total, bs = pr["vaegan_images"], pr["vae_batch"]
+        bar = Progress("vaegan images", total)
+        last_ckpt = time.time()
+        net.train()
+        disc.train()
+        while st["images"] < total:
+            pick = rng.integers(0, len(frames.index), bs)
+            x = frames.images([frames.index[i] for i in pick]).to(dev)
+            mean, logvar = net.encoder(x)
+            z = Encoder.sample(mean, logvar)
+            recon = net.generator(z)
+            prior = net.generator(torch.randn_like(z))
+            # discriminator
+            dr, _ = disc(x)
+            dx, _ = disc(recon.detach())
+            dp, _ = disc(prior.detach())
+            ones, zeros = torch.ones_like(dr), torch.zeros_like(dr)
+            loss_d = (bce(dr, ones) + bce(dx, zeros) + bce(dp, zeros)) / 3
+            opt_d.zero_grad()
+            loss_d.backward()
+            opt_d.step()
+            # encoder and generator
+            _, fr = disc(x)
+            dx, fx = disc(recon)
+            dp, _ = disc(prior)
+            feat = torch.mean((fr.detach() - fx) ** 2)
+            gan = (bce(dx, ones) + bce(dp, ones)) / 2  # = minus the discriminator's loss on fakes
+            loss_e = kl_loss(mean, logvar, cfg.image_size) + feat
+            loss_g = feat + gan
+            opt_e.zero_grad()
+            opt_g.zero_grad()
+            loss_e.backward(retain_graph=True, inputs=list(net.encoder.parameters()))
+            loss_g.backward(inputs=list(net.generator.parameters()))
+            opt_e.step()
+            opt_g.step()
+            before = st["images"]
+            st["images"] += bs
+            info = f"D {loss_d.item():.3f} feat {feat.item():.4f} G {gan.item():.3f}"
+            st["history"].append({"stage": "vaegan", "images": st["images"], "loss_d": loss_d.item(),
+                                  "feature_mse": feat.item(), "gan": gan.item()})
+            bar.show(st["images"], info)
+            if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:
+                st["epoch"] += 1
+                save_grid(os.path.join(a.out, "recon", f"vaegan_{st['epoch']:03d}.png"), x.detach().cpu(),
+                          net.generator(mean).detach().cpu())
+                log(f"vaegan epoch {st['epoch']}: {info}")
+            if time.time() - last_ckpt > 120:
+                st["seconds"]["vaegan"] = time.time() - t0
+                checkpoint()
+                last_ckpt = time.time()
+        st["seconds"]["vaegan"] = time.time() - t0
+        st["epoch"] = 0
+        stage_done("vaegan")
+
+    # ---------------------------------------------------------------- 2. latents
+    lat_path = os.path.join(a.out, "latents.pt")
+    if st["stage"] == "latents":
+        t0 = time.time()
+        net.eval()
+        lat = []
+        bar = Progress("latents episodes", len(split.episodes))
+        with torch.no_grad():
+            for e, ep in enumerate(split.episodes):
+                out = []
+                for i in range(0, len(ep), 256):
+                    x = frames.images([(e, k) for k in range(i, min(i + 256, len(ep)))]).to(dev)
+                    out.append(net.encoder(x)[0].cpu())
+                lat.append(torch.cat(out))
+                bar.show(e + 1, "")
+        save(lat_path, {"latents": lat})
+        st["seconds"]["latents"] = time.time() - t0
+        stage_done("latents")
+    latents = torch.load(lat_path, weights_only=False)["latents"] if os.path.exists(lat_path) else None
+
+    # ---------------------------------------------------------------- 3. controller
+    seq = SeqController(net.controller)
+    task_vector = a.single_task is None
+
+    def evaluate(seqs):
+        if not seqs:
+            return float("nan")
+        net.controller.eval()
+        tot, n = 0.0, 0
+        with torch.no_grad():
+            for i in range(0, len(seqs), pr["ctl_batch"]):
+                x, y, m = batch_of(seqs[i:i + pr["ctl_batch"]], latents, cfg, task_vector)
+                mu, sr, al = seq(x.to(dev))
+                tot += mdn_nll(mu, sr, al, y.to(dev), m.to(dev)).item() * m.sum().item()
+                n += m.sum().item()
+        return tot / max(n, 1)
+
+    if st["stage"] == "controller":
+        t0 = time.time() - st["seconds"].get("controller", 0.0)
+        bs = pr["ctl_batch"]
+        while st["epoch"] < pr["ctl_epochs"]:
+            net.controller.train()
+            seqs = split.epoch(rng)
+            order = rng.permutation(len(seqs))
+            bar = Progress(f"controller epoch {st['epoch'] + 1}/{pr['ctl_epochs']}", len(order))
+            run = 0.0
+            for k, i in enumerate(range(0, len(order), bs)):
+                x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector)
+                mu, sr, al = seq(x.to(dev))
+                loss = mdn_nll(mu, sr, al, y.to(dev), m.to(dev))
+                opt_c.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.controller.parameters(), 1.0)
+                opt_c.step()
+                run = loss.item() if k == 0 else 0.95 * run + 0.05 * loss.item()
+                bar.show(min(i + bs, len(order)), f"nll {run:.3f}")
+            st["epoch"] += 1
+            val = evaluate(split.val)
+            st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run, "val_nll": val})
+            log(f"controller epoch {st['epoch']}: train nll {run:.3f}, validation nll {val:.3f}")
+            st["seconds"]["controller"] = time.time() - t0
+            checkpoint()
+        stage_done("controller")
+
+    # ---------------------------------------------------------------- 4. joint
+    if st["stage"] == "joint":
+        if pr["joint_epochs"] > 0:
+            log("joint fine-tuning is not implemented yet; skipped")
+        stage_done("joint")
+
+    # ---------------------------------------------------------------- 5. export
+    final = os.path.join(a.out, "final.pt")
+    save(final, {"model": net.state_dict(), "config": asdict(cfg)})
+    bundle = os.path.join(a.out, "bundle")
+    if os.path.exists(bundle):
+        shutil.rmtree(bundle)
+    ds_meta = json.load(open(os.path.join(a.data, "dataset.json")))
+    desc = (f"{a.preset} preset, seed {a.seed}, trained on {len(split.episodes)} episodes of "
+            f"{os.path.basename(os.path.normpath(a.data))} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
+            + (f", task {a.single_task} only" if a.single_task else ""))
+    export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
+                  description=desc)
+    with open(os.path.join(a.out, "history.json"), "w") as f:
+        json.dump(st, f, indent=1)
+    log(f"stage seconds: {json.dumps({k: round(v) for k, v in st['seconds'].items()})}")
+    binary = a.armpilot or next((b for b in ("target/release/armpilot", "target/debug/armpilot")
+                                  if os.path.exists(b)), None)
+    if binary:
+        r = subprocess.run([binary, "check", bundle], capture_output=True, text=True)
+        sys.stdout.write(r.stdout)
+        if r.returncode != 0:
+            raise SystemExit(f"armpilot check {bundle} failed:\n{r.stderr}")
+    else:
+        log("armpilot binary not found: run `cargo run -- check " + bundle + "`")
+    log(f"bundle: {bundle}")

@@ -1,0 +1,140 @@
+"""The trainer: its sequence controller is the exported one, each loss goes down over a few
+steps, a run resumes where it stopped, and it ends with a bundle `armpilot check` accepts.
+
+The dataset is written by the Rust recorder: set ARMPILOT_BIN to the armpilot binary
+(CI: target/debug/armpilot); without it the tests that need a dataset are skipped.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
+from armpilot_train import data  # noqa: E402
+from armpilot_train.nets import Discriminator, SeqController, kl_loss, mdn_nll  # noqa: E402
+from armpilot_train.train import PRESETS, batch_of, main  # noqa: E402
+
+BIN = os.environ.get("ARMPILOT_BIN")
+TINY = Config(conv_channels=tuple(PRESETS["tiny"]["conv"]))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    if not BIN:
+        pytest.skip("ARMPILOT_BIN not set")
+    d = tmp_path_factory.mktemp("ds") / "demos"
+    subprocess.run([BIN, "record", "--sim", "--task", "4", "--episodes", "3", "--seed", "5",
+                    "--out", str(d)], check=True, capture_output=True)
+    return str(d)
+
+
+def test_the_sequence_controller_is_the_step_controller():
+    torch.manual_seed(0)
+    net = init_seeded(ArmPilotNet(TINY), 3).eval()
+    feats = torch.randn(2, 7, TINY.feature_size)
+    mu, sr, al = SeqController(net.controller)(feats)
+    for b in range(2):
+        state = net.controller.zero_state(1)
+        for t in range(7):
+            out = net.controller(feats[b:b + 1, t], *state)
+            state = list(out[3:])
+            for got, want in zip((mu, sr, al), out[:3]):
+                assert torch.allclose(got[b, t], want[0], atol=1e-5)
+
+
+def test_offsets_and_targets(dataset):
+    split = data.load(dataset, 4.0, 8, 0.34, 0)
+    assert len(split.train) == 2 and len(split.val) == 1, "split by episode"
+    copies = split.train[0]
+    assert len(copies) == 8
+    ep = split.episodes[copies[0].episode]
+    for s in copies:
+        # 4 Hz: consecutive ticks ~0.25 s apart; the target is the next tick's command.
+        dt = np.diff(ep.t_s[s.frames])
+        assert np.all(np.abs(dt[:-1] - 0.25) < 0.04)
+        assert np.allclose(s.targets[:-1], ep.y[s.frames[1:]])
+    starts = sorted(ep.t_s[s.frames[0]] for s in copies)
+    assert starts[0] == 0.0 and 0.15 < starts[-1] < 0.25, "offsets spread over one tick"
+
+
+def _losses_fall(step, n=15):
+    first = step()
+    for _ in range(n):
+        last = step()
+    assert last < first, f"{first} -> {last}"
+
+
+def test_each_loss_decreases_over_a_few_steps(dataset):
+    torch.manual_seed(0)
+    split = data.load(dataset, 4.0, 2, 0.0, 0)
+    net = init_seeded(ArmPilotNet(TINY), 0)
+    disc = Discriminator(PRESETS["tiny"]["disc"])
+    x = torch.from_numpy(data.normalise(np.stack([split.episodes[0].image(i) for i in range(0, 80, 10)])))
+    bce = torch.nn.BCEWithLogitsLoss()
+    opt_d = torch.optim.Adam(disc.parameters(), 1e-3)
+
+    def d_step():
+        with torch.no_grad():
+            recon = net.generator(net.encoder(x)[0])
+        dr, dx = disc(x)[0], disc(recon)[0]
+        loss = (bce(dr, torch.ones_like(dr)) + bce(dx, torch.zeros_like(dx))) / 2
+        opt_d.zero_grad()
+        loss.backward()
+        opt_d.step()
+        return loss.item()
+
+    _losses_fall(d_step)
+    opt = torch.optim.Adam(list(net.encoder.parameters()) + list(net.generator.parameters()), 1e-3)
+
+    def eg_step():
+        mean, logvar = net.encoder(x)
+        recon = net.generator(Encoder.sample(mean, logvar))
+        feat = torch.mean((disc(x)[1].detach() - disc(recon)[1]) ** 2)
+        loss = feat + kl_loss(mean, logvar, 128)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        return feat.item()
+
+    _losses_fall(eg_step)
+    net.eval()
+    with torch.no_grad():
+        lat = [net.encoder(torch.from_numpy(data.normalise(ep.images())))[0] for ep in split.episodes]
+    xs, ys, ms = batch_of([c[0] for c in split.train], lat, TINY)
+    seq = SeqController(net.controller)
+    opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=0.003, alpha=0.999)
+
+    def c_step():
+        loss = mdn_nll(*seq(xs), ys, ms)
+        opt_c.zero_grad()
+        loss.backward()
+        opt_c.step()
+        return loss.item()
+
+    _losses_fall(c_step)
+
+
+def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
+    out = str(tmp_path / "run")
+    args = ["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--armpilot", BIN]
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--stop-after", "latents"])
+    assert e.value.code == 0
+    assert os.path.exists(os.path.join(out, "latents.pt"))
+    assert not os.path.exists(os.path.join(out, "bundle"))
+    main(args + ["--resume"])
+    hist = json.load(open(os.path.join(out, "history.json")))
+    assert hist["stage"] == "export"
+    assert [h["epoch"] for h in hist["history"] if h["stage"] == "controller"] == [1, 2]
+    assert set(hist["seconds"]) >= {"vaegan", "latents", "controller"}
+    assert os.path.exists(os.path.join(out, "recon", "vaegan_001.png"))
+    r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert "trained on 3 episodes of demos" in manifest
