@@ -12,7 +12,8 @@
 //! - The model layer — [`model`] (manifest, bundle files, signatures, ONNX through tract,
 //!   golden vectors, the image contract) and [`policy`] (one tick of the network) — knows
 //!   no device, board config or button.
-//! - The devices — [`camera`], [`servo`], [`buttons`] — each a trait with a real and a
+//! - The devices — [`camera`], [`servo`], [`buttons`], [`teleop`] (the operator's input
+//!   device, through the inverse kinematics) — each a trait with a real and a
 //!   simulated backend; they know no model. [`sim`] (cargo feature `sim`) is the
 //!   simulated board.
 //! - [`board`]: the board config and whether a bundle fits it (above both); [`dataset`]:
@@ -45,3 +46,4 @@ pub mod servo;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod store;
+pub mod teleop;

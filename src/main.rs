@@ -34,8 +34,7 @@ enum Command {
     /// Success rates of a policy (scripted or a bundle) on the paper's five tasks in the simulator.
     #[cfg(feature = "sim")]
     Eval(cli::eval::EvalArgs),
-    /// Record demonstrations into a dataset (`--sim`: the simulator's scripted demonstrators).
-    #[cfg(feature = "sim")]
+    /// Record demonstrations into a dataset: teleoperation on the robot (gamepad or keyboard), or `--sim`.
     Record(cli::record::RecordArgs),
     /// Inspect a dataset: `info DIR` (what it holds), `check DIR` (every step valid).
     Dataset(cli::dataset::DatasetArgs),
@@ -71,7 +70,6 @@ fn main() -> anyhow::Result<()> {
         Command::Sim(a) => cli::sim::run(a),
         #[cfg(feature = "sim")]
         Command::Eval(a) => cli::eval::run(a),
-        #[cfg(feature = "sim")]
         Command::Record(a) => cli::record::record(a),
         Command::Dataset(a) => cli::dataset::dataset(a),
         Command::Run(a) => cli::run::run(a),

@@ -30,6 +30,7 @@ const ALL: &[&str] = &[
     "servo",
     "sim",
     "store",
+    "teleop",
 ];
 
 /// (files under this path, the crate modules they may name).
@@ -52,6 +53,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
         ("camera", with(&["camera"])),
         ("servo", with(&["servo"])),
         ("buttons", with(&["buttons"])),
+        ("teleop", with(&["teleop", "servo"])),
         ("sim", with(&["sim", "camera", "servo", "buttons"])),
         (
             "board",
@@ -84,7 +86,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
             "record",
             with(&[
                 "record", "eval", "runtime", "store", "pipeline", "board", "dataset", "model",
-                "policy", "camera", "servo", "buttons", "sim",
+                "policy", "camera", "servo", "buttons", "sim", "teleop",
             ]),
         ),
     ]

@@ -22,16 +22,6 @@ fn wait_for(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
     }
 }
 
-fn frames(dir: &Path) {
-    std::fs::create_dir_all(dir).unwrap();
-    for k in 0..3u32 {
-        let img = image::RgbImage::from_fn(640, 480, |x, y| {
-            image::Rgb([(x / 3) as u8, (y / 2) as u8, (k * 80) as u8])
-        });
-        img.save(dir.join(format!("frame{k}.png"))).unwrap();
-    }
-}
-
 #[test]
 fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     let tmp = tempfile::tempdir().unwrap();
@@ -39,35 +29,7 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     let emu: Arc<Mutex<Emulator>> = Emulator::shared(clock);
     let server = PtyServer::spawn(emu.clone()).unwrap();
     let port = server.slave_path().display().to_string();
-    frames(&tmp.path().join("frames"));
-    let fifo = tmp.path().join("buttons");
-    let c = std::ffi::CString::new(fifo.display().to_string()).unwrap();
-    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
-    let cfg = include_str!("../board/al5d.toml")
-        .replace("port = \"/dev/ssc32\"", &format!("port = {port:?}"))
-        .replace("home_speed_us_per_s = 300", "home_speed_us_per_s = 3000")
-        .replace(
-            "backend = \"v4l2\"",
-            &format!(
-                "backend = \"replay\"\nreplay_dir = {:?}",
-                tmp.path().join("frames")
-            ),
-        )
-        .replace(
-            "backend = \"gpio\"",
-            &format!("backend = \"fifo\"\nfifo = {:?}", fifo),
-        )
-        .lines()
-        .filter(|l| !l.starts_with("leds = "))
-        .collect::<Vec<_>>()
-        .join("\n")
-        .replace(
-            "root = \"/var/lib/armpilot/models\"",
-            &format!("root = {:?}", tmp.path().join("store")),
-        );
-    let cfg_path = tmp.path().join("board.toml");
-    std::fs::write(&cfg_path, cfg).unwrap();
-
+    let (cfg_path, fifo) = common::robot_board(tmp.path(), &port);
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let mut child = common::armpilot()
         .args(["run", "--config"])

@@ -8,8 +8,9 @@ pub mod eval;
 pub mod model;
 #[cfg(feature = "sim")]
 pub mod progress;
-#[cfg(feature = "sim")]
 pub mod record;
+#[cfg(feature = "sim")]
+pub mod record_sim;
 pub mod run;
 pub mod servo;
 #[cfg(feature = "sim")]

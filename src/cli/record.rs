@@ -1,29 +1,48 @@
-//! `armpilot record`: demonstrations into a dataset (`--sim`: the scripted demonstrators).
+//! `armpilot record`: demonstrations into a dataset — by teleoperation on the robot (a
+//! gamepad or the terminal's keyboard), or `--sim` by the simulator's scripted
+//! demonstrators (`record_sim.rs`).
 
 use anyhow::{Context, Result, bail};
-use armpilot::dataset::{self, Dataset, EpisodeMeta};
-use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::time::Instant;
+use armpilot::board::BoardConfig;
+use armpilot::dataset::{self, Dataset};
+use armpilot::record::robot::{Event, Recorder};
+use armpilot::teleop::TeleopInput;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
     /// Record the simulator's scripted demonstrators (the simulated board).
     #[arg(long)]
     pub sim: bool,
+    /// The board config (teleoperation on the robot).
+    #[arg(long, default_value = "/etc/armpilot/al5d.toml")]
+    pub config: PathBuf,
+    /// Teleoperate with the terminal's keyboard (this terminal, or the tty given).
+    #[arg(long, value_name = "TTY", num_args = 0..=1, default_missing_value = "/dev/tty")]
+    pub keyboard: Option<PathBuf>,
+    /// Teleoperate with this gamepad (`/dev/input/event*`; default: the first found).
+    #[arg(long, value_name = "DEVICE")]
+    pub gamepad: Option<PathBuf>,
+    /// Task names in one-hot order (default: the paper's five).
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<String>,
     /// The dataset directory (created, or appended to).
     #[arg(long)]
     pub out: PathBuf,
-    /// `all`, or a task number 1..=5.
+    /// `--sim`: `all`, or a task number 1..=5.
     #[arg(long, default_value = "all")]
     pub task: String,
-    /// Episodes per task.
+    /// `--sim`: episodes per task.
     #[arg(long, default_value_t = 10)]
     pub episodes: usize,
-    /// Seed of the trials (evaluate with another).
+    /// `--sim`: seed of the trials (evaluate with another).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Worker threads (default: all cores). The dataset does not depend on it.
+    /// `--sim`: worker threads (default: all cores). The dataset does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
@@ -31,45 +50,25 @@ pub struct RecordArgs {
     pub min_free_mib: u64,
 }
 
-/// Free bytes on the filesystem holding `dir` (or its nearest existing parent).
-pub fn free_bytes(dir: &Path) -> Result<u64> {
-    let mut p = dir.to_path_buf();
-    while !p.exists() {
-        if !p.pop() {
-            p = PathBuf::from(".");
-            break;
-        }
-    }
-    if p.as_os_str().is_empty() {
-        p = PathBuf::from(".");
-    }
-    let c = std::ffi::CString::new(p.as_os_str().as_encoded_bytes())
-        .with_context(|| format!("{}: not a usable path", p.display()))?;
-    // SAFETY: statvfs writes into the zeroed struct we pass; the path is NUL-terminated.
-    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
-    if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
-        return Err(std::io::Error::last_os_error())
-            .with_context(|| format!("statvfs {}", p.display()));
-    }
-    Ok(s.f_bavail as u64 * s.f_frsize as u64)
-}
-
+/// `armpilot record`: `--sim`, or teleoperation on the robot.
 pub fn record(a: RecordArgs) -> Result<()> {
-    use armpilot::record::{dataset_meta, sim};
-    use armpilot::runtime::simboard::{SIM_TOML, sim_board_config};
-    use armpilot::sim::task::Task;
-    use sha2::Digest;
-    if !a.sim {
-        bail!(
-            "record: teleoperation on the robot is not built yet; record the simulator's demonstrators with --sim"
-        );
+    if a.sim {
+        #[cfg(feature = "sim")]
+        return super::record_sim::record_sim(a);
+        #[cfg(not(feature = "sim"))]
+        bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
     }
-    let tasks = super::eval::parse_tasks(&a.task)?;
-    if a.episodes == 0 || a.episodes > 100_000 {
-        bail!("--episodes {}: expected 1..=100000", a.episodes);
-    }
-    let free = free_bytes(&a.out)?;
-    if free < a.min_free_mib.saturating_mul(1 << 20) {
+    let text = std::fs::read_to_string(&a.config).with_context(|| {
+        format!(
+            "--config {}: cannot read the board config",
+            a.config.display()
+        )
+    })?;
+    let board = BoardConfig::parse(&text, &a.config.display().to_string())?;
+    let free = dataset::free_bytes(&a.out)
+        .with_context(|| format!("--out {}: cannot tell the free space", a.out.display()))?;
+    let min_free = a.min_free_mib.saturating_mul(1 << 20);
+    if free < min_free {
         bail!(
             "--out {}: only {} MiB free on its disk, --min-free-mib is {}: free some space or record elsewhere",
             a.out.display(),
@@ -77,76 +76,97 @@ pub fn record(a: RecordArgs) -> Result<()> {
             a.min_free_mib
         );
     }
-    let board = sim_board_config()?;
-    let sha = hex::encode(sha2::Sha256::digest(SIM_TOML.as_bytes()));
-    let names: Vec<&str> = Task::ALL.iter().map(|t| t.name()).collect();
-    let meta = dataset_meta(&board, &names, armpilot::eval::episode::DEMO_HZ, sha);
+    use sha2::Digest;
+    let sha = hex::encode(sha2::Sha256::digest(text.as_bytes()));
+    let names: Vec<&str> = if a.tasks.is_empty() {
+        armpilot::record::PAPER_TASKS.to_vec()
+    } else {
+        a.tasks.iter().map(String::as_str).collect()
+    };
+    let input: Box<dyn TeleopInput> = match (&a.keyboard, &a.gamepad) {
+        (Some(tty), _) => Box::new(armpilot::teleop::keyboard::Keyboard::open(Some(tty))?),
+        (None, Some(dev)) => Box::new(armpilot::teleop::gamepad::Gamepad::open(Some(dev.clone()))?),
+        (None, None) => match armpilot::teleop::gamepad::Gamepad::open(None) {
+            Ok(g) => Box::new(g),
+            Err(e) => {
+                log::warn!("{e}; using the keyboard of this terminal");
+                Box::new(armpilot::teleop::keyboard::Keyboard::open(None)?)
+            }
+        },
+    };
+    let fps = board.camera.fps as f32;
+    let meta = armpilot::record::dataset_meta(&board, &names, fps, sha);
     let ds = Dataset::create_or_append(&a.out, meta)?;
-    let before = ds.episodes()?.len();
-    let threads = a
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let total = tasks.len() * a.episodes;
-    let wall = Instant::now();
-    let tally = Mutex::new((vec![0usize; 5], 0u64));
-    let progress = |m: &EpisodeMeta, done: usize| {
-        let mut t = tally.lock().unwrap_or_else(|e| e.into_inner());
-        t.0[m.task as usize - 1] += 1;
-        t.1 += u64::from(m.steps);
-        let per: Vec<String> = tasks
-            .iter()
-            .map(|k| format!("T{} {}", k.number(), t.0[k.index()]))
-            .collect();
-        let el = wall.elapsed().as_secs_f64();
-        let line = format!(
-            "{done}/{total} episodes  {}  {} frames  {:.0} s, ETA {:.0} s",
-            per.join("  "),
-            t.1,
-            el,
-            el / done as f64 * (total - done) as f64
-        );
-        super::progress::show(done, total, &line);
-    };
-    let plan = sim::SimPlan {
-        tasks: &tasks,
-        episodes: a.episodes,
-        seed: a.seed,
-        threads,
-    };
-    let eps = sim::record_all(&board, &ds, &plan, &progress)?;
-    let took = wall.elapsed().as_secs_f64();
-    let frames: u64 = eps.iter().map(|m| u64::from(m.steps)).sum();
-    let bytes: u64 = eps
-        .iter()
-        .map(|m| dir_bytes(&ds.episode_dir(m.index)))
-        .sum();
-    let ok = eps
-        .iter()
-        .filter(|m| m.outcome == dataset::Outcome::Success)
-        .count();
-    println!(
-        "recorded {} episodes ({ok} marked success) into {} ({} before) in {took:.1} s wall on {threads} thread(s): {:.0} episodes/min",
-        eps.len(),
+    eprint!(
+        "recording into {} with {}: Enter (or A) starts/stops an episode, Backspace (B) discards, y/n (Y/X) mark, 1-9 task, h home, Esc quits\r\n",
         a.out.display(),
-        before,
-        eps.len() as f64 / took * 60.0
+        input.name()
     );
-    println!(
-        "{frames} frames, {:.1} MB: {:.0} KB per episode, {:.0} bytes per frame",
-        bytes as f64 / 1e6,
-        bytes as f64 / 1e3 / eps.len().max(1) as f64,
-        bytes as f64 / frames.max(1) as f64
-    );
+    let devices = armpilot::runtime::devices::open_real(&board)?;
+    let mut rec = Recorder::new(board, devices, input, ds, min_free)?;
+    let term = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, term.clone()).context("installing the signal handler")?;
+    }
+    let clock = rec.devices().clock.clone();
+    // One tick per camera frame.
+    let period = Duration::from_secs_f32(1.0 / fps.max(1.0));
+    let mut next = clock.now();
+    let mut next_line = next;
+    while !term.load(Ordering::Relaxed) {
+        match rec.tick()? {
+            Event::Quit => break,
+            Event::Kept(n, steps) => eprint!("\r\x1b[Kepisode {n:06} kept ({steps} steps)\r\n"),
+            Event::Discarded(n) => eprint!("\r\x1b[Kepisode {n:06} discarded\r\n"),
+            Event::Marked(n, o) => eprint!("\r\x1b[Kepisode {n:06} marked {o:?}\r\n"),
+            Event::DiskFull => eprint!("\r\x1b[Kdisk nearly full: not recording\r\n"),
+            Event::Started(_) | Event::None => {}
+        }
+        let now = clock.now();
+        if now >= next_line {
+            next_line = now + Duration::from_secs(1);
+            status_line(&rec);
+        }
+        next += period;
+        if next < now {
+            next = now;
+        }
+        clock.sleep_until(next);
+    }
+    if let Event::Kept(n, steps) = rec.stop()? {
+        eprint!("\r\x1b[Kepisode {n:06} kept ({steps} steps)\r\n");
+    }
+    eprint!("\r\n");
     Ok(())
 }
 
-fn dir_bytes(dir: &Path) -> u64 {
-    std::fs::read_dir(dir)
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .filter_map(|e| e.metadata().ok())
-                .map(|m| m.len())
-                .sum()
-        })
-        .unwrap_or(0)
+/// `T1 pick_place · 12 episodes (T1 5, T2 7) · REC 000012 8.2 s 246 frames · 1.2 GB free`
+fn status_line(rec: &Recorder) {
+    let ds = rec.dataset();
+    let count = ds.episodes().map_or(0, |e| e.len());
+    let task = rec.task();
+    let name = ds
+        .meta()
+        .tasks
+        .get(task as usize - 1)
+        .map_or("?", String::as_str);
+    let state = match rec.recording() {
+        Some((n, steps, bytes, secs)) => format!(
+            "REC {n:06} {secs:.1} s {steps} frames {:.1} MB",
+            bytes as f64 / 1e6
+        ),
+        None => "idle".to_string(),
+    };
+    let free = rec.free_bytes();
+    let free = if free == u64::MAX {
+        "?".to_string()
+    } else {
+        format!("{:.1} GB", free as f64 / 1e9)
+    };
+    let mut e = std::io::stderr().lock();
+    let _ = write!(
+        e,
+        "\r\x1b[KT{task} {name} · {count} episodes · {state} · {free} free"
+    );
+    let _ = e.flush();
 }

@@ -280,6 +280,43 @@ impl Dataset {
     }
 }
 
+/// Free bytes on the filesystem that holds `dir` (or its nearest existing parent).
+pub fn free_bytes(dir: &Path) -> std::io::Result<u64> {
+    let mut p = dir.to_path_buf();
+    while !p.exists() && p.pop() {}
+    if p.as_os_str().is_empty() || !p.exists() {
+        p = PathBuf::from(".");
+    }
+    let c = std::ffi::CString::new(p.as_os_str().as_encoded_bytes())
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidInput, "NUL in path"))?;
+    // SAFETY: statvfs writes into the zeroed struct we pass; the path is NUL-terminated.
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(s.f_bavail as u64 * s.f_frsize as u64)
+}
+
+/// Set the outcome of the last finished episode (the operator marks after the take).
+impl Dataset {
+    /// Mark the last finished episode `outcome`; its number.
+    pub fn mark_last(&self, outcome: Outcome) -> Result<Option<u32>, DatasetError> {
+        let Some(n) = self.episodes()?.last().copied() else {
+            return Ok(None);
+        };
+        let path = self.episode_dir(n).join("episode.json");
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path, "reading"))?;
+        let mut m: EpisodeMeta = serde_json::from_str(&text).map_err(|e| DatasetError::Meta {
+            path: path.clone(),
+            what: format!("does not parse: {e}"),
+        })?;
+        m.outcome = outcome;
+        let text = serde_json::to_string_pretty(&m).expect("episode metadata serialises");
+        writer::write_atomic(&path, text.as_bytes())?;
+        Ok(Some(n))
+    }
+}
+
 fn lock(dir: &Path) -> Result<File, DatasetError> {
     use std::os::fd::AsRawFd;
     let path = dir.join(".lock");

@@ -18,7 +18,7 @@ use crate::runtime::{Devices, Runtime};
 use crate::servo::ServoBus;
 use crate::servo::arm::Arm;
 use crate::servo::emulator::{Emulator, SimBus};
-use crate::servo::kinematics::{ArmModel, ArmPoints, JOINT_NAMES, forward};
+use crate::servo::kinematics::{ArmModel, ArmPoints, board_order, forward, home_pulses};
 use crate::sim::demo::Demonstrator;
 use crate::sim::scene::{Object, Scene};
 use crate::sim::task::{Judge, Setup, Task};
@@ -157,7 +157,7 @@ impl Episode {
                 let bus: Box<dyn ServoBus> = Box::new(SimBus::new(emulator.clone()));
                 let mut arm = Arm::new(bus, board.arm.clone())?;
                 arm.start(shared.as_ref())?;
-                let home = home_pulses(board);
+                let home = home_pulses(&board.arm);
                 Driver::Scripted(
                     Box::new(Demonstrator::new(task, seed, model.clone(), home)),
                     Box::new(arm),
@@ -269,7 +269,7 @@ impl Episode {
                         s.done = self.done;
                         return Ok(s);
                     }
-                    let desired = board_order(&self.board, &p);
+                    let desired = board_order(&self.board.arm, &p);
                     arm.command(
                         &desired[..self.board.arm.joints.len()],
                         demo_period.as_millis() as u16,
@@ -366,27 +366,4 @@ fn outcome(task: Task, seed: u64, at: Option<Duration>, t: Duration, commands: u
         seconds: t.as_secs_f32(),
         commands,
     }
-}
-
-/// The board's home pulses in `JOINT_NAMES` order.
-fn home_pulses(board: &BoardConfig) -> [f32; 6] {
-    let mut out = [1500.0; 6];
-    for (i, name) in JOINT_NAMES.iter().enumerate() {
-        if let Some(j) = board.arm.joints.iter().find(|j| j.name == *name) {
-            out[i] = f32::from(j.home_us);
-        }
-    }
-    out
-}
-
-/// Pulses in `JOINT_NAMES` order → the board's joint order.
-fn board_order(board: &BoardConfig, p: &[f32; 6]) -> [f32; 8] {
-    let mut out = [0.0; 8];
-    for (k, j) in board.arm.joints.iter().enumerate().take(8) {
-        out[k] = JOINT_NAMES
-            .iter()
-            .position(|n| *n == j.name)
-            .map_or(f32::from(j.home_us), |i| p[i]);
-    }
-    out
 }

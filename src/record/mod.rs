@@ -1,5 +1,8 @@
 //! Recording demonstrations into a [`crate::dataset`].
 //!
+//! - [`robot`]: teleoperation on the robot (a gamepad or the keyboard through the inverse
+//!   kinematics, `crate::teleop`), the task buttons and the input's keys controlling the
+//!   episodes.
 //! - `sim` (feature `sim`): the scripted demonstrators of the simulated tasks drive the arm at 30 Hz;
 //!   each step's camera frame goes through the real preprocessing (crop, area-averaging
 //!   resize: [`crate::model::image::Preprocessor::run_rgb`]) and is stored with the pulses
@@ -10,6 +13,7 @@
 //! crop of the dataset ([`image_spec`]): the trainer reads exactly what the runtime's
 //! preprocessing will give the network on the robot.
 
+pub mod robot;
 #[cfg(feature = "sim")]
 pub mod sim;
 
@@ -18,6 +22,15 @@ use crate::dataset::{DatasetError, Meta};
 use crate::model::image::ImageError;
 use crate::model::manifest::{ChannelOrder, ImageSpec, Layout};
 use thiserror::Error;
+
+/// The paper's five tasks in one-hot order (the default task list of a recording).
+pub const PAPER_TASKS: [&str; 5] = [
+    "pick_place",
+    "push_plate",
+    "push_box",
+    "close_pliers",
+    "towel_rub",
+];
 
 /// The stored image's side, pixels (the paper's 128×128).
 pub const IMAGE_SIDE: u32 = 128;
@@ -35,6 +48,15 @@ pub enum RecordError {
     /// The camera frame could not be preprocessed.
     #[error(transparent)]
     Image(#[from] ImageError),
+    /// The operator's input device failed.
+    #[error(transparent)]
+    Teleop(#[from] crate::teleop::TeleopError),
+    /// The camera failed.
+    #[error(transparent)]
+    Camera(#[from] crate::camera::CameraError),
+    /// The arm (its servo controller) failed.
+    #[error(transparent)]
+    Servo(#[from] crate::servo::ServoError),
 }
 
 /// The preprocessing of a recording: the dataset's size, the board's `camera.crop` (or

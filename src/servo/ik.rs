@@ -116,6 +116,16 @@ pub fn inverse(t: &Target) -> Result<JointAngles, IkError> {
     })
 }
 
+/// The gripper pose that joint angles `a` give (the forward direction of [`inverse`]).
+pub fn target_at(a: &JointAngles) -> Target {
+    Target {
+        tip: super::kinematics::forward(a).tip,
+        pitch: a.shoulder + a.elbow + a.wrist,
+        roll: a.wrist_rotate,
+        opening_mm: a.gripper_mm,
+    }
+}
+
 impl ArmModel {
     /// The pulses (µs, in `JOINT_NAMES` order) that give `a`, each inside the board's
     /// limits; an error names the first joint that would leave them.

@@ -187,6 +187,29 @@ impl ArmModel {
     }
 }
 
+/// The arm's home pulses in [`JOINT_NAMES`] order (1500 µs for a joint not configured).
+pub fn home_pulses(arm: &ArmConfig) -> [f32; 6] {
+    JOINT_NAMES.map(|n| {
+        arm.joints
+            .iter()
+            .find(|j| j.name == n)
+            .map_or(1500.0, |j| f32::from(j.home_us))
+    })
+}
+
+/// Pulses in [`JOINT_NAMES`] order → the board's joint order (its home pulse for a board
+/// joint that is not one of the six).
+pub fn board_order(arm: &ArmConfig, p: &[f32; 6]) -> [f32; 8] {
+    let mut out = [0.0; 8];
+    for (k, j) in arm.joints.iter().enumerate().take(8) {
+        out[k] = JOINT_NAMES
+            .iter()
+            .position(|n| *n == j.name)
+            .map_or(f32::from(j.home_us), |i| p[i]);
+    }
+    out
+}
+
 /// Forward kinematics.
 pub fn forward(a: &JointAngles) -> ArmPoints {
     let (sy, cy) = a.base.sin_cos();

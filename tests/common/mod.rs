@@ -27,3 +27,50 @@ pub fn armpilot() -> Command {
 pub fn emulated() -> bool {
     std::env::var("ARMPILOT_RUNNER").is_ok_and(|r| !r.trim().is_empty())
 }
+
+/// Three 640×480 PNG frames for a replay camera in `dir`.
+pub fn replay_frames(dir: &std::path::Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    for k in 0..3u32 {
+        let img = image::RgbImage::from_fn(640, 480, |x, y| {
+            image::Rgb([(x / 3) as u8, (y / 2) as u8, (k * 80) as u8])
+        });
+        img.save(dir.join(format!("frame{k}.png"))).unwrap();
+    }
+}
+
+/// `board/al5d.toml` as a robot without hardware: the SSC-32U on `port` (an emulator's
+/// pty), a replay camera over frames in `dir/frames`, FIFO buttons at `dir/buttons`, no
+/// LEDs, the store in `dir/store`, fast homing. Returns the config's path and the FIFO's.
+pub fn robot_board(dir: &std::path::Path, port: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    replay_frames(&dir.join("frames"));
+    let fifo = dir.join("buttons");
+    let c = std::ffi::CString::new(fifo.display().to_string()).unwrap();
+    // SAFETY: mkfifo with a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let cfg = include_str!("../../board/al5d.toml")
+        .replace("port = \"/dev/ssc32\"", &format!("port = {port:?}"))
+        .replace("home_speed_us_per_s = 300", "home_speed_us_per_s = 3000")
+        .replace(
+            "backend = \"v4l2\"",
+            &format!(
+                "backend = \"replay\"\nreplay_dir = {:?}",
+                dir.join("frames")
+            ),
+        )
+        .replace(
+            "backend = \"gpio\"",
+            &format!("backend = \"fifo\"\nfifo = {:?}", fifo),
+        )
+        .lines()
+        .filter(|l| !l.starts_with("leds = "))
+        .collect::<Vec<_>>()
+        .join("\n")
+        .replace(
+            "root = \"/var/lib/armpilot/models\"",
+            &format!("root = {:?}", dir.join("store")),
+        );
+    let cfg_path = dir.join("board.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    (cfg_path, fifo)
+}

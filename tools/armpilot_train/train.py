@@ -9,6 +9,10 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    discriminator's third conv), generator loss feature MSE - discriminator loss,
    discriminator loss the mean of three cross-entropies (real, reconstruction, prior
    sample); Adam 1e-4, beta1 0.5, weight decay 1e-5. A reconstruction grid PNG per epoch.
+   The sim-cpu preset adds a pixel MSE term (weight ``pixel``) and weights the GAN term
+   by ``gan`` = 0.05 (Larsen et al.'s gamma): with the small budget of a CPU the pure
+   feature loss let the discriminator win outright (loss 0.000 after 2,000 pictures) and
+   the generator drew noise; the paper preset keeps the paper's losses.
 2. ``latents``: every picture of every episode through the trained encoder (mean).
 3. ``controller``: the 3-layer layer-normalised LSTM with skip connections and the MDN
    head, on whole episodes at the model's rate (offset copies), one step per joint,
@@ -50,13 +54,16 @@ STAGES = ["vaegan", "latents", "controller", "joint", "export"]
 PRESETS = {
     # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
     "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=40_000, vae_batch=32,
+                    pixel=1.0, gan=0.05,
                     epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0),
     # The paper's sizes, for a GPU.
     "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
+                  pixel=0.0, gan=1.0,
                   vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
                   joint_epochs=50),
     # Seconds, for tests.
     "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
+                 pixel=1.0, gan=0.05,
                  ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0),
 }
 
@@ -243,9 +250,10 @@ def main(argv=None) -> None:
             dx, fx = disc(recon)
             dp, _ = disc(prior)
             feat = torch.mean((fr.detach() - fx) ** 2)
+            pix = torch.mean((x - recon) ** 2)
             gan = (bce(dx, ones) + bce(dp, ones)) / 2  # = minus the discriminator's loss on fakes
-            loss_e = kl_loss(mean, logvar, cfg.image_size) + feat
-            loss_g = feat + gan
+            loss_e = kl_loss(mean, logvar, cfg.image_size) + feat + pr["pixel"] * pix
+            loss_g = feat + pr["pixel"] * pix + pr["gan"] * gan
             opt_e.zero_grad()
             opt_g.zero_grad()
             loss_e.backward(retain_graph=True, inputs=list(net.encoder.parameters()))
@@ -254,9 +262,9 @@ def main(argv=None) -> None:
             opt_g.step()
             before = st["images"]
             st["images"] += bs
-            info = f"D {loss_d.item():.3f} feat {feat.item():.4f} G {gan.item():.3f}"
+            info = f"D {loss_d.item():.3f} feat {feat.item():.4f} pix {pix.item():.4f} G {gan.item():.3f}"
             st["history"].append({"stage": "vaegan", "images": st["images"], "loss_d": loss_d.item(),
-                                  "feature_mse": feat.item(), "gan": gan.item()})
+                                  "feature_mse": feat.item(), "pixel_mse": pix.item(), "gan": gan.item()})
             bar.show(st["images"], info)
             if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:
                 st["epoch"] += 1

@@ -1,5 +1,5 @@
 use super::*;
-use crate::servo::kinematics::{forward, norm, sub};
+use crate::servo::kinematics::{norm, sub};
 use crate::servo::{ArmConfig, JointConfig};
 use std::f32::consts::FRAC_PI_2;
 
@@ -30,13 +30,7 @@ fn arm() -> ArmConfig {
 
 /// Where `pulses` put the gripper, as a target.
 fn target_of(m: &ArmModel, pulses: &[f32; 6]) -> Target {
-    let a = m.angles(|ch| pulses.get(usize::from(ch)).copied());
-    Target {
-        tip: forward(&a).tip,
-        pitch: a.shoulder + a.elbow + a.wrist,
-        roll: a.wrist_rotate,
-        opening_mm: a.gripper_mm,
-    }
+    target_at(&m.angles(|ch| pulses.get(usize::from(ch)).copied()))
 }
 
 /// A small seeded generator (no dependency for a test).

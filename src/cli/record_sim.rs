@@ -1,0 +1,102 @@
+//! `armpilot record --sim`: the simulator's scripted demonstrators into a dataset.
+
+use super::record::RecordArgs;
+use anyhow::{Context, Result, bail};
+use armpilot::dataset::{self, Dataset, EpisodeMeta};
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::Instant;
+
+/// `armpilot record --sim`: the scripted demonstrators into a dataset.
+pub fn record_sim(a: RecordArgs) -> Result<()> {
+    use armpilot::record::{dataset_meta, sim};
+    use armpilot::runtime::simboard::{SIM_TOML, sim_board_config};
+    use armpilot::sim::task::Task;
+    use sha2::Digest;
+    let tasks = super::eval::parse_tasks(&a.task)?;
+    if a.episodes == 0 || a.episodes > 100_000 {
+        bail!("--episodes {}: expected 1..=100000", a.episodes);
+    }
+    let free = dataset::free_bytes(&a.out)
+        .with_context(|| format!("--out {}: cannot tell the free space", a.out.display()))?;
+    if free < a.min_free_mib.saturating_mul(1 << 20) {
+        bail!(
+            "--out {}: only {} MiB free on its disk, --min-free-mib is {}: free some space or record elsewhere",
+            a.out.display(),
+            free >> 20,
+            a.min_free_mib
+        );
+    }
+    let board = sim_board_config()?;
+    let sha = hex::encode(sha2::Sha256::digest(SIM_TOML.as_bytes()));
+    let names: Vec<&str> = Task::ALL.iter().map(|t| t.name()).collect();
+    let meta = dataset_meta(&board, &names, armpilot::eval::episode::DEMO_HZ, sha);
+    let ds = Dataset::create_or_append(&a.out, meta)?;
+    let before = ds.episodes()?.len();
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let total = tasks.len() * a.episodes;
+    let wall = Instant::now();
+    let tally = Mutex::new((vec![0usize; 5], 0u64));
+    let progress = |m: &EpisodeMeta, done: usize| {
+        let mut t = tally.lock().unwrap_or_else(|e| e.into_inner());
+        t.0[m.task as usize - 1] += 1;
+        t.1 += u64::from(m.steps);
+        let per: Vec<String> = tasks
+            .iter()
+            .map(|k| format!("T{} {}", k.number(), t.0[k.index()]))
+            .collect();
+        let el = wall.elapsed().as_secs_f64();
+        let line = format!(
+            "{done}/{total} episodes  {}  {} frames  {:.0} s, ETA {:.0} s",
+            per.join("  "),
+            t.1,
+            el,
+            el / done as f64 * (total - done) as f64
+        );
+        super::progress::show(done, total, &line);
+    };
+    let plan = sim::SimPlan {
+        tasks: &tasks,
+        episodes: a.episodes,
+        seed: a.seed,
+        threads,
+    };
+    let eps = sim::record_all(&board, &ds, &plan, &progress)?;
+    let took = wall.elapsed().as_secs_f64();
+    let frames: u64 = eps.iter().map(|m| u64::from(m.steps)).sum();
+    let bytes: u64 = eps
+        .iter()
+        .map(|m| dir_bytes(&ds.episode_dir(m.index)))
+        .sum();
+    let ok = eps
+        .iter()
+        .filter(|m| m.outcome == dataset::Outcome::Success)
+        .count();
+    println!(
+        "recorded {} episodes ({ok} marked success) into {} ({} before) in {took:.1} s wall on {threads} thread(s): {:.0} episodes/min",
+        eps.len(),
+        a.out.display(),
+        before,
+        eps.len() as f64 / took * 60.0
+    );
+    println!(
+        "{frames} frames, {:.1} MB: {:.0} KB per episode, {:.0} bytes per frame",
+        bytes as f64 / 1e6,
+        bytes as f64 / 1e3 / eps.len().max(1) as f64,
+        bytes as f64 / frames.max(1) as f64
+    );
+    Ok(())
+}
+
+fn dir_bytes(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0)
+}
