@@ -6,7 +6,12 @@ use crate::servo::kinematics::JOINT_NAMES;
 use evdev::{AbsoluteAxisCode as Abs, EventType, InputEvent, KeyCode as K};
 
 fn board_arm() -> crate::servo::ArmConfig {
-    crate::board::BoardConfig::parse(include_str!("../../board/sim.toml"), "board/sim.toml")
+    // The simulated board's arm (its [arm] section; the rest of the file is not ours).
+    #[derive(serde::Deserialize)]
+    struct Only {
+        arm: crate::servo::ArmConfig,
+    }
+    toml::from_str::<Only>(include_str!("../../board/sim.toml"))
         .unwrap()
         .arm
 }
