@@ -57,7 +57,7 @@ fn rules() -> Vec<(&'static str, Vec<&'static str>)> {
         ("sim", with(&["sim", "camera", "servo", "buttons"])),
         (
             "board",
-            with(&["board", "model", "camera", "servo", "buttons"]),
+            with(&["board", "model", "camera", "servo", "buttons", "teleop"]),
         ),
         ("dataset", with(&["dataset", "servo"])),
         (

@@ -27,6 +27,9 @@ pub struct BoardConfig {
     pub control: ControlConfig,
     /// `[store]`: the bundle store.
     pub store: StoreConfig,
+    /// `[teleop]` (optional): the teleoperation device and speed for `armpilot record`.
+    #[serde(default)]
+    pub teleop: crate::teleop::TeleopSection,
 }
 
 /// `[control]`.
@@ -125,6 +128,7 @@ impl BoardConfig {
         self.arm.validate()?;
         self.camera.validate()?;
         self.buttons.validate(self.buttons.task_pins.len().max(1))?;
+        self.teleop.validate()?;
         let c = &self.control;
         if let Some(r) = c.rate_hz
             && !(r.is_finite() && r > 0.0 && r <= 100.0)

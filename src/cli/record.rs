@@ -86,6 +86,9 @@ pub fn record(a: RecordArgs) -> Result<()> {
     let input: Box<dyn TeleopInput> = match (&a.keyboard, &a.gamepad) {
         (Some(tty), _) => Box::new(armpilot::teleop::keyboard::Keyboard::open(Some(tty))?),
         (None, Some(dev)) => Box::new(armpilot::teleop::gamepad::Gamepad::open(Some(dev.clone()))?),
+        (None, None) if board.teleop.device.is_some() => Box::new(
+            armpilot::teleop::gamepad::Gamepad::open(board.teleop.device.clone())?,
+        ),
         (None, None) => match armpilot::teleop::gamepad::Gamepad::open(None) {
             Ok(g) => Box::new(g),
             Err(e) => {

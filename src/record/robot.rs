@@ -22,7 +22,7 @@ use crate::dataset::{Dataset, EpisodeWriter, Outcome, Step, flags, free_bytes};
 use crate::model::image::Preprocessor;
 use crate::runtime::Devices;
 use crate::servo::kinematics::{ArmModel, board_order, home_pulses};
-use crate::teleop::{Action, Teleop, TeleopConfig, TeleopInput};
+use crate::teleop::{Action, Teleop, TeleopInput};
 use std::time::Duration;
 
 /// What happened in a tick, for the progress line and the caller.
@@ -80,7 +80,7 @@ impl Recorder {
             .start(dev.clock.as_ref())
             .map_err(RecordError::from)?;
         let home = home_pulses(&board.arm);
-        let teleop = Teleop::new(TeleopConfig::default(), ArmModel::new(&board.arm), home);
+        let teleop = Teleop::new(board.teleop.config(), ArmModel::new(&board.arm), home);
         let frame = FrameBuf::with_capacity(dev.camera.max_frame_bytes());
         let rgb = vec![0u8; pre.output_len()];
         Ok(Recorder {

@@ -132,6 +132,57 @@ impl Default for TeleopConfig {
     }
 }
 
+/// `[teleop]` in the board config (optional): the device and how fast it moves the arm.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TeleopSection {
+    /// The gamepad, `/dev/input/event*` (default: the first gamepad found, else the
+    /// keyboard of the terminal `armpilot record` runs in).
+    pub device: Option<std::path::PathBuf>,
+    /// Full-stick speed of the gripper tip, mm/s.
+    pub speed_mm_s: f32,
+    /// No input for this long → the arm holds, ms.
+    pub hold_after_ms: u64,
+}
+
+impl Default for TeleopSection {
+    fn default() -> TeleopSection {
+        TeleopSection {
+            device: None,
+            speed_mm_s: 120.0,
+            hold_after_ms: 500,
+        }
+    }
+}
+
+impl TeleopSection {
+    /// Check the speeds; the error names the field.
+    pub fn validate(&self) -> Result<(), crate::field::FieldError> {
+        if !(self.speed_mm_s.is_finite() && self.speed_mm_s > 0.0 && self.speed_mm_s <= 500.0) {
+            return Err(crate::field::FieldError::new(
+                "teleop.speed_mm_s",
+                "a speed in (0, 500] mm/s",
+            ));
+        }
+        if !(50..=5000).contains(&self.hold_after_ms) {
+            return Err(crate::field::FieldError::new(
+                "teleop.hold_after_ms",
+                "50..=5000 ms",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The teleoperation's settings from this section.
+    pub fn config(&self) -> TeleopConfig {
+        TeleopConfig {
+            speed_mm_s: self.speed_mm_s,
+            hold_after: Duration::from_millis(self.hold_after_ms),
+            ..TeleopConfig::default()
+        }
+    }
+}
+
 /// Input → gripper pose → pulses, one control tick at a time.
 #[derive(Debug, Clone)]
 pub struct Teleop {

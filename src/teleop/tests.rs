@@ -261,3 +261,19 @@ fn a_keyboard_that_is_not_a_terminal_is_a_clear_error() {
         "{e}"
     );
 }
+
+#[test]
+fn the_teleop_section_is_checked_by_field() {
+    let bad = TeleopSection {
+        speed_mm_s: 0.0,
+        ..TeleopSection::default()
+    };
+    assert!(bad.validate().unwrap_err().to_string().contains("teleop.speed_mm_s"));
+    let bad = TeleopSection {
+        hold_after_ms: 10,
+        ..TeleopSection::default()
+    };
+    assert!(bad.validate().unwrap_err().to_string().contains("teleop.hold_after_ms"));
+    let c = TeleopSection::default().config();
+    assert_eq!(c.hold_after, Duration::from_millis(500));
+}

@@ -9,10 +9,12 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    discriminator's third conv), generator loss feature MSE - discriminator loss,
    discriminator loss the mean of three cross-entropies (real, reconstruction, prior
    sample); Adam 1e-4, beta1 0.5, weight decay 1e-5. A reconstruction grid PNG per epoch.
-   The sim-cpu preset adds a pixel MSE term (weight ``pixel``) and weights the GAN term
-   by ``gan`` = 0.05 (Larsen et al.'s gamma): with the small budget of a CPU the pure
-   feature loss let the discriminator win outright (loss 0.000 after 2,000 pictures) and
-   the generator drew noise; the paper preset keeps the paper's losses.
+   The sim-cpu preset adds a pixel MSE term (weight ``pixel``), weights the feature and
+   GAN terms down (``feat`` 0.1, ``gan`` 0.01: Larsen et al.'s gamma), trains at 5e-4 and
+   skips discriminator updates while its loss is under ``d_floor``: with the small budget
+   of a CPU the paper's losses let the discriminator win outright (loss 0.000 after 2,000
+   pictures) and the generator drew noise (measured). The paper preset keeps the
+   paper's losses and rate.
 2. ``latents``: every picture of every episode through the trained encoder (mean).
 3. ``controller``: the 3-layer layer-normalised LSTM with skip connections and the MDN
    head, on whole episodes at the model's rate (offset copies), one step per joint,
@@ -53,17 +55,17 @@ STAGES = ["vaegan", "latents", "controller", "joint", "export"]
 
 PRESETS = {
     # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
-    "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=40_000, vae_batch=32,
-                    pixel=1.0, gan=0.05,
+    "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=24_000, vae_batch=32,
+                    pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
                     epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0),
     # The paper's sizes, for a GPU.
     "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
-                  pixel=0.0, gan=1.0,
+                  pixel=0.0, feat=1.0, gan=1.0, d_floor=0.0, vae_lr=1e-4,
                   vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
                   joint_epochs=50),
     # Seconds, for tests.
     "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
-                 pixel=1.0, gan=0.05,
+                 pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
                  ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0),
 }
 
@@ -184,9 +186,10 @@ def main(argv=None) -> None:
     torch.manual_seed(a.seed)
     net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
     disc = Discriminator(pr["disc"], cfg.image_size).to(dev)
-    opt_e = torch.optim.Adam(net.encoder.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
-    opt_g = torch.optim.Adam(net.generator.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
-    opt_d = torch.optim.Adam(disc.parameters(), 1e-4, betas=(0.5, 0.999), weight_decay=1e-5)
+    lr = pr["vae_lr"]
+    opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
+    opt_g = torch.optim.Adam(net.generator.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
+    opt_d = torch.optim.Adam(disc.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
     opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=pr["lr"], alpha=0.999)
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
@@ -242,9 +245,12 @@ def main(argv=None) -> None:
             dp, _ = disc(prior.detach())
             ones, zeros = torch.ones_like(dr), torch.zeros_like(dr)
             loss_d = (bce(dr, ones) + bce(dx, zeros) + bce(dp, zeros)) / 3
-            opt_d.zero_grad()
-            loss_d.backward()
-            opt_d.step()
+            # Equilibrium (Larsen et al.'s code): a discriminator that already wins by far
+            # is not trained further, or the generator gets no useful gradient.
+            if loss_d.item() > pr["d_floor"]:
+                opt_d.zero_grad()
+                loss_d.backward()
+                opt_d.step()
             # encoder and generator
             _, fr = disc(x)
             dx, fx = disc(recon)
@@ -252,8 +258,8 @@ def main(argv=None) -> None:
             feat = torch.mean((fr.detach() - fx) ** 2)
             pix = torch.mean((x - recon) ** 2)
             gan = (bce(dx, ones) + bce(dp, ones)) / 2  # = minus the discriminator's loss on fakes
-            loss_e = kl_loss(mean, logvar, cfg.image_size) + feat + pr["pixel"] * pix
-            loss_g = feat + pr["pixel"] * pix + pr["gan"] * gan
+            loss_e = kl_loss(mean, logvar, cfg.image_size) + pr["feat"] * feat + pr["pixel"] * pix
+            loss_g = pr["feat"] * feat + pr["pixel"] * pix + pr["gan"] * gan
             opt_e.zero_grad()
             opt_g.zero_grad()
             loss_e.backward(retain_graph=True, inputs=list(net.encoder.parameters()))
