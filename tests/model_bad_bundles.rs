@@ -193,3 +193,30 @@ fn golden_mismatch_is_reported_by_check() {
     assert!(matches!(e, BundleError::Mismatch { .. }), "{e}");
     assert!(e.to_string().contains("encoder mean"), "{e}");
 }
+
+#[test]
+fn a_manifest_that_is_a_fifo_or_endless_is_refused_without_hanging() {
+    // A FIFO would block open(2) forever; /dev/zero would never end.
+    let (_t, dir) = copy_default();
+    let m = dir.join("manifest.toml");
+    std::fs::remove_file(&m).unwrap();
+    let c = std::ffi::CString::new(m.display().to_string()).unwrap();
+    // SAFETY: mkfifo with a NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let (_, msg) = open_err(&dir);
+    assert!(
+        msg.contains("manifest.toml") && msg.contains("not a regular file"),
+        "{msg}"
+    );
+    std::fs::remove_file(&m).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &m).unwrap();
+    let (_, msg) = open_err(&dir);
+    assert!(
+        msg.contains("manifest.toml") && msg.contains("not a regular file"),
+        "{msg}"
+    );
+    std::fs::remove_file(&m).unwrap();
+    std::fs::write(&m, vec![b'#'; 2 << 20]).unwrap();
+    let (_, msg) = open_err(&dir);
+    assert!(msg.contains("at most 1048576 bytes"), "{msg}");
+}

@@ -392,3 +392,37 @@ fn a_group_writable_store_stays_group_writable() {
     assert_eq!(mode(&store.current().unwrap()), 0o2775);
     assert_eq!(mode(&root.join("lock")), 0o664);
 }
+
+#[test]
+fn a_huge_max_size_is_no_limit_not_an_overflow() {
+    // 17592186044416 MiB = 2^64 bytes: saturates to "no limit" (was `attempt to add with
+    // overflow` in the unpacker, or a wrapped limit of 0 in release builds).
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("store");
+    let mut args = cli_store_args(&root);
+    args.extend(["--max-size-mib".into(), "17592186044416".into()]);
+    let out = armpilot()
+        .arg("install")
+        .arg(default_bundle())
+        .args(&args)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let mut child = armpilot()
+        .args(["install", "-"])
+        .args(&args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(&tar_of(&variant(tmp.path(), "b", "0.2.0")))
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && !err.contains("overflow"), "{err}");
+}

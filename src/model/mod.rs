@@ -195,10 +195,35 @@ impl Bundle {
     }
 }
 
-/// Parse and validate `dir/manifest.toml` (no ONNX loading).
+/// The largest `manifest.toml` read (a real one is a few KiB).
+pub const MAX_MANIFEST_BYTES: u64 = 1 << 20;
+
+/// Parse and validate `dir/manifest.toml` (no ONNX loading). Only a regular file of at
+/// most [`MAX_MANIFEST_BYTES`] is opened.
 pub fn read_manifest(dir: &Path) -> Result<Manifest, BundleError> {
     let path = dir.join("manifest.toml");
     let p = path.display().to_string();
+    // Only a regular file of sane size is opened: a FIFO would block the open or the read
+    // forever, a symlink to /dev/zero would never end.
+    match std::fs::symlink_metadata(&path) {
+        Ok(md) if !md.file_type().is_file() => {
+            return Err(BundleError::Missing {
+                path: p,
+                what: "not a regular file (a symlink, FIFO or device), expected a regular file"
+                    .into(),
+            });
+        }
+        Ok(md) if md.len() > MAX_MANIFEST_BYTES => {
+            return Err(BundleError::Missing {
+                path: p,
+                what: format!(
+                    "{} bytes, expected a manifest of at most {MAX_MANIFEST_BYTES} bytes",
+                    md.len()
+                ),
+            });
+        }
+        _ => {}
+    }
     let text = std::fs::read_to_string(&path).map_err(|e| BundleError::Missing {
         path: p.clone(),
         what: e.to_string(),

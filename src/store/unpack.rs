@@ -132,7 +132,7 @@ fn write_file(
                 }
             }
         })?;
-    let mut limited = input.take(budget + 1);
+    let mut limited = input.take(budget.saturating_add(1));
     let n = io::copy(&mut limited, &mut out).map_err(|e| StoreError::Archive {
         archive: label.into(),
         what: format!(
@@ -194,7 +194,7 @@ pub(crate) fn unpack_tar(
     };
     let mut archive = tar::Archive::new(Capped {
         inner: reader,
-        left: max_bytes + HEADER_ALLOWANCE,
+        left: max_bytes.saturating_add(HEADER_ALLOWANCE),
     });
     let entries = archive
         .entries()

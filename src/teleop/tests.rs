@@ -268,12 +268,22 @@ fn the_teleop_section_is_checked_by_field() {
         speed_mm_s: 0.0,
         ..TeleopSection::default()
     };
-    assert!(bad.validate().unwrap_err().to_string().contains("teleop.speed_mm_s"));
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("teleop.speed_mm_s")
+    );
     let bad = TeleopSection {
         hold_after_ms: 10,
         ..TeleopSection::default()
     };
-    assert!(bad.validate().unwrap_err().to_string().contains("teleop.hold_after_ms"));
+    assert!(
+        bad.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("teleop.hold_after_ms")
+    );
     let c = TeleopSection::default().config();
     assert_eq!(c.hold_after, Duration::from_millis(500));
 }
