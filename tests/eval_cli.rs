@@ -142,6 +142,19 @@ fn sim_refuses_bad_tasks_and_times_by_name() {
         "{e}"
     );
     assert!(run(&["--seconds", "1e20"]).contains("--seconds"));
+    // A task the simulator does not have is refused, not silently ignored.
+    assert!(run(&["--press", "99@1"]).contains("numbered 1..=5"));
+    assert!(run(&["--press", "6@1"]).contains("numbered 1..=5"));
+}
+
+#[test]
+fn bench_refuses_zero_iterations() {
+    let out = common::armpilot()
+        .args(["bench", "--iterations", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--iterations 0: expected 1.."));
 }
 
 #[test]

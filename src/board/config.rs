@@ -198,4 +198,21 @@ mod tests {
         let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(e.contains("arm.joints[0].min_us"), "{e}");
     }
+
+    #[test]
+    fn a_step_limit_that_would_turn_the_limit_off_is_refused() {
+        for v in ["0", "2001", "65535"] {
+            let bad = AL5D.replace("max_step_us = 120", &format!("max_step_us = {v}"));
+            let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
+            assert!(
+                e.contains("arm.max_step_us") && e.contains("1..=2000"),
+                "{v}: {e}"
+            );
+        }
+        let ok = AL5D.replace("max_step_us = 120", "max_step_us = 2000");
+        BoardConfig::parse(&ok, "x.toml").unwrap();
+        let bad = AL5D.replace("speed_mm_s = 120.0", "speed_mm_s = -1.0");
+        let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("teleop.speed_mm_s"), "{e}");
+    }
 }

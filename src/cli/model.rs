@@ -113,7 +113,10 @@ fn time(n: usize, mut f: impl FnMut() -> Result<()>) -> Result<(Duration, Durati
 /// Latency of the encoder, one controller step and a whole policy tick; allocations per tick.
 pub fn bench(args: BenchArgs) -> Result<()> {
     let dir = args.bundle.unwrap_or_else(default_bundle_dir);
-    let n = args.iterations.max(1);
+    if args.iterations == 0 || args.iterations > 10_000_000 {
+        bail!("--iterations {}: expected 1..=10000000", args.iterations);
+    }
+    let n = args.iterations;
     #[cfg(feature = "sim")]
     if args.sim {
         if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 1e4) {

@@ -108,6 +108,16 @@ pub fn run(args: SimArgs) -> Result<()> {
         .iter()
         .map(|p| parse_press(p))
         .collect::<Result<Vec<_>>>()?;
+    if let Some((_, ButtonEvent::Task(k))) = script
+        .iter()
+        .find(|(_, e)| matches!(e, ButtonEvent::Task(k) if usize::from(*k) >= Task::ALL.len()))
+    {
+        bail!(
+            "--press {}@…: the simulated tasks are numbered 1..={}",
+            k + 1,
+            Task::ALL.len()
+        );
+    }
     if script.is_empty() {
         script.push((Duration::ZERO, ButtonEvent::Task(task.index() as u8)));
     }

@@ -282,6 +282,9 @@ pub struct ArmConfig {
 
 const VALID_BAUDS: [u32; 4] = [9600, 38400, 57600, 115200];
 
+/// The largest `arm.max_step_us` accepted: a servo's whole range (500..=2500 µs).
+pub const MAX_STEP_US: u16 = 2000;
+
 impl SerialConfig {
     /// Check the port, baud rate and timeout.
     pub fn validate(&self) -> Result<(), FieldError> {
@@ -313,8 +316,13 @@ impl ArmConfig {
                 format!("1..={MAX_ARM_JOINTS} joints"),
             ));
         }
-        if self.max_step_us == 0 {
-            return Err(FieldError::new("arm.max_step_us", "a step > 0 µs"));
+        if self.max_step_us == 0 || self.max_step_us > MAX_STEP_US {
+            return Err(FieldError::new(
+                "arm.max_step_us",
+                format!(
+                    "a step of 1..={MAX_STEP_US} µs per tick ({MAX_STEP_US} is a servo's whole range: more would turn the limit off)"
+                ),
+            ));
         }
         if self.home_speed_us_per_s == 0 {
             return Err(FieldError::new(
