@@ -26,7 +26,7 @@ OPSET = 17
 IMAGE_MEAN = (0.5, 0.5, 0.5)
 IMAGE_STD = (0.5, 0.5, 0.5)
 GOLDEN_TOLERANCE = 1e-4
-PARITY_LIMIT = 1e-5  # torch vs onnxruntime, checked at export time
+PARITY_LIMIT = 1e-5  # torch vs onnxruntime (relative above 1), checked at export time
 ROLLOUT_TICKS = 4
 ROLLOUT_TASK = 1
 STEP_CASES = 4
@@ -171,7 +171,10 @@ def ort_session(path: Path) -> ort.InferenceSession:
 
 
 def max_err(a, b) -> float:
-    return float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))))
+    """Largest difference, relative to the reference where it exceeds 1 (trained weights
+    give logits of tens, where fp32 reorderings differ by more than 1e-5 absolute)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))))
 
 
 def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceSession, seed: int):
