@@ -33,9 +33,27 @@ class Split:
     train: list           # per training episode, its offset copies (lists of Sequence)
     val: list             # per validation episode, its first copy (Sequence)
 
-    def epoch(self, rng) -> list:
-        """One pass: every training episode once, at a random offset copy."""
-        return [copies[rng.integers(len(copies))] for copies in self.train]
+    def epoch(self, rng, window: int = 0) -> list:
+        """One pass: every training episode once, at a random offset copy; with
+        ``window`` > 0, a window of that many ticks of it — from the start half of the time
+        (the LSTM starts from zero there, as on the robot), else from a random tick."""
+        out = []
+        for copies in self.train:
+            s = copies[rng.integers(len(copies))]
+            out.append(cut(s, window, rng))
+        return out
+
+
+def cut(s: Sequence, window: int, rng=None) -> Sequence:
+    """``window`` ticks of ``s`` (all of it when shorter or window is 0), from the start,
+    or from a random tick when ``rng`` is given and a coin says so."""
+    n = len(s.frames)
+    if window <= 0 or n <= window:
+        return s
+    start = 0
+    if rng is not None and rng.random() < 0.5:
+        start = int(rng.integers(0, n - window + 1))
+    return Sequence(s.episode, s.task, s.frames[start:start + window], s.targets[start:start + window])
 
 
 def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:

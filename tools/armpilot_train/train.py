@@ -20,7 +20,9 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    head, on whole episodes at the model's rate (offset copies), one step per joint,
    teacher forcing of the previous joint; plain MDN negative log-likelihood, RMSProp,
    gradient clip 1.0, dropout 0.5; an epoch passes every training episode once at a
-   random one of its offset copies; validation NLL per epoch on held-out episodes.
+   random one of its offset copies, as a window of ``window`` ticks (the paper's 50; from
+   the episode's start half of the time, the LSTM starting from zero); validation NLL
+   per epoch on the first window of the held-out episodes.
 4. ``joint`` (``--joint-epochs``): encoder and controller fine-tuned together through
    the pictures, with the VAE-GAN losses kept on (the paper trains everything jointly;
    on a CPU this stage is short or skipped, see the presets).
@@ -57,16 +59,16 @@ PRESETS = {
     # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
     "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=24_000, vae_batch=32,
                     pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0),
+                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0, window=50),
     # The paper's sizes, for a GPU.
     "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
                   pixel=0.0, feat=1.0, gan=1.0, d_floor=0.0, vae_lr=1e-4,
                   vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
-                  joint_epochs=50),
+                  joint_epochs=50, window=50),
     # Seconds, for tests.
     "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
                  pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0),
+                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0, window=20),
 }
 
 
@@ -316,7 +318,8 @@ def main(argv=None) -> None:
         tot, n = 0.0, 0
         with torch.no_grad():
             for i in range(0, len(seqs), pr["ctl_batch"]):
-                x, y, m = batch_of(seqs[i:i + pr["ctl_batch"]], latents, cfg, task_vector)
+                x, y, m = batch_of([data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]],
+                                   latents, cfg, task_vector)
                 mu, sr, al = seq(x.to(dev))
                 tot += mdn_nll(mu, sr, al, y.to(dev), m.to(dev)).item() * m.sum().item()
                 n += m.sum().item()
@@ -327,7 +330,7 @@ def main(argv=None) -> None:
         bs = pr["ctl_batch"]
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
-            seqs = split.epoch(rng)
+            seqs = split.epoch(rng, pr["window"])
             order = rng.permutation(len(seqs))
             bar = Progress(f"controller epoch {st['epoch'] + 1}/{pr['ctl_epochs']}", len(order))
             run = 0.0
