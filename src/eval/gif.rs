@@ -3,7 +3,7 @@
 //!
 //! One GIF per episode, [`WIDTH`]×[`HEIGHT`] at [`FPS`] frames per simulated second: the
 //! webcam's view of the table (drawn without sensor noise, which GIFs compress badly), a
-//! caption strip at the top (`T1 pick_place  seed 123  12.3 s`), and at the end the last
+//! caption strip at the top (`T1 pick_place   12.3 s`), and at the end the last
 //! view held for [`HOLD`] with the outcome (`SUCCESS at 12.6 s` in green, or `FAILED` in
 //! red). The picture is encoded in memory while the episode runs, then written under a
 //! hidden temporary name and renamed to `T1-pick_place-seed123-success.gif` (or `-failure`)
@@ -101,11 +101,11 @@ impl EpisodeGif {
     pub fn frame(&mut self, t: Duration, arm: &ArmPoints, objects: &[Object]) {
         self.renderer.set_objects(objects);
         self.renderer.draw(arm);
+        // The seed is in the file name and on the last frame; 40 glyphs fit the width.
         let caption = format!(
-            "T{} {}  seed {}  {:5.1} s",
+            "T{} {}  {:5.1} s",
             self.task.number(),
             self.task.name(),
-            self.seed,
             t.as_secs_f32()
         );
         let mut img = self.image();
