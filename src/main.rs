@@ -62,10 +62,20 @@ enum Command {
     Camera(cli::camera::CameraArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
-    match cli.command {
+    match dispatch(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprint!("{}", cli::report::render(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn dispatch(command: Command) -> anyhow::Result<()> {
+    match command {
         #[cfg(feature = "sim")]
         Command::Sim(a) => cli::sim::run(a),
         #[cfg(feature = "sim")]

@@ -3,6 +3,7 @@
 //! arm and exits 0.
 
 mod common;
+mod store_util;
 
 use armpilot::clock::{Clock, MonotonicClock};
 use armpilot::servo::emulator::{Emulator, PtyServer};
@@ -94,4 +95,111 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     // The service reported what it loaded.
     let status = std::fs::read_to_string(tmp.path().join("store/service-status.toml")).unwrap();
     assert!(status.contains("armpilot-default"), "{status}");
+}
+
+/// `armpilot status --check` against the store of the board at `cfg`.
+fn status_check(cfg: &Path) -> std::process::Output {
+    common::armpilot()
+        .args(["status", "--check", "--config"])
+        .arg(cfg)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn run_falls_back_to_previous_when_current_cannot_start_and_status_check_says_so() {
+    let tmp = tempfile::tempdir().unwrap();
+    let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
+    let emu: Arc<Mutex<Emulator>> = Emulator::shared(clock);
+    let server = PtyServer::spawn(emu.clone()).unwrap();
+    let port = server.slave_path().display().to_string();
+    let (cfg_path, _fifo) = common::robot_board(tmp.path(), &port);
+    let board = armpilot::board::BoardConfig::load(&cfg_path).unwrap();
+    let root = tmp.path().join("store");
+    let store = armpilot::store::Store::create(&root).unwrap();
+    let o = armpilot::store::InstallOptions::new(board, cfg_path.display().to_string());
+    for b in [
+        store_util::copy_bundle(tmp.path(), "a"),
+        store_util::variant(tmp.path(), "b", "0.2.0"),
+    ] {
+        store.install(armpilot::store::Source::Dir(b), &o).unwrap();
+    }
+    // `current` (0.2.0) damaged on disk after it was installed.
+    std::fs::write(store.current().unwrap().join("controller.onnx"), b"torn").unwrap();
+
+    let mut child = common::armpilot()
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for("the homing move", 60, || {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "run exited instead of falling back"
+        );
+        emu.lock().unwrap().stats().moves >= 1
+    });
+    let st = armpilot::store::ServiceStatus::read(&root)
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        st.loaded.as_ref().unwrap().version,
+        "0.1.0",
+        "previous runs"
+    );
+    let why = st
+        .fallback
+        .clone()
+        .expect("the fallback is in the status file");
+    assert!(
+        why.contains("store previous") && why.contains("controller.onnx"),
+        "{why}"
+    );
+    let out = status_check(&cfg_path);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("FALLBACK"), "{err}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("running a FALLBACK"));
+
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let status = child.wait().unwrap();
+    let mut log = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+    assert!(status.success(), "{log}");
+    assert!(
+        log.contains("ERROR") && log.contains("FALLBACK") && log.contains("store current"),
+        "the fallback is logged at ERROR: {log}"
+    );
+    // Stopped: --check fails (the service is not running), not "ok, stale".
+    let out = status_check(&cfg_path);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("not running"),
+        "{err}"
+    );
+}
+
+#[test]
+fn run_that_can_start_nothing_exits_1_and_status_check_fails_with_the_reason() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (cfg_path, _fifo) = common::robot_board(tmp.path(), "/dev/null");
+    let out = common::armpilot()
+        .args(["run", "--config"])
+        .arg(&cfg_path)
+        .arg("--bundle")
+        .arg(tmp.path().join("no-such-bundle"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("no bundle could start") && err.contains("no-such-bundle"),
+        "{err}"
+    );
+    let out = status_check(&cfg_path);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && e.contains("not running") && e.contains("no bundle could start"),
+        "{e}"
+    );
 }

@@ -100,6 +100,7 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
         rt.pipeline(),
         hup.clone(),
         Duration::from_millis(10),
+        None,
     );
     rt.set_reloader(r);
     rt.tick().unwrap(); // the press
@@ -145,15 +146,18 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
 
     // A rollback to a good bundle (0.1.0) is noticed and swapped in.
     store
-        .rollback(Some(
-            &store
-                .versions()
-                .unwrap()
-                .iter()
-                .find(|v| v.model_version == "0.1.0")
-                .unwrap()
-                .dir_name,
-        ))
+        .rollback(
+            Some(
+                &store
+                    .versions()
+                    .unwrap()
+                    .iter()
+                    .find(|v| v.model_version == "0.1.0")
+                    .unwrap()
+                    .dir_name,
+            ),
+            &opts,
+        )
         .unwrap();
     tick_until(&mut rt, |rt| rt.stats().counters.reloads == 2);
     assert_eq!(version(&rt), "0.1.0");

@@ -123,16 +123,16 @@ fn rollback_swaps_current_and_previous_and_can_name_a_version() {
         (c.clone(), b.clone())
     );
 
-    let act = store.rollback(None).unwrap();
+    let act = store.rollback(None, &o).unwrap();
     assert_eq!(
         (act.current.clone(), act.previous.clone().unwrap()),
         (b.clone(), c.clone())
     );
     assert_eq!(assert_complete(&store.current().unwrap()), "0.2.0");
-    store.rollback(None).unwrap();
+    store.rollback(None, &o).unwrap();
     assert_eq!(store.link_name("current").unwrap(), c);
 
-    let act = store.rollback(Some(&a)).unwrap();
+    let act = store.rollback(Some(&a), &o).unwrap();
     assert_eq!(
         (act.current.as_str(), act.previous.as_deref()),
         (a.as_str(), Some(c.as_str()))
@@ -140,7 +140,7 @@ fn rollback_swaps_current_and_previous_and_can_name_a_version() {
     assert_eq!(assert_complete(&store.current().unwrap()), "0.1.0");
 
     let e = store
-        .rollback(Some("nope-1.0-000000000000"))
+        .rollback(Some("nope-1.0-000000000000"), &o)
         .unwrap_err()
         .to_string();
     assert!(e.contains("no installed version") && e.contains(&b), "{e}");
@@ -155,7 +155,7 @@ fn rollback_swaps_current_and_previous_and_can_name_a_version() {
 fn rollback_refuses_a_damaged_target_and_a_store_without_previous() {
     let tmp = tempfile::tempdir().unwrap();
     let (store, o) = store_with_default(tmp.path());
-    let e = store.rollback(None).unwrap_err().to_string();
+    let e = store.rollback(None, &o).unwrap_err().to_string();
     assert!(e.contains("no `previous`"), "{e}");
     let a = store.link_name("current").unwrap();
     store
@@ -167,7 +167,7 @@ fn rollback_refuses_a_damaged_target_and_a_store_without_previous() {
     let mut bytes = fs::read(&golden).unwrap();
     bytes[100] ^= 0xff;
     fs::write(&golden, bytes).unwrap();
-    let e = store.rollback(None).unwrap_err().to_string();
+    let e = store.rollback(None, &o).unwrap_err().to_string();
     assert!(e.contains("golden.bin") && e.contains("sha256"), "{e}");
     assert_eq!(store.link_name("current").unwrap(), b);
 }
@@ -187,7 +187,7 @@ fn gc_keeps_current_previous_and_the_newest() {
         );
     }
     // Current = 0.5.0, previous = 0.4.0; roll back so previous is the newest and current older.
-    store.rollback(None).unwrap();
+    store.rollback(None, &o).unwrap();
     assert_eq!(store.link_name("current").unwrap(), names[3]);
     fs::create_dir_all(store.root().join("staging/leftover")).unwrap();
 
@@ -240,7 +240,7 @@ fn watcher_reports_each_change_of_current_once() {
     let changed = w.poll().expect("install is seen");
     assert_eq!(assert_complete(&changed), "0.2.0");
     assert_eq!(w.poll(), None);
-    store.rollback(None).unwrap();
+    store.rollback(None, &o).unwrap();
     assert_eq!(
         assert_complete(&w.poll().expect("rollback is seen")),
         "0.1.0"

@@ -172,3 +172,38 @@ fn cli_keygen_and_sign() {
         "{out:?}"
     );
 }
+
+#[test]
+fn rollback_to_an_unsigned_version_is_refused_once_keys_are_trusted() {
+    // Installed while the board trusted no keys; then keys are configured.
+    let tmp = tempfile::tempdir().unwrap();
+    let key = tmp.path().join("release.key");
+    sign::keygen(&key).unwrap();
+    let (store, plain) = signed_store(tmp.path(), vec![]);
+    install(&store, &plain, &copy_bundle(tmp.path(), "old")).unwrap();
+    let unsigned = store.link_name("current").unwrap();
+    let public = fs::read_to_string(tmp.path().join("release.key.pub")).unwrap();
+    let mut keyed = plain;
+    keyed.board.store.trusted_keys = vec![public.trim().to_string()];
+    let good = variant(tmp.path(), "good", "0.2.0");
+    sign::sign_bundle(&key, &good).unwrap();
+    install(&store, &keyed, &good).unwrap();
+    let signed = store.link_name("current").unwrap();
+
+    let e = store.rollback(None, &keyed).unwrap_err().to_string();
+    assert!(
+        e.contains(&unsigned) && e.contains("manifest.sig"),
+        "the refusal names the version and the signature: {e}"
+    );
+    assert_eq!(
+        store.link_name("current").unwrap(),
+        signed,
+        "nothing changed"
+    );
+    let e = store
+        .rollback(Some(&unsigned), &keyed)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("manifest.sig"), "{e}");
+    assert_eq!(store.link_name("current").unwrap(), signed);
+}

@@ -11,6 +11,7 @@ pub mod progress;
 pub mod record;
 #[cfg(feature = "sim")]
 pub mod record_sim;
+pub mod report;
 pub mod run;
 pub mod servo;
 #[cfg(feature = "sim")]

@@ -1,7 +1,9 @@
 //! `armpilot run`: the service on the robot.
 //!
-//! Loads the board config and the bundle (`--bundle`, else the store's `current`, else
-//! `control.bundle`, else the packaged default), opens the real devices, starts (camera,
+//! Loads the board config and the bundle — `--bundle` when given; else the first that
+//! starts of the store's `current`, its `previous`, `control.bundle` and the packaged
+//! default (a fallback is logged at ERROR and written to the status file, so
+//! `armpilot status --check` fails until a good bundle is loaded) — opens the real devices, starts (camera,
 //! warm-up, homing), tells systemd `READY=1`, then ticks until SIGINT/SIGTERM, when it
 //! homes (and releases if configured) and exits 0. SIGHUP, or `current` changing in the
 //! store, reloads the bundle off the control thread (see `runtime::reload`).
@@ -11,9 +13,10 @@
 use crate::cli::model::default_bundle_dir;
 use anyhow::{Context, Result};
 use armpilot::board::BoardConfig;
-use armpilot::pipeline::{self, Origin};
+use armpilot::pipeline::{self, Origin, Pipeline};
 use armpilot::runtime::reload::Reloader;
 use armpilot::runtime::{Runtime, devices};
+use armpilot::store::ServiceStatus;
 use sd_notify::NotifyState;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -36,22 +39,115 @@ pub struct RunArgs {
     pub seconds: Option<f64>,
 }
 
-/// Which bundle to run, and where it comes from (which decides whether its signature
-/// is checked: see `pipeline::Origin`).
-pub fn choose_bundle(arg: Option<&Path>, board: &BoardConfig) -> (PathBuf, Origin) {
+/// A bundle `run` may start, in order of preference.
+#[derive(Debug, Clone)]
+pub struct Candidate {
+    /// The bundle directory.
+    pub dir: PathBuf,
+    /// Where it comes from (decides whether its signature is checked).
+    pub origin: Origin,
+    /// How the log and the status file name it.
+    pub what: &'static str,
+}
+
+/// The bundles to try, best first: `--bundle` alone when given (the operator's own
+/// choice: no fallback); else the store's `current`, then its `previous`, then
+/// `control.bundle`, then the packaged default. A `current` or `previous` link that
+/// points at nothing is logged at ERROR here (it is a damaged store, not a choice).
+pub fn candidates(arg: Option<&Path>, board: &BoardConfig) -> Vec<Candidate> {
     if let Some(b) = arg {
-        return (b.to_path_buf(), Origin::CommandLine);
+        return vec![Candidate {
+            dir: b.to_path_buf(),
+            origin: Origin::CommandLine,
+            what: "--bundle",
+        }];
     }
-    if let Some(current) = armpilot::store::Store::open(&board.store.root)
-        .ok()
-        .and_then(|s| s.current())
-    {
-        return (current, Origin::Store);
+    let mut out = Vec::new();
+    if let Ok(store) = armpilot::store::Store::open(&board.store.root) {
+        for (link, what) in [("current", "store current"), ("previous", "store previous")] {
+            let dir = match link {
+                "current" => store.current(),
+                _ => store.previous(),
+            };
+            match (dir, store.link_name(link)) {
+                (Some(dir), _) => {
+                    if !out.iter().any(|c: &Candidate| same_dir(&c.dir, &dir)) {
+                        out.push(Candidate {
+                            dir,
+                            origin: Origin::Store,
+                            what,
+                        });
+                    }
+                }
+                (None, Some(name)) => log::error!(
+                    "store {}: `{link}` points at versions/{name}, which does not exist \
+                     (removed by hand?); trying the next bundle",
+                    board.store.root.display()
+                ),
+                (None, None) => {}
+            }
+        }
     }
     if let Some(b) = &board.control.bundle {
-        return (b.clone(), Origin::BoardConfig);
+        out.push(Candidate {
+            dir: b.clone(),
+            origin: Origin::BoardConfig,
+            what: "control.bundle",
+        });
     }
-    (default_bundle_dir(), Origin::Packaged)
+    out.push(Candidate {
+        dir: default_bundle_dir(),
+        origin: Origin::Packaged,
+        what: "packaged default",
+    });
+    out
+}
+
+fn same_dir(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
+/// The first candidate that `pipeline::prepare` accepts, and — when that is not the
+/// first candidate — why the better ones were refused (for the status file). Every
+/// refusal is logged at ERROR. With no candidate left, the status file says so (the
+/// service is then not running, and `status --check` fails) and the error names each
+/// refusal.
+pub fn start_first(board: &BoardConfig, cands: &[Candidate]) -> Result<(Pipeline, Option<String>)> {
+    let mut refused: Vec<String> = Vec::new();
+    for (i, c) in cands.iter().enumerate() {
+        log::info!("bundle {} ({})", c.dir.display(), c.what);
+        match pipeline::prepare(board, &c.dir, c.origin) {
+            Ok(pipe) => {
+                let fallback = (i > 0).then(|| {
+                    let why = format!(
+                        "running the {} ({}) because {}",
+                        c.what,
+                        c.dir.display(),
+                        refused.join("; and ")
+                    );
+                    log::error!("FALLBACK: {why}");
+                    why
+                });
+                return Ok((pipe, fallback));
+            }
+            Err(e) => {
+                let why = format!("{} {} was refused: {e}", c.what, c.dir.display());
+                log::error!("{why}");
+                refused.push(why);
+            }
+        }
+    }
+    let why = refused.join("; ");
+    let mut status = ServiceStatus::new();
+    let first = cands.first().map(|c| c.dir.clone()).unwrap_or_default();
+    status.record_failure(&first, "startup", format!("no bundle could start: {why}"));
+    if let Err(e) = status.write(&board.store.root) {
+        log::warn!("cannot write the status file: {e}");
+    }
+    anyhow::bail!("no bundle could start: {why}")
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
@@ -64,10 +160,8 @@ pub fn run(args: RunArgs) -> Result<()> {
     if let Some(p) = args.port {
         board.serial.port = p;
     }
-    let (dir, origin) = choose_bundle(args.bundle.as_deref(), &board);
-    log::info!("bundle {} ({})", dir.display(), origin.describe());
-    let pipe = pipeline::prepare(&board, &dir, origin)
-        .with_context(|| format!("bundle {}", dir.display()))?;
+    let cands = candidates(args.bundle.as_deref(), &board);
+    let (pipe, fallback) = start_first(&board, &cands)?;
 
     let term = Arc::new(AtomicBool::new(false));
     let hup = Arc::new(AtomicBool::new(false));
@@ -88,6 +182,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         rt.pipeline(),
         hup,
         Duration::from_secs(1),
+        fallback,
     );
     rt.set_reloader(reloader);
     let _ = sd_notify::notify(&[NotifyState::Ready]);

@@ -159,7 +159,10 @@ pub fn install(a: InstallArgs) -> Result<()> {
 
 pub fn rollback(a: RollbackArgs) -> Result<()> {
     let store = a.store.open()?;
-    let act = store.rollback(a.version.as_deref())?;
+    let opts = InstallOptions::new(a.store.board()?, a.store.config.display().to_string());
+    let act = store
+        .rollback(a.version.as_deref(), &opts)
+        .context("rollback refused; the active bundle is unchanged")?;
     say!("current:  {}", act.current);
     say!("previous: {}", act.previous.as_deref().unwrap_or("-"));
     if !act.changed {
@@ -213,21 +216,53 @@ pub fn status(a: StatusArgs) -> Result<()> {
         .map(|s| Instant::now() + Duration::from_secs_f64(s.max(0.0)));
     print_store(&store)?;
     let current = store.current();
-    if check {
-        let Some(cur) = &current else {
-            bail!("no current bundle in store {}", store.root().display())
-        };
-        let name = store.link_name("current").unwrap_or_default();
-        verify_bundle_dir(cur, &name).context("current bundle is damaged")?;
-    }
+    // With --check, a damaged store fails too — after the service's state is printed
+    // and judged, so the operator sees every problem at once.
+    let store_problem = if check {
+        match &current {
+            None => Some(format!(
+                "no current bundle in store {}",
+                store.root().display()
+            )),
+            Some(cur) => {
+                let name = store.link_name("current").unwrap_or_default();
+                verify_bundle_dir(cur, &name)
+                    .err()
+                    .map(|e| format!("current bundle is damaged: {e}"))
+            }
+        }
+    } else {
+        None
+    };
+    let fail = |why: String| -> Result<()> {
+        match &store_problem {
+            Some(p) if why.is_empty() => bail!("{p}"),
+            Some(p) => bail!("{why}; and {p}"),
+            None => bail!("{why}"),
+        }
+    };
     loop {
-        let service = ServiceStatus::read(store.root())?;
-        let verdict = judge(service.as_ref(), current.as_deref(), deadline.is_some());
+        let (service, verdict) = match ServiceStatus::read(store.root()) {
+            Ok(service) => {
+                let v = judge(service.as_ref(), current.as_deref());
+                (service, v)
+            }
+            Err(e) => {
+                say!("service:     status file unreadable: {e}");
+                (
+                    None,
+                    Verdict::Failed(format!(
+                        "{e} (the service rewrites it at its next start or reload)"
+                    )),
+                )
+            }
+        };
         if deadline.is_none() || matches!(verdict, Verdict::Loaded | Verdict::Failed(_)) {
             print_service(service.as_ref());
             return match verdict {
-                Verdict::Failed(why) if check => bail!("{why}"),
-                Verdict::Waiting(why) if check && deadline.is_some() => bail!("{why}"),
+                Verdict::Failed(why) if check => fail(why),
+                Verdict::Waiting(why) if check && deadline.is_some() => fail(why),
+                _ if store_problem.is_some() => fail(String::new()),
                 _ => Ok(()),
             };
         }
@@ -252,22 +287,30 @@ enum Verdict {
     Waiting(String),
 }
 
-fn judge(s: Option<&ServiceStatus>, current: Option<&Path>, need_running: bool) -> Verdict {
+/// What the status file says about the service and `current`. A service that has
+/// written a status file is expected to be running: stopped, failed to start, or
+/// running a fallback all fail `--check`.
+fn judge(s: Option<&ServiceStatus>, current: Option<&Path>) -> Verdict {
     let Some(s) = s else {
         return Verdict::Waiting(
             "no service-status.toml: the service has not run with this store".into(),
         );
     };
     if !s.is_alive() {
-        let why = format!(
-            "the service (pid {}) is not running; `systemctl status armpilot`",
-            s.pid
-        );
-        return if need_running {
-            Verdict::Failed(why)
-        } else {
-            Verdict::Waiting(why)
+        let last = match &s.last_reload {
+            Some(r) if !r.ok => format!(" (its last attempt: {})", r.message),
+            _ => String::new(),
         };
+        return Verdict::Failed(format!(
+            "the service (pid {}) is not running{last}; `systemctl status armpilot`, \
+             `journalctl -u armpilot`",
+            s.pid
+        ));
+    }
+    if let Some(f) = &s.fallback {
+        return Verdict::Failed(format!(
+            "the service runs a FALLBACK: {f}; install a good bundle or `armpilot rollback`"
+        ));
     }
     let Some(cur) = current.map(canonical) else {
         return Verdict::Waiting("no current bundle".into());
@@ -357,10 +400,10 @@ fn print_service(s: Option<&ServiceStatus>) {
         say!("service:     no status file (not started with this store yet)");
         return;
     };
-    let state = if s.is_alive() {
-        "running"
-    } else {
-        "NOT RUNNING (stale status file)"
+    let state = match (s.is_alive(), &s.fallback) {
+        (true, None) => "running",
+        (true, Some(_)) => "running a FALLBACK",
+        (false, _) => "NOT RUNNING (stale status file)",
     };
     say!(
         "service:     {state} (pid {}), started {}",
@@ -376,6 +419,9 @@ fn print_service(s: Option<&ServiceStatus>) {
             ago_unix(l.loaded_unix)
         ),
         None => say!("loaded:      nothing"),
+    }
+    if let Some(f) = &s.fallback {
+        say!("fallback:    {f}");
     }
     if let Some(r) = &s.last_reload {
         let ok = if r.ok { "ok" } else { "FAILED" };

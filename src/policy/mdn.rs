@@ -29,6 +29,16 @@ pub enum SampleError {
         /// The non-finite value.
         value: f32,
     },
+    /// The sample itself overflowed `f32` (σ or μ far outside any joint's range: an
+    /// untrained or diverged head).
+    #[error(
+        "the sampled value is {value}: the mixture's mu/sigma are far too large for a joint \
+         value (an untrained or diverged model head)"
+    )]
+    Overflow {
+        /// The sampled value.
+        value: f32,
+    },
     /// The component count is 0 or over `MAX_COMPONENTS`.
     #[error("mixture has {0} components; 1..={MAX_COMPONENTS} expected")]
     Size(usize),

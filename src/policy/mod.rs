@@ -26,7 +26,7 @@ pub enum PolicyError {
     #[error(transparent)]
     Model(#[from] BundleError),
     /// Sampling a joint failed (a non-finite mixture value or sample, a bad component count).
-    #[error("joint {joint}: {source}")]
+    #[error("{joint}: {source}")]
     Sample {
         /// The joint, by index (`"joint 3"`).
         joint: &'static str,
@@ -189,11 +189,7 @@ impl Policy {
             if !y.is_finite() {
                 return Err(PolicyError::Sample {
                     joint,
-                    source: SampleError::NonFinite {
-                        what: "sample",
-                        index: j,
-                        value: y,
-                    },
+                    source: SampleError::Overflow { value: y },
                 });
             }
             out[j] = y;

@@ -73,7 +73,9 @@ pub struct Reloader {
 
 impl Reloader {
     /// Watch `store_root` (and `hup`, set by the SIGHUP handler) every `poll`. `running`
-    /// is the bundle directory the loop runs now (reported in the status file).
+    /// is the bundle directory the loop runs now (reported in the status file);
+    /// `fallback`, why it is not the bundle the service should run (`run`'s fallback
+    /// chain), also reported there until a reload succeeds.
     pub fn spawn(
         board: BoardConfig,
         settings: LoopSettings,
@@ -81,6 +83,7 @@ impl Reloader {
         running: &Pipeline,
         hup: Arc<AtomicBool>,
         poll: Duration,
+        fallback: Option<String>,
     ) -> Reloader {
         let (tx, rx) = sync_channel::<Prepared>(1);
         let (back, back_rx) = sync_channel::<Prepared>(2);
@@ -93,6 +96,7 @@ impl Reloader {
             "startup",
             "loaded at start-up",
         );
+        status.fallback = fallback;
         write_status(&status, &store_root);
         let (stop2, last2) = (stop.clone(), last.clone());
         let store = Store::open(&store_root).ok();

@@ -241,8 +241,15 @@ impl Store {
     }
 
     /// `rollback`: activate `previous` (`to = None`) or the installed version `to`, after
-    /// re-checking its hashes. The old current becomes `previous`.
-    pub fn rollback(&self, to: Option<&str>) -> Result<Activation, StoreError> {
+    /// the same checks `install` and `armpilot run` make (`pipeline::prepare` against
+    /// `opts.board`: hashes, signature when keys are configured, models, golden vectors,
+    /// board fit, warm-up) — a version that `run` would refuse never becomes current.
+    /// The old current becomes `previous`.
+    pub fn rollback(
+        &self,
+        to: Option<&str>,
+        opts: &InstallOptions,
+    ) -> Result<Activation, StoreError> {
         if !self.versions_dir().is_dir() {
             return Err(self.state("has no versions/ directory: nothing was ever installed here"));
         }
@@ -269,6 +276,13 @@ impl Store {
             )));
         }
         verify_bundle_dir(&dir, &target)?;
+        crate::pipeline::prepare(&opts.board, &dir, crate::pipeline::Origin::Store).map_err(
+            |source| StoreError::Prepare {
+                bundle: format!("versions/{target}"),
+                config: opts.config_path.clone(),
+                source: Box::new(source),
+            },
+        )?;
         self.activate_locked(&target)
     }
 

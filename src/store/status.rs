@@ -20,6 +20,11 @@
 //! ok = true
 //! message = "swapped in at tick 5123 (load 0.31 s)"
 //! ```
+//!
+//! A service that could not start `current` and runs a fallback says so in a top-level
+//! `fallback = "wanted …: <why>"` (cleared by the next successful reload); one that could
+//! start nothing writes `loaded` absent and `last_reload.ok = false` before it exits, so
+//! `status --check` fails in both cases.
 
 use super::fsio::write_atomic;
 use super::{SERVICE_STATUS_FILE, StoreError};
@@ -44,6 +49,11 @@ pub struct ServiceStatus {
     /// The outcome of the latest load or reload attempt.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_reload: Option<ReloadOutcome>,
+    /// Set while the service runs a fallback because the bundle it should run (the
+    /// store's `current`) could not start: what it wanted, and why it was refused.
+    /// Cleared when a reload loads a bundle. `status --check` fails while it is set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
 }
 
 /// A bundle the service has loaded.
@@ -91,6 +101,7 @@ impl ServiceStatus {
             updated_unix: 0,
             loaded: None,
             last_reload: None,
+            fallback: None,
         }
     }
 
@@ -104,6 +115,7 @@ impl ServiceStatus {
     ) {
         let path = resolved(dir);
         let now = unix_now();
+        self.fallback = None;
         self.loaded = Some(LoadedBundle {
             path: path.clone(),
             name: manifest.model.name.clone(),

@@ -192,3 +192,35 @@ def test_export_checkpoint(tmp_path):
 @pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.toml").exists(), reason="no models/default")
 def test_committed_default_bundle():
     check_bundle(DEFAULT_BUNDLE)
+
+
+def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
+    """Issue 13 §1: weights giving sigma_raw = 100 in the MDN head, with golden vectors
+    consistent with them, pass `check` (the vectors replay) but must not become
+    current: install's warm-up samples every joint and refuses the non-finite sample."""
+    import os
+    import subprocess
+
+    binary = os.environ.get("ARMPILOT_BIN")
+    if not binary:
+        pytest.skip("ARMPILOT_BIN not set")
+    cfg = Config()
+    net = init_seeded(ArmPilotNet(cfg), 0)
+    m = cfg.components
+    with torch.no_grad():
+        net.controller.head.bias[m:2 * m] = 100.0
+    from dataclasses import asdict
+    ckpt = tmp_path / "sigma100.pt"
+    torch.save({"model": net.state_dict(), "config": asdict(cfg)}, ckpt)
+    bundle = tmp_path / "sigma100"
+    export_bundle(str(bundle), seed=0, checkpoint=str(ckpt), name="sigma100", version="1.0.0",
+                  description="sigma_raw 100")
+    r = subprocess.run([binary, "check", str(bundle)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    config = TOOLS.parent / "board" / "sim.toml"
+    store = tmp_path / "store"
+    r = subprocess.run([binary, "install", "--config", str(config), "--store", str(store), str(bundle)],
+                       capture_output=True, text=True)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "warm-up" in r.stderr and "sampled value is inf" in r.stderr, r.stderr
+    assert not (store / "current").exists()
