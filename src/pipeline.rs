@@ -203,7 +203,8 @@ pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeli
     } else {
         None
     };
-    let mut bundle = Bundle::load(dir, manifest).map_err(PrepareError::Load)?;
+    let mut bundle = Bundle::load_within(dir, manifest, board.store.max_tensor_bytes())
+        .map_err(PrepareError::Load)?;
     let golden = bundle.check_golden().map_err(PrepareError::Golden)?;
     fit::check(bundle.manifest(), board)?;
     let c = &board.camera;

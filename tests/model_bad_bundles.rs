@@ -220,3 +220,60 @@ fn a_manifest_that_is_a_fifo_or_endless_is_refused_without_hanging() {
     let (_, msg) = open_err(&dir);
     assert!(msg.contains("at most 1048576 bytes"), "{msg}");
 }
+
+/// An encoder whose graph is `ConstantOfShape([131072, 131072])`: 64 GB if tract folded
+/// it. `check` and `install` must refuse it by name, not abort in the allocator.
+#[test]
+fn a_model_folding_a_huge_tensor_is_refused_before_it_is_allocated() {
+    use prost::Message;
+    use tract_onnx::pb;
+    let (_tmp, dir) = copy_default();
+    let shape = pb::TensorProto {
+        name: "shape".into(),
+        dims: vec![2],
+        data_type: 7,
+        int64_data: vec![131_072, 131_072],
+        ..Default::default()
+    };
+    let model = pb::ModelProto {
+        ir_version: 8,
+        opset_import: vec![pb::OperatorSetIdProto {
+            domain: String::new(),
+            version: 17,
+        }],
+        graph: Some(pb::GraphProto {
+            name: "bomb".into(),
+            node: vec![pb::NodeProto {
+                name: "bomb".into(),
+                op_type: "ConstantOfShape".into(),
+                input: vec!["shape".into()],
+                output: vec!["mean".into()],
+                ..Default::default()
+            }],
+            initializer: vec![shape],
+            output: vec![pb::ValueInfoProto {
+                name: "mean".into(),
+                ..Default::default()
+            }],
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    std::fs::write(dir.join("encoder.onnx"), model.encode_to_vec()).unwrap();
+    rehash(&dir, "encoder.onnx");
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Onnx { .. }), "{e:?}");
+    assert!(
+        msg.contains("encoder.onnx") && msg.contains("ConstantOfShape") && msg.contains("budget"),
+        "{msg}"
+    );
+    // The same through the CLI: exit 1 with the message, no abort.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_armpilot"))
+        .arg("check")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("ConstantOfShape"), "{err}");
+}

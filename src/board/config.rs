@@ -68,6 +68,21 @@ pub struct StoreConfig {
     /// Hex ed25519 public keys; when any are listed, only bundles signed by one are accepted.
     #[serde(default)]
     pub trusted_keys: Vec<String>,
+    /// The largest tensor a bundle's models may declare or fold to, MiB (default 256):
+    /// larger ones are refused before they are allocated (`model::budget`).
+    #[serde(default = "default_max_tensor_mib")]
+    pub max_tensor_mib: u64,
+}
+
+fn default_max_tensor_mib() -> u64 {
+    crate::model::budget::DEFAULT_MAX_TENSOR_BYTES >> 20
+}
+
+impl StoreConfig {
+    /// `max_tensor_mib` in bytes.
+    pub fn max_tensor_bytes(&self) -> u64 {
+        self.max_tensor_mib << 20
+    }
 }
 
 /// Why the board config cannot be used.
@@ -156,6 +171,12 @@ impl BoardConfig {
             return Err(FieldError::new(
                 "control.stats_interval_s",
                 "a time in (0, 86400] seconds",
+            ));
+        }
+        if !(1..=1 << 16).contains(&self.store.max_tensor_mib) {
+            return Err(FieldError::new(
+                "store.max_tensor_mib",
+                "1..=65536 MiB (the largest tensor a model may use)",
             ));
         }
         for (i, k) in self.store.trusted_keys.iter().enumerate() {

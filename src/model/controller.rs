@@ -58,7 +58,11 @@ pub struct Controller {
 
 impl Controller {
     /// Load the manifest's controller file from `dir`, checked against the manifest; state zeroed.
-    pub fn load(dir: &Path, m: &Manifest) -> Result<Controller, BundleError> {
+    pub fn load(
+        dir: &Path,
+        m: &Manifest,
+        max_tensor_bytes: u64,
+    ) -> Result<Controller, BundleError> {
         let c = &m.controller;
         let k = m.mdn.components;
         let features = m.feature_len();
@@ -70,7 +74,13 @@ impl Controller {
             Port::new(&c.alpha, &[1, k]),
         ];
         outputs.extend(c.state.iter().map(|s| Port::new(&s.output, &[1, s.size])));
-        let net = Net::load(&dir.join(&c.file), "controller", &inputs, &outputs)?;
+        let net = Net::load(
+            &dir.join(&c.file),
+            "controller",
+            &inputs,
+            &outputs,
+            max_tensor_bytes,
+        )?;
         let zero_state = c
             .state
             .iter()

@@ -15,7 +15,7 @@ pub struct Encoder {
 
 impl Encoder {
     /// Load the manifest's encoder file from `dir`, checked against the manifest.
-    pub fn load(dir: &Path, m: &Manifest) -> Result<Encoder, BundleError> {
+    pub fn load(dir: &Path, m: &Manifest, max_tensor_bytes: u64) -> Result<Encoder, BundleError> {
         let (h, w) = (m.image.height, m.image.width);
         let latent = m.encoder.latent_size;
         let net = Net::load(
@@ -23,6 +23,7 @@ impl Encoder {
             "encoder",
             &[Port::new(&m.encoder.input, &[1, 3, h, w])],
             &[Port::new(&m.encoder.output, &[1, latent])],
+            max_tensor_bytes,
         )?;
         Ok(Encoder {
             net,

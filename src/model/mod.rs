@@ -19,6 +19,7 @@
 //! button: it reads bundles and frames (`crate::frame`) and computes. `tests/layering.rs`
 //! keeps it so.
 
+pub mod budget;
 pub(crate) mod controller;
 pub(crate) mod encoder;
 pub mod golden;
@@ -155,10 +156,22 @@ impl Bundle {
         Bundle::load(dir, manifest)
     }
 
-    /// Load both models of a bundle whose files [`verify_files`] has checked.
+    /// Load both models of a bundle whose files [`verify_files`] has checked, within the
+    /// default tensor budget ([`budget::DEFAULT_MAX_TENSOR_BYTES`]).
     pub fn load(dir: &Path, manifest: Manifest) -> Result<Bundle, BundleError> {
-        let encoder = Encoder::load(dir, &manifest)?;
-        let controller = Controller::load(dir, &manifest)?;
+        Bundle::load_within(dir, manifest, budget::DEFAULT_MAX_TENSOR_BYTES)
+    }
+
+    /// [`Bundle::load`] with `max_tensor_bytes` per tensor (the board's
+    /// `store.max_tensor_mib`): a model declaring or folding a larger tensor is refused
+    /// before tract materialises it (see [`budget`]).
+    pub fn load_within(
+        dir: &Path,
+        manifest: Manifest,
+        max_tensor_bytes: u64,
+    ) -> Result<Bundle, BundleError> {
+        let encoder = Encoder::load(dir, &manifest, max_tensor_bytes)?;
+        let controller = Controller::load(dir, &manifest, max_tensor_bytes)?;
         Ok(Bundle {
             dir: dir.to_path_buf(),
             manifest,

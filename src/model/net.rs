@@ -60,18 +60,27 @@ fn contract(file: &str, field: String, expected: String, got: String) -> BundleE
 }
 
 impl Net {
-    /// Load `path`, fix input shapes, check names/shapes/dtypes, optimise, spawn a state.
+    /// Load `path` (refused when a tensor would exceed `max_tensor_bytes`), fix input
+    /// shapes, check names/shapes/dtypes, optimise, spawn a state.
     /// `field` is the manifest table naming this file (for errors), e.g. "encoder".
     pub fn load(
         path: &Path,
         field: &str,
         inputs: &[Port],
         outputs: &[Port],
+        max_tensor_bytes: u64,
     ) -> Result<Net, BundleError> {
         let file = path.display().to_string();
-        let mut model = tract_onnx::onnx()
-            .model_for_path(path)
+        let onnx = tract_onnx::onnx();
+        let proto = onnx
+            .proto_model_for_path(path)
             .map_err(|e| onnx_err(&file, format!("{e:#}")))?;
+        // Before tract analyses (and const-folds) anything: see `budget`.
+        super::budget::check_proto(&file, &proto, max_tensor_bytes)?;
+        let mut model = onnx
+            .model_for_proto_model(&proto)
+            .map_err(|e| onnx_err(&file, format!("{e:#}")))?;
+        drop(proto);
         let got_in = model.inputs.len();
         if got_in != inputs.len() {
             return Err(contract(
@@ -123,6 +132,7 @@ impl Net {
                 format!("cannot type/optimise with the manifest's shapes: {e:#}"),
             )
         })?;
+        super::budget::check_facts(&file, &typed, max_tensor_bytes)?;
         for (i, p) in outputs.iter().enumerate() {
             let fact = typed.output_fact(i).map_err(|e| onnx_err(&file, e))?;
             let shape: Option<Vec<usize>> = fact.shape.as_concrete().map(|s| s.to_vec());

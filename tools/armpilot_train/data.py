@@ -75,15 +75,22 @@ def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
     return out
 
 
-def load(path: str, rate: float, offsets: int, val_fraction: float, seed: int,
+def load(path, rate: float, offsets: int, val_fraction: float, seed: int,
          only_task: int | None = None, successes_only: bool = True) -> Split:
-    """Every (successful) episode of the dataset at ``path``; 1 - val_fraction of the
+    """Every (successful) episode of the dataset at ``path`` (or of each dataset in a
+    list of paths, which must agree on fps, image and tasks); 1 - val_fraction of the
     episodes of each task train, the rest validate (split by episode, seeded)."""
-    ds = Dataset(path)
+    paths = [path] if isinstance(path, str) else list(path)
+    sets = [Dataset(p) for p in paths]
+    for p, d in zip(paths[1:], sets[1:]):
+        for key in ("fps", "image", "tasks"):
+            if d.meta.get(key) != sets[0].meta.get(key):
+                raise SystemExit(f"{p}: dataset.json {key!r} differs from {paths[0]}'s: "
+                                 "datasets trained together must share fps, image and tasks")
     rng = np.random.default_rng(seed)
     episodes, train, val = [], [], []
     by_task: dict[int, list] = {}
-    for ep in ds.episodes():
+    for ep in (e for d in sets for e in d.episodes()):
         if successes_only and ep.meta["outcome"] != "success":
             continue
         task = ep.meta["task"] - 1

@@ -156,7 +156,8 @@ def batch_of(seqs, latents, cfg, task_vector=True):
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m armpilot_train", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True, help="dataset directory written by armpilot record")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset directory written by armpilot record (several: trained together)")
     p.add_argument("--out", required=True, help="run directory: checkpoints, grids, log, bundle/")
     p.add_argument("--preset", choices=sorted(PRESETS), default="sim-cpu")
     p.add_argument("--seed", type=int, default=0)
@@ -173,6 +174,10 @@ def main(argv=None) -> None:
     p.add_argument("--model-version", default="1.0.0")
     p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
     p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
+    p.add_argument("--init-from", metavar="STATE",
+                   help="start from another run's state.pt (its VAE-GAN and controller weights): "
+                        "skip the vaegan stage, recompute the latents of --data, then train the "
+                        "controller --ctl-epochs more epochs (e.g. after recording more demonstrations)")
     a = p.parse_args(argv)
 
     torch.set_num_threads(a.threads)
@@ -205,6 +210,19 @@ def main(argv=None) -> None:
         log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
+    elif a.init_from:
+        s = torch.load(a.init_from, map_location=dev, weights_only=False)
+        if s.get("config") != asdict(cfg):
+            raise SystemExit(f"--init-from {a.init_from}: its model config {s.get('config')} is not "
+                             f"this preset's {asdict(cfg)}")
+        net.load_state_dict(s["model"])
+        disc.load_state_dict(s["disc"])
+        for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
+            o.load_state_dict(s[k])
+        st = {"stage": "latents", "images": s["run"]["images"], "epoch": 0, "history": [],
+              "seconds": {}, "init_from": os.path.abspath(a.init_from)}
+        log(f"initialised from {a.init_from} (stage {s['run']['stage']}, controller epoch "
+            f"{s['run']['epoch']}); recomputing the latents")
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -364,9 +382,10 @@ def main(argv=None) -> None:
     bundle = os.path.join(a.out, "bundle")
     if os.path.exists(bundle):
         shutil.rmtree(bundle)
-    ds_meta = json.load(open(os.path.join(a.data, "dataset.json")))
+    ds_meta = json.load(open(os.path.join(a.data[0], "dataset.json")))
+    names = " + ".join(os.path.basename(os.path.normpath(d)) for d in a.data)
     desc = (f"{a.preset} preset, seed {a.seed}, trained on {len(split.episodes)} episodes of "
-            f"{os.path.basename(os.path.normpath(a.data))} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
+            f"{names} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
             + (f", task {a.single_task} only" if a.single_task else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
                   description=desc)
