@@ -66,7 +66,7 @@ fn int64_values(t: &TensorProto) -> Option<Vec<i64>> {
     if !t.int64_data.is_empty() {
         return Some(t.int64_data.clone());
     }
-    if t.raw_data.len() % 8 != 0 || t.raw_data.len() > 8 * 64 {
+    if !t.raw_data.len().is_multiple_of(8) || t.raw_data.len() > 8 * 64 {
         return None;
     }
     Some(
@@ -97,8 +97,8 @@ pub(crate) fn check_proto(file: &str, model: &pb::ModelProto, max: u64) -> Resul
             .r#type
             .as_ref()
             .and_then(|t| t.value.as_ref())
-            .and_then(|tv| match tv {
-                pb::type_proto::Value::TensorType(tt) => Some(tt),
+            .map(|tv| match tv {
+                pb::type_proto::Value::TensorType(tt) => tt,
             })
             .map(|tt| {
                 let dims: Vec<i64> = tt
