@@ -277,3 +277,36 @@ fn a_model_folding_a_huge_tensor_is_refused_before_it_is_allocated() {
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("ConstantOfShape"), "{err}");
 }
+
+/// A task added to the manifest only: the controller's feature count no longer fits its
+/// ONNX. The error names the field and explains the count, not tract's matmul.
+#[test]
+fn a_task_count_that_does_not_fit_the_controller_is_named_by_field() {
+    let (_tmp, dir) = copy_default();
+    edit_manifest(&dir, |s| {
+        s.replace("\"towel_rub\"]", "\"towel_rub\", \"wave\"]")
+    });
+    let (e, msg) = open_err(&dir);
+    assert!(matches!(e, BundleError::Contract { .. }), "{e:?}");
+    assert!(
+        msg.contains("controller input \"features\"")
+            && msg.contains("[1, 269]")
+            && msg.contains("[1, 268]")
+            && msg.contains("6 tasks"),
+        "{msg}"
+    );
+    assert!(!msg.contains("matmul"), "{msg}");
+}
+
+#[test]
+fn duplicate_or_empty_task_names_are_refused() {
+    for (edit, expect) in [
+        ("\"push_plate\", \"pick_place\"", "listed twice"),
+        ("\"push_plate\", \" \"", "non-empty task name"),
+    ] {
+        let (_tmp, dir) = copy_default();
+        edit_manifest(&dir, |s| s.replace("\"push_plate\", \"push_box\"", edit));
+        let (_, msg) = open_err(&dir);
+        assert!(msg.contains("tasks[2]") && msg.contains(expect), "{msg}");
+    }
+}

@@ -66,7 +66,21 @@ impl Controller {
         let c = &m.controller;
         let k = m.mdn.components;
         let features = m.feature_len();
-        let mut inputs = vec![Port::new(&c.features_input, &[1, features])];
+        let blocks: Vec<String> = c
+            .features
+            .iter()
+            .map(|b| format!("{} {}", b.name(), m.block_len(*b)))
+            .collect();
+        let mut inputs = vec![
+            Port::new(&c.features_input, &[1, features]).explained(format!(
+                "controller.features = {}: {} values, from encoder.latent_size, the {} tasks \
+             and the {} joints",
+                blocks.join(" + "),
+                features,
+                m.tasks.len(),
+                m.joints.len()
+            )),
+        ];
         inputs.extend(c.state.iter().map(|s| Port::new(&s.input, &[1, s.size])));
         let mut outputs = vec![
             Port::new(&c.mu, &[1, k]),

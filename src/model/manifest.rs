@@ -130,6 +130,18 @@ pub enum FeatureBlock {
     JointIndex,
 }
 
+impl FeatureBlock {
+    /// Its name in `controller.features`.
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureBlock::Latent => "latent",
+            FeatureBlock::Task => "task",
+            FeatureBlock::PrevJoint => "prev_joint",
+            FeatureBlock::JointIndex => "joint_index",
+        }
+    }
+}
+
 /// One recurrent state tensor of the controller, carried from step to step.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -264,13 +276,18 @@ impl Manifest {
         self.controller
             .features
             .iter()
-            .map(|b| match b {
-                FeatureBlock::Latent => self.encoder.latent_size,
-                FeatureBlock::Task => self.tasks.len(),
-                FeatureBlock::PrevJoint => 1,
-                FeatureBlock::JointIndex => self.joints.len(),
-            })
+            .map(|b| self.block_len(*b))
             .sum()
+    }
+
+    /// Values in one feature block.
+    pub fn block_len(&self, b: FeatureBlock) -> usize {
+        match b {
+            FeatureBlock::Latent => self.encoder.latent_size,
+            FeatureBlock::Task => self.tasks.len(),
+            FeatureBlock::PrevJoint => 1,
+            FeatureBlock::JointIndex => self.joints.len(),
+        }
     }
 }
 

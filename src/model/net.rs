@@ -20,6 +20,8 @@ type State = TypedSimpleState;
 pub(crate) struct Port {
     pub(crate) name: String,
     pub(crate) shape: Vec<usize>,
+    /// Where the manifest's shape comes from, for errors (e.g. the feature blocks).
+    pub(crate) hint: Option<String>,
 }
 
 impl Port {
@@ -27,8 +29,32 @@ impl Port {
         Port {
             name: name.to_string(),
             shape: shape.to_vec(),
+            hint: None,
         }
     }
+
+    /// The same port, explaining its shape in errors.
+    pub fn explained(mut self, hint: String) -> Port {
+        self.hint = Some(hint);
+        self
+    }
+}
+
+/// The static shape an ONNX graph input declares, when every dimension is a number.
+fn declared_shape(proto: &tract_onnx::pb::ModelProto, name: &str) -> Option<Vec<usize>> {
+    use tract_onnx::pb::tensor_shape_proto::dimension::Value;
+    let g = proto.graph.as_ref()?;
+    let v = g.input.iter().find(|v| v.name == name)?;
+    let tract_onnx::pb::type_proto::Value::TensorType(tt) = v.r#type.as_ref()?.value.as_ref()?;
+    tt.shape
+        .as_ref()?
+        .dim
+        .iter()
+        .map(|d| match d.value {
+            Some(Value::DimValue(n)) => usize::try_from(n).ok(),
+            _ => None,
+        })
+        .collect()
 }
 
 pub(crate) struct Net {
@@ -77,6 +103,25 @@ impl Net {
             .map_err(|e| onnx_err(&file, format!("{e:#}")))?;
         // Before tract analyses (and const-folds) anything: see `budget`.
         super::budget::check_proto(&file, &proto, max_tensor_bytes)?;
+        // A shape the ONNX declares that disagrees with the manifest is named by field
+        // here, not left to surface as a matmul mismatch inside tract.
+        for p in inputs {
+            if let Some(decl) = declared_shape(&proto, &p.name)
+                && decl != p.shape
+            {
+                let why = p
+                    .hint
+                    .as_deref()
+                    .map(|h| format!(" ({h})"))
+                    .unwrap_or_default();
+                return Err(contract(
+                    &file,
+                    format!("{field} input {:?}", p.name),
+                    format!("shape {:?}{why}", p.shape),
+                    format!("shape {decl:?}"),
+                ));
+            }
+        }
         let mut model = onnx
             .model_for_proto_model(&proto)
             .map_err(|e| onnx_err(&file, format!("{e:#}")))?;

@@ -57,6 +57,18 @@ impl Manifest {
             "tasks",
             format!("1..={MAX_TASKS} task names"),
         )?;
+        for (i, t) in self.tasks.iter().enumerate() {
+            check(
+                !t.trim().is_empty(),
+                &format!("tasks[{i}]"),
+                "a non-empty task name",
+            )?;
+            check(
+                !self.tasks[..i].contains(t),
+                &format!("tasks[{i}]"),
+                format!("a name not used by another task ({t:?} is listed twice)"),
+            )?;
+        }
         check(
             !self.joints.is_empty() && self.joints.len() <= MAX_JOINTS,
             "joints",
