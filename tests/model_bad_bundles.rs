@@ -310,3 +310,41 @@ fn duplicate_or_empty_task_names_are_refused() {
         assert!(msg.contains("tasks[2]") && msg.contains(expect), "{msg}");
     }
 }
+
+/// `check` with every `encoder.*` golden entry deleted used to say ok (it checked only
+/// the controller). Both models' cases are required.
+#[test]
+fn a_bundle_without_encoder_golden_cases_is_refused() {
+    let (_tmp, dir) = copy_default();
+    edit_manifest(&dir, |s| {
+        s.lines()
+            .filter(|l| !l.contains("name = \"encoder."))
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+    let mut b = Bundle::open(&dir).unwrap();
+    let msg = b.check_golden().unwrap_err().to_string();
+    assert!(
+        msg.contains("golden tensor encoder.0.input") && msg.contains("missing"),
+        "{msg}"
+    );
+}
+
+/// A golden tensor whose listed shape does not match the model's output is named, not
+/// reported as an infinite error.
+#[test]
+fn a_golden_shape_mismatch_names_the_tensor() {
+    let (_tmp, dir) = copy_default();
+    edit_manifest(&dir, |s| {
+        s.replace(
+            "{ name = \"encoder.0.mean\", offset = 49152, shape = [1, 256] }",
+            "{ name = \"encoder.0.mean\", offset = 49152, shape = [1, 255] }",
+        )
+    });
+    let mut b = Bundle::open(&dir).unwrap();
+    let msg = b.check_golden().unwrap_err().to_string();
+    assert!(
+        msg.contains("encoder.0.mean") && msg.contains("holds 255 values") && !msg.contains("inf"),
+        "{msg}"
+    );
+}

@@ -75,6 +75,25 @@ impl Golden {
     pub fn has(&self, name: &str) -> bool {
         self.index.contains_key(name)
     }
+
+    /// Max abs error between `got` and tensor `name`; a size mismatch is an error that
+    /// names the tensor (not an infinite error).
+    fn diff(&self, name: &str, got: &[f32]) -> Result<f32, BundleError> {
+        let want = self.get(name)?;
+        if want.len() != got.len() {
+            return Err(BundleError::Golden {
+                file: self.file.clone(),
+                tensor: name.to_string(),
+                what: format!(
+                    "holds {} values, the model's output has {} (its shape in [golden].tensors \
+                     does not match the manifest)",
+                    want.len(),
+                    got.len()
+                ),
+            });
+        }
+        Ok(max_abs(got, want))
+    }
 }
 
 /// Max abs error per output group, from a replay.
@@ -144,7 +163,7 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
             .encode(g.get(&format!("encoder.{k}.input"))?, &mut latent)?;
         report.add(
             "encoder mean",
-            max_abs(&latent, g.get(&format!("encoder.{k}.mean"))?),
+            g.diff(&format!("encoder.{k}.mean"), &latent)?,
         );
         k += 1;
     }
@@ -157,15 +176,15 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
      -> Result<(), BundleError> {
         report.add(
             &format!("{what} mu"),
-            max_abs(out.mu(), g.get(&format!("{prefix}.{}", c.mu))?),
+            g.diff(&format!("{prefix}.{}", c.mu), out.mu())?,
         );
         report.add(
             &format!("{what} sigma"),
-            max_abs(out.sigma_raw(), g.get(&format!("{prefix}.{}", c.sigma))?),
+            g.diff(&format!("{prefix}.{}", c.sigma), out.sigma_raw())?,
         );
         report.add(
             &format!("{what} alpha"),
-            max_abs(out.alpha_logits(), g.get(&format!("{prefix}.{}", c.alpha))?),
+            g.diff(&format!("{prefix}.{}", c.alpha), out.alpha_logits())?,
         );
         Ok(())
     };
@@ -183,10 +202,7 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
             .step(g.get(&format!("{p}.features"))?, &mut out)?;
         compare(&mut report, "step", &out, &p)?;
         for (i, s) in c.state.iter().enumerate() {
-            let err = max_abs(
-                bundle.controller.state(i)?,
-                g.get(&format!("{p}.{}", s.output))?,
-            );
+            let err = g.diff(&format!("{p}.{}", s.output), bundle.controller.state(i)?)?;
             report.add("step state", err);
         }
         k += 1;
@@ -203,20 +219,30 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
     }
     if t > 0 {
         for (i, s) in c.state.iter().enumerate() {
-            let err = max_abs(
+            let err = g.diff(
+                &format!("rollout.final.{}", s.output),
                 bundle.controller.state(i)?,
-                g.get(&format!("rollout.final.{}", s.output))?,
-            );
+            )?;
             report.add("rollout final state", err);
         }
     }
     bundle.controller.reset();
-    if report.rows.is_empty() {
-        return Err(BundleError::Golden {
-            file: g.file.clone(),
-            tensor: "-".into(),
-            what: "no golden cases found".into(),
-        });
+    // A bundle must prove both models: cases for the encoder and for controller steps
+    // (deleting them would otherwise leave a check that checks nothing).
+    for (what, case) in [
+        ("encoder mean", "encoder.0.input"),
+        ("step mu", "step.0.features"),
+    ] {
+        if !report.rows.iter().any(|r| r.0 == what && r.1 > 0) {
+            return Err(BundleError::Golden {
+                file: g.file.clone(),
+                tensor: case.into(),
+                what: "missing: every bundle needs golden cases for the encoder \
+                       (encoder.K.input/mean) and the controller (step.K.*); re-export it with \
+                       tools/armpilot_export"
+                    .into(),
+            });
+        }
     }
     Ok(report)
 }
