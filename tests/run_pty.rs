@@ -62,6 +62,12 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
         line.contains("T250"),
         "group moves carry T = the 4 Hz period: {line:?}"
     );
+    // SIGHUP with --bundle reloads that bundle (it used to be ignored without a word).
+    unsafe { libc::kill(child.id() as i32, libc::SIGHUP) };
+    let status_file = tmp.path().join("store/service-status.toml");
+    wait_for("the SIGHUP reload", 60, || {
+        std::fs::read_to_string(&status_file).is_ok_and(|s| s.contains("trigger = \"sighup\""))
+    });
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let t = Instant::now();
     let status = loop {
@@ -78,7 +84,9 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
     assert!(status.success(), "exit {status:?}\n{log}");
     assert!(
-        log.contains("task 1 started") && log.contains("stopped cleanly"),
+        log.contains("task 1 started")
+            && log.contains("SIGHUP: reloading")
+            && log.contains("stopped cleanly"),
         "{log}"
     );
     let board =

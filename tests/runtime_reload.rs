@@ -100,7 +100,7 @@ fn good_bundle_swaps_in_and_bad_one_is_refused() {
         rt.pipeline(),
         hup.clone(),
         Duration::from_millis(10),
-        None,
+        Default::default(),
     );
     rt.set_reloader(r);
     rt.tick().unwrap(); // the press

@@ -14,7 +14,7 @@ use crate::cli::model::default_bundle_dir;
 use anyhow::{Context, Result};
 use armpilot::board::BoardConfig;
 use armpilot::pipeline::{self, Origin, Pipeline};
-use armpilot::runtime::reload::Reloader;
+use armpilot::runtime::reload::{ReloadOptions, Reloader};
 use armpilot::runtime::{Runtime, devices};
 use armpilot::store::ServiceStatus;
 use sd_notify::NotifyState;
@@ -182,7 +182,10 @@ pub fn run(args: RunArgs) -> Result<()> {
         rt.pipeline(),
         hup,
         Duration::from_secs(1),
-        fallback,
+        ReloadOptions {
+            fallback,
+            fixed: args.bundle.clone(),
+        },
     );
     rt.set_reloader(reloader);
     let _ = sd_notify::notify(&[NotifyState::Ready]);

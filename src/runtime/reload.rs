@@ -2,7 +2,8 @@
 //! at a tick boundary.
 //!
 //! A housekeeping thread watches the store's `current` link (once per `poll`) and a
-//! SIGHUP flag (`systemctl reload armpilot`). On either it opens the bundle, checks its
+//! SIGHUP flag (`systemctl reload armpilot`); with `run --bundle DIR` only SIGHUP, which
+//! then reloads DIR (logged either way). On either it opens the bundle, checks its
 //! hashes and golden vectors and its fit to the board, and builds everything the loop
 //! needs (policy, preprocessor, buffers). The loop takes it with a non-blocking
 //! `try_recv` at the start of a tick; if a task is running, the new policy starts it
@@ -51,6 +52,17 @@ pub enum ReloadError {
     },
 }
 
+/// How the reloader follows bundles beyond the default (the store's `current`).
+#[derive(Debug, Clone, Default)]
+pub struct ReloadOptions {
+    /// Why the running bundle is a fallback (`run`'s start-up chain): written to the
+    /// status file until a reload succeeds.
+    pub fallback: Option<String>,
+    /// `run --bundle DIR`: SIGHUP reloads this directory (the operator's own, so no
+    /// signature is required) and the store's `current` is not followed.
+    pub fixed: Option<PathBuf>,
+}
+
 /// The result of the last reload attempt, for tests and `status`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum LastReload {
@@ -73,9 +85,8 @@ pub struct Reloader {
 
 impl Reloader {
     /// Watch `store_root` (and `hup`, set by the SIGHUP handler) every `poll`. `running`
-    /// is the bundle directory the loop runs now (reported in the status file);
-    /// `fallback`, why it is not the bundle the service should run (`run`'s fallback
-    /// chain), also reported there until a reload succeeds.
+    /// is the bundle directory the loop runs now (reported in the status file); `opts`
+    /// says whether it is a fallback and whether `--bundle` fixed the directory.
     pub fn spawn(
         board: BoardConfig,
         settings: LoopSettings,
@@ -83,7 +94,7 @@ impl Reloader {
         running: &Pipeline,
         hup: Arc<AtomicBool>,
         poll: Duration,
-        fallback: Option<String>,
+        opts: ReloadOptions,
     ) -> Reloader {
         let (tx, rx) = sync_channel::<Prepared>(1);
         let (back, back_rx) = sync_channel::<Prepared>(2);
@@ -96,7 +107,8 @@ impl Reloader {
             "startup",
             "loaded at start-up",
         );
-        status.fallback = fallback;
+        status.fallback = opts.fallback;
+        let fixed = opts.fixed;
         write_status(&status, &store_root);
         let (stop2, last2) = (stop.clone(), last.clone());
         let store = Store::open(&store_root).ok();
@@ -116,12 +128,20 @@ impl Reloader {
                         }
                     }
                     let want = if hup.swap(false, Ordering::SeqCst) {
-                        store.as_ref().and_then(Store::current).map(|d| (d, "sighup"))
-                    } else {
+                        let dir = fixed.clone().or_else(|| store.as_ref().and_then(Store::current));
+                        match &dir {
+                            Some(d) => log::info!("SIGHUP: reloading {}", d.display()),
+                            None => log::warn!("SIGHUP: the store has no current bundle; nothing to reload"),
+                        }
+                        dir.map(|d| (d, "sighup"))
+                    } else if fixed.is_none() {
                         watcher.as_mut().and_then(Watcher::poll).map(|d| (d, "current-changed"))
+                    } else {
+                        None
                     };
+                    let origin = if fixed.is_some() { Origin::CommandLine } else { Origin::Store };
                     if let Some((dir, trigger)) = want {
-                        match prepare(&board, &settings, &dir, trigger) {
+                        match prepare(&board, &settings, &dir, trigger, origin) {
                             Ok(p) => {
                                 let m = p.pipe.policy().bundle().manifest();
                                 let msg = format!("loaded {} {}", m.model.name, m.model.version);
@@ -183,8 +203,9 @@ fn prepare(
     s: &LoopSettings,
     dir: &Path,
     trigger: &'static str,
+    origin: Origin,
 ) -> Result<Prepared, ReloadError> {
-    let pipe = pipeline::prepare(board, dir, Origin::Store)?;
+    let pipe = pipeline::prepare(board, dir, origin)?;
     let fresh = pipe.settings();
     if fresh.period != s.period {
         return Err(ReloadError::Rate {
