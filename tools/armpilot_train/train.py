@@ -169,6 +169,9 @@ def main(argv=None) -> None:
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
     p.add_argument("--ctl-epochs", type=int, help="override the preset's controller epochs")
     p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
+    p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
+    p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
+    p.add_argument("--lr", type=float, help="override the preset's controller learning rate")
     p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
     p.add_argument("--name", default="armpilot-trained")
     p.add_argument("--model-version", default="1.0.0")
@@ -184,8 +187,9 @@ def main(argv=None) -> None:
     pr = dict(PRESETS[a.preset])
     if a.ctl_epochs is not None:
         pr["ctl_epochs"] = a.ctl_epochs
-    if a.vaegan_images is not None:
-        pr["vaegan_images"] = a.vaegan_images
+    for key in ("vaegan_images", "window", "ctl_batch", "lr"):
+        if getattr(a, key) is not None:
+            pr[key] = getattr(a, key)
     dev = torch.device(a.device)
     os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
     ckpt = os.path.join(a.out, "state.pt")
@@ -330,18 +334,23 @@ def main(argv=None) -> None:
     task_vector = a.single_task is None
 
     def evaluate(seqs):
+        """Validation NLL, and the mean abs error of the heaviest component's mu in
+        microseconds (pulse = 2000 y; teacher forced): a figure a roboticist can read."""
         if not seqs:
-            return float("nan")
+            return float("nan"), float("nan")
         net.controller.eval()
-        tot, n = 0.0, 0
+        tot, err, n = 0.0, 0.0, 0
         with torch.no_grad():
             for i in range(0, len(seqs), pr["ctl_batch"]):
                 x, y, m = batch_of([data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]],
                                    latents, cfg, task_vector)
                 mu, sr, al = seq(x.to(dev))
-                tot += mdn_nll(mu, sr, al, y.to(dev), m.to(dev)).item() * m.sum().item()
+                y, m = y.to(dev), m.to(dev)
+                tot += mdn_nll(mu, sr, al, y, m).item() * m.sum().item()
+                best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
+                err += ((best - y).abs() * m).sum().item()
                 n += m.sum().item()
-        return tot / max(n, 1)
+        return tot / max(n, 1), 2000.0 * err / max(n, 1)
 
     if st["stage"] == "controller":
         t0 = time.time() - st["seconds"].get("controller", 0.0)
@@ -363,9 +372,11 @@ def main(argv=None) -> None:
                 run = loss.item() if k == 0 else 0.95 * run + 0.05 * loss.item()
                 bar.show(min(i + bs, len(order)), f"nll {run:.3f}")
             st["epoch"] += 1
-            val = evaluate(split.val)
-            st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run, "val_nll": val})
-            log(f"controller epoch {st['epoch']}: train nll {run:.3f}, validation nll {val:.3f}")
+            val, val_us = evaluate(split.val)
+            st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run,
+                                  "val_nll": val, "val_mode_error_us": val_us})
+            log(f"controller epoch {st['epoch']}: train nll {run:.3f}, validation nll {val:.3f}, "
+                f"mode error {val_us:.0f} us")
             st["seconds"]["controller"] = time.time() - t0
             checkpoint()
         stage_done("controller")
