@@ -185,3 +185,35 @@ fn bench_sim_reports_the_speed_of_each_part() {
         "{stdout}"
     );
 }
+
+/// SIGINT during `sim` stops like `run`: summary printed, contact sheet written, exit 0
+/// (it used to die at once with 130 and nothing).
+#[test]
+fn sim_stops_cleanly_on_sigint_with_its_summary_and_sheet() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sheet = tmp.path().join("sheet.png");
+    let child = common::armpilot()
+        .args(["sim", "--task", "1", "--seconds", "600", "--realtime"])
+        .args(["--sheet", sheet.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("interrupted by a signal") && stdout.contains("per stage"),
+        "{stdout}"
+    );
+    assert!(
+        image::open(&sheet).is_ok(),
+        "contact sheet written: {stdout}"
+    );
+}

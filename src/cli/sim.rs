@@ -16,6 +16,8 @@ use armpilot::runtime::simboard::sim_board_config;
 use armpilot::sim::ContactSheet;
 use armpilot::sim::task::Task;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// The longest simulated run and the latest press, s.
@@ -139,8 +141,17 @@ pub fn run(args: SimArgs) -> Result<()> {
     let mut sheet = ContactSheet::new(6, 24, &board.arm);
     let every = (total_ticks / 24).max(1);
     let until = Duration::from_secs_f64(seconds);
+    // Ctrl-C / SIGTERM end the episode like `run` does: stop the runtime, print the
+    // summary, write the contact sheet.
+    let term = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, term.clone()).context("installing the signal handler")?;
+    }
     let mut n = 0u64;
     let outcome = loop {
+        if term.load(Ordering::Relaxed) {
+            break None;
+        }
         let s = ep.step()?;
         if s.ticked {
             let rt = ep.runtime().context("a bundle episode has a runtime")?;
@@ -189,6 +200,9 @@ pub fn run(args: SimArgs) -> Result<()> {
             "outcome: failure (not done within the {:.0} s limit)",
             o.seconds
         ),
+        None if term.load(Ordering::Relaxed) => {
+            println!("outcome: none (interrupted by a signal at {simulated:.1} s simulated)")
+        }
         None => println!("outcome: none yet (stopped at --seconds {seconds})"),
     }
     if let Some(parent) = args.sheet.parent() {
