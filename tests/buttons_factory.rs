@@ -89,3 +89,33 @@ fn gpio_backend_off_a_raspberry_pi_is_a_clear_error() {
         ButtonError::Gpio(_)
     ));
 }
+
+/// Garbage into the FIFO (a flood) is consumed a bounded amount per poll, so a tick is
+/// never stalled by it, and a real key behind it still gets through.
+#[test]
+fn a_fifo_flood_is_read_a_bounded_amount_per_poll_and_keys_still_arrive() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("buttons");
+    let mut cfg = config(ButtonBackend::Fifo);
+    cfg.fifo = Some(path.display().to_string());
+    let (mut b, _leds) = buttons::open(&cfg).unwrap();
+    let mut w = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+    let garbage = b"garbage!!\n".repeat(400); // 4000 bytes of bad lines
+    w.write_all(&garbage).unwrap();
+    w.write_all(b"3\n").unwrap();
+    drop(w);
+    let mut polls = 0;
+    let got = loop {
+        polls += 1;
+        assert!(polls < 100, "the key never arrived");
+        if let Some(e) = b.poll(Duration::from_millis(10 * polls)) {
+            break e;
+        }
+    };
+    assert_eq!(got, ButtonEvent::Task(2));
+    assert!(
+        polls as usize > 4000 / buttons::dev::MAX_DRAIN_BYTES,
+        "{polls} polls: each reads at most {} bytes",
+        buttons::dev::MAX_DRAIN_BYTES
+    );
+}

@@ -97,12 +97,15 @@ fn press_runs_commands_within_limits_then_stop_homes() {
     let (mut rt, sim) = start(
         sim_board_config().unwrap(),
         &[
+            (secs(0.4), ButtonEvent::Task(8)), // key 9 on a 5-task model: ignored, counted
+            (secs(0.6), ButtonEvent::Task(5)),
             (secs(1.0), ButtonEvent::Task(0)),
             (secs(6.0), ButtonEvent::Stop),
         ],
     );
     assert_home(&rt, &sim);
     let log = run_until(&mut rt, secs(8.0));
+    assert_eq!(rt.stats().counters.unknown_task_presses, 2);
     assert!(
         log.iter()
             .take_while(|e| e.0 < secs(1.0))

@@ -14,6 +14,7 @@
 //! Both feed the same [`Selector`](super::logic::Selector) as the GPIO buttons.
 
 use super::logic::{Batch, Edge, EdgeQueue, EdgeSource, PinRole, SelectorButtons};
+use super::throttle::{Throttle, suppressed_note};
 use super::{ButtonError, ButtonEvent, ButtonsConfig, TaskButtons};
 use std::io::{BufRead, Read};
 use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
@@ -26,6 +27,9 @@ pub const MAX_KEYS: usize = 16;
 /// Longest line read from the FIFO (longer ones are discarded).
 const MAX_LINE: usize = 256;
 
+/// Most bytes one `drain` reads from the FIFO: a flood is consumed over several ticks
+/// instead of stalling one (the rest stays in the pipe; the writer blocks or gets EAGAIN).
+pub const MAX_DRAIN_BYTES: usize = 1024;
 /// Parse one line of keys: `1`..`9` → task 0..8, `s`/`S`/`stop` → stop; blanks separate.
 /// `Err` names the first thing that is not a key (the whole line is then ignored).
 pub fn parse_line(line: &str) -> Result<heapless::Vec<PinRole, MAX_KEYS>, String> {
@@ -50,7 +54,14 @@ pub fn parse_line(line: &str) -> Result<heapless::Vec<PinRole, MAX_KEYS>, String
 }
 
 /// Key presses as edges (a key is a press; there are no releases to debounce).
-fn push_keys(line: &str, at: Duration, mut push: impl FnMut(Edge) -> bool, source: &str) {
+/// Warnings go through `throttle`.
+fn push_keys(
+    line: &str,
+    at: Duration,
+    mut push: impl FnMut(Edge) -> bool,
+    source: &dyn std::fmt::Display,
+    throttle: &mut Throttle,
+) {
     match parse_line(line) {
         Ok(keys) => {
             for role in keys {
@@ -58,12 +69,24 @@ fn push_keys(line: &str, at: Duration, mut push: impl FnMut(Edge) -> bool, sourc
                     role,
                     pressed: true,
                     at,
-                }) {
-                    log::warn!("buttons {source}: too many keys at once; {role} dropped");
+                }) && let Some(n) = throttle.allow(at)
+                {
+                    log::warn!(
+                        "buttons {source}: too many keys at once; {role} dropped{}",
+                        suppressed_note(n)
+                    );
                 }
             }
         }
-        Err(e) => log::warn!("buttons {source}: ignored line {line:?}: {e}"),
+        Err(e) => {
+            if let Some(n) = throttle.allow(at) {
+                let shown: String = line.chars().take(40).collect();
+                log::warn!(
+                    "buttons {source}: ignored line {shown:?}: {e}{}",
+                    suppressed_note(n)
+                );
+            }
+        }
     }
 }
 
@@ -75,6 +98,7 @@ pub struct FifoSource {
     overlong: bool,
     warned: bool,
     dropped: u64,
+    throttle: Throttle,
 }
 
 fn dev_err(path: &Path, what: impl Into<String>) -> ButtonError {
@@ -116,6 +140,7 @@ impl FifoSource {
             overlong: false,
             warned: false,
             dropped: 0,
+            throttle: Throttle::default(),
         };
         s.file = Some(
             s.open()
@@ -144,7 +169,8 @@ impl FifoSource {
                         false
                     }
                 },
-                &self.path.display().to_string(),
+                &self.path.display(),
+                &mut self.throttle,
             );
         }
         self.line.clear();
@@ -170,10 +196,14 @@ impl EdgeSource for FifoSource {
             }
         }
         let mut buf = [0u8; 128];
+        let mut budget = MAX_DRAIN_BYTES;
         loop {
             let Some(file) = self.file.as_mut() else {
                 return;
             };
+            if budget == 0 {
+                return; // the rest next poll
+            }
             match file.read(&mut buf) {
                 Ok(0) => {
                     // Every writer has gone: finish an unterminated line and reopen. The new
@@ -188,14 +218,18 @@ impl EdgeSource for FifoSource {
                     return;
                 }
                 Ok(n) => {
+                    budget = budget.saturating_sub(n);
                     for &b in &buf[..n] {
                         if b == b'\n' {
                             self.end_line(now, out);
                         } else if self.line.push(b).is_err() && !self.overlong {
-                            log::warn!(
-                                "buttons {}: line longer than {MAX_LINE} bytes ignored",
-                                self.path.display()
-                            );
+                            if let Some(n) = self.throttle.allow(now) {
+                                log::warn!(
+                                    "buttons {}: line longer than {MAX_LINE} bytes ignored{}",
+                                    self.path.display(),
+                                    suppressed_note(n)
+                                );
+                            }
                             self.overlong = true;
                         }
                     }
@@ -251,6 +285,7 @@ impl DevButtons {
         std::thread::Builder::new()
             .name("buttons-stdin".into())
             .spawn(move || {
+                let mut throttle = Throttle::default();
                 for line in std::io::stdin().lock().lines() {
                     match line {
                         Ok(l) => push_keys(
@@ -260,7 +295,8 @@ impl DevButtons {
                                 tq.push(e);
                                 true
                             },
-                            "stdin",
+                            &"stdin",
+                            &mut throttle,
                         ),
                         Err(e) => {
                             log::warn!("buttons stdin: {e}");

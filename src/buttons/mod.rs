@@ -21,6 +21,7 @@
 pub mod dev;
 pub mod gpio;
 pub mod logic;
+pub mod throttle;
 
 use crate::field::FieldError;
 use serde::Deserialize;

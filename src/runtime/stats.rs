@@ -118,6 +118,8 @@ pub struct Counters {
     pub reloads: u64,
     /// Live reloads that failed (the old bundle kept running).
     pub reload_failures: u64,
+    /// Task presses beyond the model's task count (ignored; the first is logged).
+    pub unknown_task_presses: u64,
 }
 
 /// Per-stage timing rings and the counters of one control loop.

@@ -7,6 +7,7 @@ use super::state::{Action, FaultKind, StopReason, TaskState};
 use super::stats::Stage;
 use super::{Runtime, RuntimeError};
 use crate::alloc_probe::in_device;
+use crate::buttons::ButtonEvent;
 use crate::servo::ServoError;
 use std::time::{Duration, Instant};
 
@@ -75,6 +76,20 @@ impl Runtime {
         }
         let tasks = self.pipe.policy.bundle().manifest().tasks.len();
         while let Some(e) = in_device(|| self.dev.buttons.poll(now)) {
+            if let ButtonEvent::Task(k) = e
+                && usize::from(k) >= tasks
+            {
+                // Warned once; the rest are counted (a flood must not flood the log).
+                self.stats.counters.unknown_task_presses += 1;
+                if self.stats.counters.unknown_task_presses == 1 {
+                    log::warn!(
+                        "task button {} pressed, but the model has {tasks} tasks: ignored \
+                         (further ones are counted in the stats, not logged)",
+                        u16::from(k) + 1
+                    );
+                }
+                continue;
+            }
             match self.state.on_event(e, now, tasks) {
                 Action::Start(k) => {
                     self.pipe.policy.reset(usize::from(k))?;
