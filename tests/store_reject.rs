@@ -300,3 +300,36 @@ fn not_a_bundle() {
         &["manifest.toml", "missing"],
     );
 }
+
+#[test]
+fn a_compressed_tar_is_named_as_such() {
+    for (magic, kind) in [
+        (&[0x1f, 0x8b, 8, 0, 0, 0][..], "gzip"),
+        (&[0x28, 0xb5, 0x2f, 0xfd, 0, 0][..], "zstd"),
+        (b"BZh91A", "bzip2"),
+    ] {
+        let mut bytes = magic.to_vec();
+        bytes.extend(std::iter::repeat_n(0x9c, 2000)); // binary junk after it
+        refused(
+            |_, s, o| tar(s, o, bytes),
+            &[kind, "compressed", "not a plain tar"],
+        );
+    }
+}
+
+#[test]
+fn random_bytes_give_a_message_without_control_characters() {
+    let bytes: Vec<u8> = (0..4096u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    refused(
+        |_, s, o| {
+            let r = tar(s, o, bytes);
+            if let Err(e) = &r {
+                assert!(!e.chars().any(|c| c.is_control()), "{e:?}");
+            }
+            r
+        },
+        &["test.tar"],
+    );
+}

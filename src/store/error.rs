@@ -78,6 +78,16 @@ pub enum StoreError {
         what: &'static str,
     },
 
+    /// The store's disk is full (a write into the store failed with ENOSPC).
+    #[error(
+        "writing {path}: no space left on the store's disk: free some (`armpilot gc --keep 1` \
+         removes old versions; `df -h` shows what is left) and install again"
+    )]
+    NoSpace {
+        /// The file being written.
+        path: PathBuf,
+    },
+
     /// The tar archive is malformed, unsafe or over the size limit.
     #[error("archive {archive}: {what}")]
     Archive {

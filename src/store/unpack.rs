@@ -106,6 +106,101 @@ fn wanted_files(dir: &Path, label: &str) -> Result<Vec<String>, StoreError> {
     Ok(names)
 }
 
+/// `text` with control characters (raw bytes of a binary file quoted by the tar
+/// parser) escaped, so a message never rewrites the operator's terminal.
+fn printable(text: &str) -> String {
+    text.chars()
+        .flat_map(|c| {
+            if c.is_control() {
+                c.escape_default().collect::<Vec<_>>()
+            } else {
+                vec![c]
+            }
+        })
+        .collect()
+}
+
+/// Read until `buf` is full or the input ends; the bytes read.
+fn read_up_to(r: &mut dyn Read, buf: &mut [u8]) -> io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// The compression format whose magic number starts `head`, if any.
+fn compression(head: &[u8]) -> Option<&'static str> {
+    const MAGIC: [(&[u8], &str); 4] = [
+        (&[0x1f, 0x8b], "gzip"),
+        (&[0xfd, b'7', b'z', b'X', b'Z', 0], "xz"),
+        (&[0x28, 0xb5, 0x2f, 0xfd], "zstd"),
+        (b"BZh", "bzip2"),
+    ];
+    MAGIC
+        .iter()
+        .find(|(m, _)| head.starts_with(m))
+        .map(|(_, k)| *k)
+}
+
+/// Copy `input` to a new file `to` (fsync'd), refusing more than `budget` bytes. A read
+/// error is the source's fault (truncated or corrupt); a write error is the store's (a
+/// full disk says so, with the way out).
+fn copy_limited(
+    input: &mut dyn Read,
+    out: &mut File,
+    to: &Path,
+    budget: u64,
+    label: &str,
+) -> Result<u64, StoreError> {
+    let mut buf = vec![0u8; 64 << 10];
+    let mut n: u64 = 0;
+    loop {
+        let k = match input.read(&mut buf) {
+            Ok(0) => return Ok(n),
+            Ok(k) => k,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) if e.kind() == io::ErrorKind::FileTooLarge => {
+                return Err(too_large(label, budget));
+            }
+            Err(e) => {
+                return Err(StoreError::Archive {
+                    archive: label.into(),
+                    what: format!(
+                        "reading {}: {e} (truncated or corrupt?)",
+                        to.file_name().unwrap_or_default().to_string_lossy()
+                    ),
+                });
+            }
+        };
+        n += k as u64;
+        if n > budget {
+            return Err(too_large(label, budget));
+        }
+        out.write_all(&buf[..k]).map_err(|e| write_err(to, e))?;
+    }
+}
+
+/// A failed write into the store; a full disk names the way out.
+pub(crate) fn write_err(to: &Path, e: io::Error) -> StoreError {
+    if e.raw_os_error() == Some(libc::ENOSPC) || e.kind() == io::ErrorKind::StorageFull {
+        StoreError::NoSpace {
+            path: to.to_path_buf(),
+        }
+    } else {
+        StoreError::Io {
+            op: "write",
+            path: to.to_path_buf(),
+            source: e,
+        }
+    }
+}
+
 /// Copy `input` to a new file `to` (fsync'd), refusing more than `budget` bytes.
 fn write_file(
     input: &mut dyn Read,
@@ -132,19 +227,9 @@ fn write_file(
                 }
             }
         })?;
-    let mut limited = input.take(budget.saturating_add(1));
-    let n = io::copy(&mut limited, &mut out).map_err(|e| StoreError::Archive {
-        archive: label.into(),
-        what: format!(
-            "reading {}: {e} (truncated or corrupt?)",
-            to.file_name().unwrap_or_default().to_string_lossy()
-        ),
-    })?;
-    if n > budget {
-        return Err(too_large(label, budget));
-    }
-    out.flush().map_err(io_err("write", to))?;
-    out.sync_all().map_err(io_err("fsync", to))?;
+    let n = copy_limited(input, &mut out, to, budget, label)?;
+    out.flush().map_err(|e| write_err(to, e))?;
+    out.sync_all().map_err(|e| write_err(to, e))?;
     Ok(n)
 }
 
@@ -190,10 +275,22 @@ pub(crate) fn unpack_tar(
     fs::create_dir(&raw).map_err(io_err("create directory", &raw))?;
     let bad = |what: String| StoreError::Archive {
         archive: label.into(),
-        what,
+        what: printable(&what),
     };
+    // A compressed "tar" would otherwise fail deep in the header parser with raw bytes
+    // in the message: say what it is and how to send it.
+    let mut magic = [0u8; 6];
+    let got = read_up_to(reader, &mut magic).map_err(|e| bad(format!("reading: {e}")))?;
+    if let Some(kind) = compression(&magic[..got]) {
+        return Err(bad(format!(
+            "this is a {kind}-compressed file, not a plain tar: send it uncompressed \
+             (`tar -C DIR -cf - . | armpilot install -`, or decompress it first)"
+        )));
+    }
+    let head: &[u8] = &magic[..got];
+    let mut chained = head.chain(reader);
     let mut archive = tar::Archive::new(Capped {
-        inner: reader,
+        inner: &mut chained,
         left: max_bytes.saturating_add(HEADER_ALLOWANCE),
     });
     let entries = archive
@@ -329,5 +426,32 @@ fn log_ignored(root: &Path, label: &str) {
                 e.file_name().to_string_lossy()
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_named_with_the_way_out() {
+        let e = write_err(
+            Path::new("/s/staging/x/encoder.onnx"),
+            io::Error::from_raw_os_error(libc::ENOSPC),
+        );
+        let m = e.to_string();
+        assert!(
+            m.contains("encoder.onnx") && m.contains("no space left") && m.contains("armpilot gc"),
+            "{m}"
+        );
+        let e = write_err(Path::new("/s/x"), io::Error::from_raw_os_error(libc::EIO));
+        assert!(matches!(e, StoreError::Io { op: "write", .. }), "{e:?}");
+    }
+
+    #[test]
+    fn magic_numbers() {
+        assert_eq!(compression(&[0x1f, 0x8b, 8]), Some("gzip"));
+        assert_eq!(compression(b"ustar"), None);
+        assert_eq!(compression(&[]), None);
     }
 }
