@@ -316,6 +316,18 @@ fn service_status_round_trips_and_drives_status_check() {
     );
     assert!(String::from_utf8_lossy(&out.stdout).contains("last reload: FAILED (sighup"));
     assert!(status(&[]).status.success(), "plain status only reports");
+
+    // A corrupt status file: plain status still shows the store; --check fails and says why.
+    fs::write(root.join("service-status.toml"), b"pid = \"\x01garbage").unwrap();
+    let out = status(&[]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("current:") && text.contains("unreadable"),
+        "{text}"
+    );
+    let out = status(&["--check"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("service-status.toml"));
 }
 
 #[test]
