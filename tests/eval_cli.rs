@@ -217,3 +217,31 @@ fn sim_stops_cleanly_on_sigint_with_its_summary_and_sheet() {
         "contact sheet written: {stdout}"
     );
 }
+
+/// `bench --soak`: the whole runtime with faults injected; memory and safety reported.
+#[test]
+fn bench_soak_reports_memory_growth_and_no_safety_violation() {
+    let out = common::armpilot()
+        .args(["--log", "warn", "bench", "--soak", "1000"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("resident memory:")
+            && stdout.contains("growth")
+            && stdout.contains("safety violations: 0")
+            && stdout.contains("ticks 1000"),
+        "{stdout}"
+    );
+    let bad = common::armpilot()
+        .args(["bench", "--soak", "5"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--soak 5"));
+}

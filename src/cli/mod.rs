@@ -18,4 +18,6 @@ pub mod servo;
 pub mod sim;
 #[cfg(feature = "sim")]
 pub mod simbench;
+#[cfg(feature = "sim")]
+pub mod soak;
 pub mod store;

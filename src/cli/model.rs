@@ -42,6 +42,11 @@ pub struct BenchArgs {
     #[cfg(feature = "sim")]
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
+    /// Soak: this many ticks of the whole runtime on the simulated board with camera
+    /// stalls, link drops and reloads injected; resident memory and safety reported.
+    #[cfg(feature = "sim")]
+    #[arg(long, value_name = "TICKS")]
+    pub soak: Option<u64>,
 }
 
 /// Validate a bundle and replay its golden vectors; an error (exit 1) on any mismatch.
@@ -117,6 +122,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         bail!("--iterations {}: expected 1..=10000000", args.iterations);
     }
     let n = args.iterations;
+    #[cfg(feature = "sim")]
+    if let Some(t) = args.soak {
+        return super::soak::soak(t);
+    }
     #[cfg(feature = "sim")]
     if args.sim {
         if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 1e4) {
