@@ -10,7 +10,8 @@
 //!    [`Origin`] requires one (a bundle from the store or the board config does; one the
 //!    operator names with `--bundle`, and the packaged default, do not);
 //! 3. both ONNX files loaded by tract with every shape fixed and checked, then the golden
-//!    vectors replayed;
+//!    vectors replayed (format 2 bundles also from a raw 8-bit frame through our own
+//!    preprocessing and feature assembly: `policy::raw_golden`);
 //! 4. the fit to this board (`board::fit`);
 //! 5. the preprocessor for this camera (crop, size), the joint map, the policy with the
 //!    board's bias and seed, and one untimed warm-up tick — so nothing of this is paid on
@@ -195,6 +196,36 @@ impl Pipeline {
     }
 }
 
+/// The raw-image golden case (format 2, `policy::raw_golden`) added to `report`;
+/// a row over the tolerance refuses the bundle.
+pub fn with_raw_case(
+    policy: &mut Policy,
+    mut report: GoldenReport,
+    dir: &Path,
+) -> Result<GoldenReport, PrepareError> {
+    let rows = match crate::policy::raw_golden::replay_raw(policy) {
+        Ok(Some(rows)) => rows,
+        Ok(None) => return Ok(report),
+        Err(PolicyError::Model(e)) => return Err(PrepareError::Golden(e)),
+        Err(e) => return Err(PrepareError::WarmUp(e)),
+    };
+    for (what, err) in rows {
+        report.rows.push((what.to_string(), 1, err));
+        if err.is_nan() || err > report.tolerance {
+            return Err(PrepareError::Golden(BundleError::Mismatch {
+                path: dir.display().to_string(),
+                what: format!(
+                    "{what} (the manifest's channel_order, mean/std, crop or controller.features \
+                     differ from what the network was exported with)"
+                ),
+                error: err,
+                tolerance: report.tolerance,
+            }));
+        }
+    }
+    Ok(report)
+}
+
 /// Open the bundle in `dir` for this board (see the module docs for every step).
 pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeline, PrepareError> {
     let manifest = crate::model::verify_files(dir).map_err(PrepareError::Files)?;
@@ -212,6 +243,7 @@ pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeli
     let settings = LoopSettings::resolve(board, &bundle);
     let map = JointMap::new(board, &bundle);
     let mut policy = Policy::new(bundle, settings.bias, settings.seed);
+    let golden = with_raw_case(&mut policy, golden, dir)?;
     let image = vec![0.0; policy.image_len()];
     // A few untimed ticks, so the first real tick is not the slowest (and a model that
     // cannot run is refused here, not on the control thread).

@@ -165,7 +165,7 @@ fn unknown_manifest_key() {
 fn wrong_format_version() {
     let (_t, dir) = copy_default();
     edit_manifest(&dir, |s| {
-        s.replace("format_version = 1", "format_version = 2")
+        s.replace("format_version = 2", "format_version = 3")
     });
     let (e, msg) = open_err(&dir);
     assert!(
@@ -347,4 +347,55 @@ fn a_golden_shape_mismatch_names_the_tensor() {
         msg.contains("encoder.0.mean") && msg.contains("holds 255 values") && !msg.contains("inf"),
         "{msg}"
     );
+}
+
+/// Mistakes the ready-made golden tensors cannot see, caught by the raw-image case
+/// (format 2): each manifest edit leaves every tensor case passing but changes what our
+/// preprocessing or feature assembly feeds the network.
+#[test]
+fn the_raw_image_case_catches_preprocessing_and_feature_order_mistakes() {
+    use armpilot::pipeline::with_raw_case;
+    use armpilot::policy::Policy;
+    for (from, to) in [
+        ("channel_order = \"rgb\"", "channel_order = \"bgr\""),
+        ("mean = [0.5, 0.5, 0.5]", "mean = [0.45, 0.5, 0.5]"),
+        ("crop = [0.0, 0.0, 1.0, 1.0]", "crop = [0.0, 0.0, 1.0, 0.9]"),
+        (
+            "features = [\"latent\", \"task\", \"prev_joint\", \"joint_index\"]",
+            "features = [\"task\", \"latent\", \"prev_joint\", \"joint_index\"]",
+        ),
+    ] {
+        let (_t, dir) = copy_default();
+        edit_manifest(&dir, |s| s.replace(from, to));
+        let mut b = Bundle::open(&dir).unwrap();
+        let report = b.check_golden().unwrap_or_default();
+        let mut policy = Policy::new(b, 1.0, 0);
+        let e = with_raw_case(&mut policy, report, &dir)
+            .expect_err(&format!("{to} must fail the raw-image case"))
+            .to_string();
+        assert!(
+            e.contains("raw image") && e.contains("channel_order"),
+            "{to}: {e}"
+        );
+    }
+    // Unchanged, it passes, and so does every row.
+    let (_t, dir) = copy_default();
+    let mut b = Bundle::open(&dir).unwrap();
+    let report = b.check_golden().unwrap();
+    let mut policy = Policy::new(b, 1.0, 0);
+    let r = with_raw_case(&mut policy, report, &dir).unwrap();
+    assert!(r.passed() && r.rows.iter().any(|row| row.0 == "raw image: latent"));
+}
+
+#[test]
+fn a_format_2_bundle_without_its_raw_image_is_refused() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| {
+        s.lines()
+            .filter(|l| !l.starts_with("raw_image = "))
+            .collect::<Vec<_>>()
+            .join("\n")
+    });
+    let (_, msg) = open_err(&dir);
+    assert!(msg.contains("golden.raw_image"), "{msg}");
 }

@@ -59,6 +59,7 @@ fn install_activates_and_second_install_keeps_previous() {
             "controller.onnx",
             "encoder.onnx",
             "golden.bin",
+            "golden_raw.png",
             "manifest.toml"
         ]
     );

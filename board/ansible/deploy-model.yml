@@ -1,7 +1,7 @@
 # Ship an armpilot model bundle to a fleet: the same steps as tools/deploy, with Ansible's
 # inventory, batching and reporting (see docs/shipping.md, "A fleet").
 #
-#   tar -C models/mine -cf /tmp/mine.tar manifest.toml manifest.sig encoder.onnx controller.onnx golden.bin
+#   tar -C models/mine -cf /tmp/mine.tar .        (every file the manifest lists; format 2 adds golden_raw.png)
 #   ansible-playbook -i board/ansible/inventory.example.ini board/ansible/deploy-model.yml \
 #       -e bundle_tar=/tmp/mine.tar
 #

@@ -75,6 +75,14 @@ pub fn check(args: CheckArgs) -> Result<()> {
     );
     println!("  sha256 of {} files verified", m.files.len());
     let report = armpilot::model::golden::replay(&mut b)?;
+    // Format 2: the raw frame through our preprocessing and feature assembly.
+    let bias = b.manifest().mdn.default_bias;
+    let mut policy = armpilot::policy::Policy::new(b, bias, 0);
+    let raw = armpilot::pipeline::with_raw_case(&mut policy, report.clone(), &dir);
+    let (report, raw_err) = match raw {
+        Ok(r) => (r, None),
+        Err(e) => (report, Some(e)),
+    };
     println!("  golden vectors (tolerance {:e}):", report.tolerance);
     for (what, n, err) in &report.rows {
         let mark = if *err <= report.tolerance {
@@ -83,6 +91,14 @@ pub fn check(args: CheckArgs) -> Result<()> {
             "MISMATCH"
         };
         println!("    {what:<22} {n:>3} cases  max abs error {err:.3e}  {mark}");
+    }
+    if policy.bundle().manifest().format_version < 2 {
+        println!(
+            "  format 1: no raw-image case (re-export with tools/armpilot_export to check preprocessing)"
+        );
+    }
+    if let Some(e) = raw_err {
+        return Err(e).with_context(|| format!("bundle {}", dir.display()));
     }
     if !report.passed() {
         bail!(

@@ -9,7 +9,9 @@ use serde::Deserialize;
 use std::collections::BTreeMap;
 
 /// Format version this runtime reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest bundle format this runtime still reads (format 1: no raw-image golden case).
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 /// Upper bounds of the fixed-size buffers in the policy (checked at load).
 pub const MAX_JOINTS: usize = 8;
 /// Most task names a manifest may list.
@@ -21,7 +23,7 @@ pub const MAX_COMPONENTS: usize = 64;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
-    /// Bundle format version; must equal [`FORMAT_VERSION`].
+    /// Bundle format version: [`OLDEST_FORMAT_VERSION`]..=[`FORMAT_VERSION`].
     pub format_version: u32,
     /// `[model]`: name, version and description.
     pub model: ModelInfo,
@@ -240,6 +242,14 @@ pub struct GoldenSpec {
     pub tolerance: f32,
     /// The tensors stored in the file.
     pub tensors: Vec<GoldenTensor>,
+    /// Format 2: an 8-bit RGB frame (a PNG in the bundle, listed in `[files]`) that
+    /// `check` runs through the runtime's own preprocessing (crop, area average, channel
+    /// order, mean/std) and feature assembly, against `raw.0.mean|mu|sigma_raw|alpha_logits`.
+    #[serde(default)]
+    pub raw_image: Option<String>,
+    /// The task index of the raw case's first controller step.
+    #[serde(default)]
+    pub raw_task: Option<usize>,
 }
 
 /// One tensor in the golden file.

@@ -11,6 +11,7 @@
 //! (tract allocates inside its runs; see `alloc_probe`).
 
 pub mod mdn;
+pub mod raw_golden;
 pub use crate::rng;
 
 use crate::model::manifest::{FeatureBlock, MAX_JOINTS, SigmaActivation};
@@ -170,18 +171,9 @@ impl Policy {
         if self.task.is_none() {
             return Err(PolicyError::Idle);
         }
-        for j in 0..self.joints {
-            if let Some(at) = self.layout.prev {
-                self.features[at] = self.prev;
-            }
-            if let Some(at) = self.layout.joint {
-                let onehot = &mut self.features[at..at + self.joints];
-                onehot.fill(0.0);
-                onehot[j] = 1.0;
-            }
-            self.bundle
-                .controller
-                .step(&self.features, &mut self.params)?;
+        let joints = self.joints;
+        for (j, slot) in out.iter_mut().enumerate().take(joints) {
+            self.step(j)?;
             let joint = joint_name(j);
             Mixture::from_params(&self.params, self.activation, self.bias, &mut self.mixture)
                 .map_err(|source| PolicyError::Sample { joint, source })?;
@@ -192,10 +184,44 @@ impl Policy {
                     source: SampleError::Overflow { value: y },
                 });
             }
-            out[j] = y;
+            *slot = y;
             self.prev = y;
         }
         Ok(())
+    }
+
+    /// One controller step for joint `j`: the previous value and the joint one-hot
+    /// written into the features (in the manifest's block order), the mixture into
+    /// `self.params`.
+    fn step(&mut self, j: usize) -> Result<(), PolicyError> {
+        if let Some(at) = self.layout.prev {
+            self.features[at] = self.prev;
+        }
+        if let Some(at) = self.layout.joint {
+            let onehot = &mut self.features[at..at + self.joints];
+            onehot.fill(0.0);
+            onehot[j] = 1.0;
+        }
+        self.bundle
+            .controller
+            .step(&self.features, &mut self.params)?;
+        Ok(())
+    }
+
+    /// The raw mixture of the first joint of the first tick of `task` on `image`
+    /// (state reset), through the same feature assembly as [`decide`](Self::decide):
+    /// what the raw-image golden case checks. Leaves the policy idle.
+    pub fn first_step(
+        &mut self,
+        task: usize,
+        image: &[f32],
+    ) -> Result<(&[f32], &MdnParams), PolicyError> {
+        self.reset(task)?;
+        self.encode(image)?;
+        self.step(0)?;
+        self.bundle.controller.reset();
+        self.clear();
+        Ok((&self.latent, &self.params))
     }
 
     /// One whole tick: encode, then decide.

@@ -8,7 +8,8 @@ use sha2::{Digest, Sha256};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-pub const FILES: [&str; 4] = [
+pub const FILES: [&str; 5] = [
+    "golden_raw.png",
     "manifest.toml",
     "encoder.onnx",
     "controller.onnx",

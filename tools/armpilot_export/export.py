@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import onnxruntime as ort
+from PIL import Image
 import torch
 
 from .model import JOINTS, TASKS, ArmPilotNet, Config, EncoderMean, init_seeded
@@ -37,6 +38,9 @@ PULSE["gripper"] = (2400.0, -1400.0)
 ENCODER_FILE = "encoder.onnx"
 CONTROLLER_FILE = "controller.onnx"
 GOLDEN_FILE = "golden.bin"
+RAW_IMAGE_FILE = "golden_raw.png"  # format 2: an 8-bit frame checked through our preprocessing
+RAW_SCALE = 2  # the raw frame is RAW_SCALE x the network input: an exact box average
+FORMAT_VERSION = 2
 MANIFEST_FILE = "manifest.toml"
 
 
@@ -251,7 +255,30 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
         state, tstate = list(outs[3:]), list(touts[3:])
     for (_, o), s in zip(sn, state):
         gold.add(f"rollout.final.{o}", s)
-    return gold, errs, min_gap
+
+    # raw: an 8-bit RGB frame (RAW_IMAGE_FILE, RAW_SCALE x the input size) through the
+    # manifest's preprocessing — crop [0,0,1,1], area average (here an exact box of
+    # RAW_SCALE^2 pixels), channel order, mean/std, layout — then the encoder, then the
+    # first controller step of task ROLLOUT_TASK from a zero state with the features in
+    # the manifest's order. The runtime redoes all of it with its own code (`check`).
+    raw = synthetic_image(cfg.image_size * RAW_SCALE)
+    n = cfg.image_size
+    boxed = raw.astype(np.float64).reshape(n, RAW_SCALE, n, RAW_SCALE, 3).mean(axis=(1, 3))
+    x = boxed / 255.0
+    x = (x - np.asarray(IMAGE_MEAN)) / np.asarray(IMAGE_STD)
+    img = np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
+    (mean,) = enc.run(["mean"], {"image": img})
+    task = np.zeros((1, cfg.num_tasks), np.float32)
+    task[0, ROLLOUT_TASK] = 1.0
+    joint = np.zeros((1, nj), np.float32)
+    joint[0, 0] = 1.0
+    feats = np.concatenate([mean, task, np.float32([[0.0]]), joint], axis=1).astype(np.float32)
+    zero = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
+    outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, zero)}})
+    gold.add("raw.0.mean", mean)
+    for name, o in zip(["mu", "sigma_raw", "alpha_logits"], outs[:3]):
+        gold.add(f"raw.0.{name}", o)
+    return gold, errs, min_gap, raw
 
 
 # --------------------------------------------------------------------------- manifest
@@ -273,7 +300,7 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L = []
     L.append("# armpilot model bundle, written by tools/armpilot_export (do not edit by hand:")
     L.append("# the sha256 entries in [files] cover every other file of the bundle).")
-    L.append("format_version = 1")
+    L.append(f"format_version = {FORMAT_VERSION}")
     L.append("tasks = [" + ", ".join(toml_str(t) for t in TASKS) + "]")
     L.append("")
     L.append("[model]")
@@ -330,6 +357,8 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L.append("[golden]")
     L.append(f'file = "{GOLDEN_FILE}"')
     L.append(f"tolerance = {GOLDEN_TOLERANCE!r}")
+    L.append(f'raw_image = "{RAW_IMAGE_FILE}"  # raw.0.*: this frame through the runtime\'s preprocessing')
+    L.append(f"raw_task = {ROLLOUT_TASK}")
     L.append("tensors = [")
     for name, off, shape in gold.tensors:
         L.append(f'  {{ name = "{name}", offset = {off}, shape = [{", ".join(map(str, shape))}] }},')
@@ -376,12 +405,13 @@ def export_bundle(
         ["mu", "sigma_raw", "alpha_logits"] + [o for _, o in sn],
     )
 
-    gold, errs, min_gap = make_golden(
+    gold, errs, min_gap, raw = make_golden(
         net, ort_session(out / ENCODER_FILE), ort_session(out / CONTROLLER_FILE), seed
     )
     (out / GOLDEN_FILE).write_bytes(gold.bytes())
+    Image.fromarray(raw).save(out / RAW_IMAGE_FILE, optimize=True)
 
-    files = {f: sha256(out / f) for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE)}
+    files = {f: sha256(out / f) for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, RAW_IMAGE_FILE)}
     info = {"name": name, "version": version, "description": description}
     (out / MANIFEST_FILE).write_text(manifest_text(cfg, info, files, gold))
 
@@ -390,7 +420,7 @@ def export_bundle(
         for k, v in errs.items():
             print(f"  {k:12s} {v:.3e}")
         print(f"smallest top-2 alpha_logits gap in the rollout: {min_gap:.3e}")
-        for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, MANIFEST_FILE):
+        for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, RAW_IMAGE_FILE, MANIFEST_FILE):
             print(f"  {out / f}: {(out / f).stat().st_size} bytes")
     worst = max(errs["encoder"], errs["step"], errs["rollout"])
     if worst >= PARITY_LIMIT:

@@ -33,7 +33,7 @@ SCHEMA = {
     "mdn": ({"components", "sigma_activation", "default_bias"}, set()),
     "control": ({"rate_hz"}, set()),
     "joints": ({"name", "pulse_offset", "pulse_scale"}, set()),
-    "golden": ({"file", "tolerance", "tensors"}, set()),
+    "golden": ({"file", "tolerance", "tensors"}, {"raw_image", "raw_task"}),
     "golden.tensors": ({"name", "offset", "shape"}, set()),
 }
 
@@ -62,6 +62,7 @@ def expected_golden_names() -> list[str]:
     for t in range(24):
         names += [f"rollout.{t}.{n}" for n in ["features", "mu", "sigma_raw", "alpha_logits"]]
     names += [f"rollout.final.{o}" for o in out]
+    names += [f"raw.0.{n}" for n in ["mean", "mu", "sigma_raw", "alpha_logits"]]
     return names
 
 
@@ -81,7 +82,8 @@ def check_bundle(d: Path) -> dict:
     for t in m["golden"]["tensors"]:
         check_keys(t, "golden.tensors")
 
-    assert m["format_version"] == 1
+    assert m["format_version"] == 2
+    assert m["golden"]["raw_image"] in m["files"]
     assert m["tasks"] == ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
     assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
     assert m["joints"][-1]["pulse_offset"] == 2400.0 and m["joints"][-1]["pulse_scale"] == -1400.0

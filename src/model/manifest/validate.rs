@@ -8,10 +8,11 @@ impl Manifest {
     /// Every check that needs nothing but the manifest itself.
     pub fn validate(&self) -> Result<(), FieldError> {
         check(
-            self.format_version == FORMAT_VERSION,
+            (OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&self.format_version),
             "format_version",
             format!(
-                "{FORMAT_VERSION} (this runtime reads format {FORMAT_VERSION}, the bundle says {})",
+                "{OLDEST_FORMAT_VERSION}..={FORMAT_VERSION} (this runtime reads formats \
+                 {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION}, the bundle says {})",
                 self.format_version
             ),
         )?;
@@ -170,6 +171,20 @@ impl Manifest {
                 "golden.tolerance",
                 "a finite value > 0",
             )?;
+            if self.format_version >= 2 {
+                let raw = g.raw_image.as_deref().unwrap_or_default();
+                check(
+                    !raw.is_empty() && self.files.contains_key(raw),
+                    "golden.raw_image",
+                    "format 2: the raw-image golden case, a PNG listed in [files] (re-export \
+                     with tools/armpilot_export)",
+                )?;
+                check(
+                    g.raw_task.is_some_and(|t| t < self.tasks.len()),
+                    "golden.raw_task",
+                    format!("a task index below {}", self.tasks.len()),
+                )?;
+            }
             for (i, t) in g.tensors.iter().enumerate() {
                 let n = t.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
                 check(
