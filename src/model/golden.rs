@@ -125,7 +125,8 @@ impl GoldenReport {
     }
 }
 
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+/// Largest abs difference (infinite for different lengths or a NaN).
+pub fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     if a.len() != b.len() {
         return f32::INFINITY;
     }

@@ -13,7 +13,7 @@
 use super::{Policy, PolicyError};
 use crate::frame::{FrameBuf, FrameMeta, PixelFormat};
 use crate::model::BundleError;
-use crate::model::golden::Golden;
+use crate::model::golden::{Golden, max_abs};
 use crate::model::image::Preprocessor;
 use std::time::Duration;
 
@@ -26,16 +26,6 @@ fn golden_err(file: &str, tensor: &str, what: String) -> PolicyError {
         tensor: tensor.to_string(),
         what,
     })
-}
-
-fn max_abs(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(
-            0.0,
-            |m, e| if e.is_nan() { f32::INFINITY } else { m.max(e) },
-        )
 }
 
 /// Run the raw case of `policy`'s bundle. `Ok(None)` for a format-1 bundle (it has
