@@ -17,11 +17,14 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
+/// `ARMPILOT_FUZZ_ITERS`, else `default` (a tenth of it under emulation: CI's aarch64
+/// leg sets `ARMPILOT_RUNNER`).
 fn iterations(default: u64) -> u64 {
+    let emulated = std::env::var_os("ARMPILOT_RUNNER").is_some();
     std::env::var("ARMPILOT_FUZZ_ITERS")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+        .unwrap_or(if emulated { default / 10 } else { default })
 }
 
 /// xorshift64*: deterministic, so a failure reproduces with the same iteration count.

@@ -1,5 +1,7 @@
 //! Bad bundles: each gives a clear error naming the file and field, never a panic.
 
+mod common;
+
 use armpilot::model::hash::sha256_file;
 use armpilot::model::{Bundle, BundleError};
 use std::path::{Path, PathBuf};
@@ -268,11 +270,7 @@ fn a_model_folding_a_huge_tensor_is_refused_before_it_is_allocated() {
         "{msg}"
     );
     // The same through the CLI: exit 1 with the message, no abort.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_armpilot"))
-        .arg("check")
-        .arg(&dir)
-        .output()
-        .unwrap();
+    let out = common::armpilot().arg("check").arg(&dir).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("ConstantOfShape"), "{err}");

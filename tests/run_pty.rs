@@ -115,7 +115,7 @@ fn status_check(cfg: &Path) -> std::process::Output {
 }
 
 #[test]
-fn run_falls_back_to_previous_when_current_cannot_start_and_status_check_says_so() {
+fn pty_run_falls_back_to_previous_when_current_cannot_start_and_status_check_says_so() {
     let tmp = tempfile::tempdir().unwrap();
     let clock: Arc<dyn Clock> = Arc::new(MonotonicClock::new());
     let emu: Arc<Mutex<Emulator>> = Emulator::shared(clock);
