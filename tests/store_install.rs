@@ -439,3 +439,47 @@ fn a_huge_max_size_is_no_limit_not_an_overflow() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && !err.contains("overflow"), "{err}");
 }
+
+/// Reinstalling an installed version copies nothing (it used to fail on a full disk).
+/// `armpilot install` runs with a 64 KiB file-size limit (RLIMIT_FSIZE; writing more
+/// fails as a full disk would): the reinstall succeeds, a new bundle cannot be copied.
+#[test]
+fn reinstalling_an_installed_version_writes_no_bundle_files() {
+    use std::os::unix::process::CommandExt;
+    let tmp = tempfile::tempdir().unwrap();
+    let (store, o) = store_with_default(tmp.path());
+    let b = variant(tmp.path(), "b", "0.2.0");
+    store.install(Source::Dir(b.clone()), &o).unwrap();
+    let limited = |src: &Path| {
+        let mut c = armpilot();
+        c.arg("install").args(cli_store_args(store.root())).arg(src);
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            c.pre_exec(|| {
+                libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+                let lim = libc::rlimit {
+                    rlim_cur: 64 << 10,
+                    rlim_max: 64 << 10,
+                };
+                libc::setrlimit(libc::RLIMIT_FSIZE, &lim);
+                Ok(())
+            });
+        }
+        c.output().unwrap()
+    };
+    let out = limited(&default_bundle());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && text.contains("same bytes were already installed"),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(assert_complete(&store.current().unwrap()), "0.1.0");
+    let c = variant(tmp.path(), "c", "0.3.0");
+    let out = limited(&c);
+    assert!(
+        !out.status.success(),
+        "a new bundle needs space to be copied"
+    );
+    assert_eq!(assert_complete(&store.current().unwrap()), "0.1.0");
+}

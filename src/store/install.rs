@@ -111,6 +111,12 @@ impl Store {
     ) -> Result<InstallReport, StoreError> {
         let store = Store::create(&self.root)?;
         let _lock = StoreLock::acquire(&store.root)?;
+        // Before staging anything: reinstalling an installed version needs no space.
+        if let Source::Dir(src) = &source
+            && let Some(r) = store.reinstall_in_place(src, opts, 0)?
+        {
+            return Ok(r);
+        }
         let cleaned_staging = store.clean_staging()?;
         let stage = store.staging_dir().join(random_name());
         fs::create_dir(&stage).map_err(io_err("create directory", &stage))?;
@@ -120,6 +126,67 @@ impl Store {
         // Leftovers are harmless (the next install removes them); try to tidy now.
         let _ = remove_tree(&stage);
         result
+    }
+
+    /// A directory whose manifest is byte for byte that of an installed version: that
+    /// version is re-verified and prepared in place and activated, nothing is copied (so
+    /// reinstalling the current bundle works on a full disk). `None` when no installed
+    /// version has this manifest. The caller holds the store lock.
+    fn reinstall_in_place(
+        &self,
+        src: &Path,
+        opts: &InstallOptions,
+        cleaned_staging: usize,
+    ) -> Result<Option<InstallReport>, StoreError> {
+        let t0 = Instant::now();
+        let path = src.join("manifest.toml");
+        let Ok(meta) = fs::symlink_metadata(&path) else {
+            return Ok(None);
+        };
+        if !meta.is_file() || meta.len() > crate::model::MAX_MANIFEST_BYTES {
+            return Ok(None); // the normal path reports it
+        }
+        let Ok(bytes) = fs::read(&path) else {
+            return Ok(None);
+        };
+        let Ok(manifest) = Manifest::parse(&String::from_utf8_lossy(&bytes)) else {
+            return Ok(None);
+        };
+        let name = version_dir_name(&manifest, &bytes);
+        let dest = self.versions_dir().join(&name);
+        if !dest.is_dir()
+            || fs::read(dest.join("manifest.toml")).ok().as_deref() != Some(&bytes[..])
+        {
+            return Ok(None);
+        }
+        if verify_bundle_dir(&dest, &name).is_err() {
+            return Ok(None); // damaged: install a fresh copy beside it (the normal path)
+        }
+        let t1 = Instant::now();
+        let pipe = pipeline::prepare(&opts.board, &dest, Origin::Store).map_err(|source| {
+            StoreError::Prepare {
+                bundle: src.display().to_string(),
+                config: opts.config_path.clone(),
+                source: Box::new(source),
+            }
+        })?;
+        let signed_by = pipe.signed_by().map(str::to_string);
+        let golden_max_error = pipe.golden().max_error();
+        drop(pipe);
+        let t2 = Instant::now();
+        touch(&dest);
+        let activation = self.activate_locked(&name)?;
+        Ok(Some(InstallReport {
+            dir_name: name,
+            model_name: manifest.model.name.clone(),
+            model_version: manifest.model.version.clone(),
+            activation,
+            reused: true,
+            signed_by,
+            golden_max_error,
+            cleaned_staging,
+            timings: [t1 - t0, t2 - t1],
+        }))
     }
 
     fn install_staged(
