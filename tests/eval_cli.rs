@@ -245,3 +245,30 @@ fn bench_soak_reports_memory_growth_and_no_safety_violation() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--soak 5"));
 }
+
+/// Plain `bench` reports the whole tick the robot runs, with its stage split.
+#[test]
+fn bench_reports_the_full_tick() {
+    let out = common::armpilot()
+        .args(["--log", "warn", "bench", "--iterations", "5"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("full tick (640x480 YUYV"))
+        .unwrap_or_else(|| panic!("no full tick line: {stdout}"));
+    let median: f64 = line
+        .split("median")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap();
+    assert!(median > 0.0, "{line}");
+    assert!(stdout.contains("stages (p50/p99): frame") && stdout.contains("encoder"));
+}

@@ -1,6 +1,7 @@
 //! The subcommands of the `armpilot` binary, one module per group (`src/main.rs` only
 //! parses the command line and dispatches here).
 
+pub mod benchtick;
 pub mod camera;
 pub mod dataset;
 #[cfg(feature = "sim")]

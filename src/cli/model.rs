@@ -33,6 +33,10 @@ pub struct BenchArgs {
     /// Timed iterations per figure.
     #[arg(long, default_value_t = 200)]
     pub iterations: usize,
+    /// Board config for the `full tick` figure (camera size, limits); default: the
+    /// simulated board's (640×480).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Benchmark the simulator instead: the whole loop at 4 and 30 Hz, the scripted
     /// demonstrators, a camera frame (simulated seconds per wall second, one core).
     #[cfg(feature = "sim")]
@@ -198,6 +202,23 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(t50),
         ms(t99)
     );
+    // The whole tick the robot runs (frame hand-over to SSC-32U bytes).
+    let board = match &args.config {
+        Some(p) => armpilot::board::BoardConfig::load(p)?,
+        None => armpilot::board::BoardConfig::parse(
+            include_str!("../../board/sim.toml"),
+            "board/sim.toml (embedded)",
+        )?,
+    };
+    let (f50, f99, stages) = super::benchtick::full_tick(&board, &dir, n)?;
+    println!(
+        "full tick ({}x{} YUYV → SSC-32U bytes) median {:>5.3} ms   p99 {:>8.3} ms",
+        board.camera.width,
+        board.camera.height,
+        ms(f50),
+        ms(f99)
+    );
+    println!("  stages (p50/p99): {stages}");
     if cfg!(feature = "alloc-count") {
         println!(
             "allocations per tick: ours {:.1}, tract {:.1} ({:.0} KiB)",
