@@ -249,8 +249,11 @@ fn bench_soak_reports_memory_growth_and_no_safety_violation() {
 /// Plain `bench` reports the whole tick the robot runs, with its stage split.
 #[test]
 fn bench_reports_the_full_tick() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("bench.json");
     let out = common::armpilot()
-        .args(["--log", "warn", "bench", "--iterations", "5"])
+        .args(["--log", "warn", "bench", "--iterations", "5", "--json"])
+        .arg(&json)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -271,4 +274,7 @@ fn bench_reports_the_full_tick() {
         .unwrap();
     assert!(median > 0.0, "{line}");
     assert!(stdout.contains("stages (p50/p99): frame") && stdout.contains("encoder"));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert!((v["full_tick_ms"]["median"].as_f64().unwrap() - median).abs() < 1e-3 + median * 1e-3);
+    assert!(v["encoder_ms"]["p99"].as_f64().unwrap() > 0.0, "{v}");
 }

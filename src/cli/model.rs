@@ -37,6 +37,9 @@ pub struct BenchArgs {
     /// simulated board's (640×480).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also write the figures (milliseconds, medians and p99) to this JSON file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
     /// Benchmark the simulator instead: the whole loop at 4 and 30 Hz, the scripted
     /// demonstrators, a camera frame (simulated seconds per wall second, one core).
     #[cfg(feature = "sim")]
@@ -219,6 +222,29 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(f99)
     );
     println!("  stages (p50/p99): {stages}");
+    if let Some(path) = &args.json {
+        let fig = |a: Duration, b: Duration| serde_json::json!({"median": ms(a), "p99": ms(b)});
+        let v = serde_json::json!({
+            "bundle": dir.display().to_string(),
+            "iterations": n,
+            "threads": 1,
+            "encoder_ms": fig(e50, e99),
+            "controller_step_ms": fig(s50, s99),
+            "policy_tick_ms": fig(t50, t99),
+            "full_tick_ms": fig(f50, f99),
+            "full_tick_frame": format!("{}x{} yuyv", board.camera.width, board.camera.height),
+            "stages": stages,
+            "allocations_per_tick": {
+                "counted": cfg!(feature = "alloc-count"),
+                "ours": allocs.ours as f64 / n as f64,
+                "tract": allocs.tract as f64 / n as f64,
+                "tract_kib": allocs.tract_bytes as f64 / n as f64 / 1024.0,
+            },
+        });
+        let text = serde_json::to_string_pretty(&v)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+        println!("figures written to {}", path.display());
+    }
     if cfg!(feature = "alloc-count") {
         println!(
             "allocations per tick: ours {:.1}, tract {:.1} ({:.0} KiB)",
