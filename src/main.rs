@@ -36,6 +36,8 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Record demonstrations into a dataset: teleoperation on the robot (gamepad or keyboard), or `--sim`.
     Record(cli::record::RecordArgs),
+    /// Run the policy again on a flight-recorder episode; exit 1 at the first tick that differs
+    Replay(cli::replay::ReplayArgs),
     /// Inspect a dataset: `info DIR` (what it holds), `check DIR` (every step valid).
     Dataset(cli::dataset::DatasetArgs),
     /// Run the robot: board config, bundle, real devices, buttons pick the task (the systemd service).
@@ -81,6 +83,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         #[cfg(feature = "sim")]
         Command::Eval(a) => cli::eval::run(a),
         Command::Record(a) => cli::record::record(a),
+        Command::Replay(a) => cli::replay::replay(a),
         Command::Dataset(a) => cli::dataset::dataset(a),
         Command::Run(a) => cli::run::run(a),
         Command::Check(a) => cli::model::check(a),

@@ -2,7 +2,7 @@
 //! Own code rather than a crate: the sampler needs a handful of lines, reproducibly.
 
 /// A seeded xoshiro256** generator; the same seed gives the same sequence.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rng {
     s: [u64; 4],
     spare: Option<f64>,
@@ -23,6 +23,16 @@ impl Rng {
             s: [next(), next(), next(), next()],
             spare: None,
         }
+    }
+
+    /// The whole state: the four words and the spare normal (flight recorder, replay).
+    pub fn state(&self) -> ([u64; 4], Option<f64>) {
+        (self.s, self.spare)
+    }
+
+    /// A generator in exactly this state.
+    pub fn from_state(s: [u64; 4], spare: Option<f64>) -> Rng {
+        Rng { s, spare }
     }
 
     /// The next 64 random bits.

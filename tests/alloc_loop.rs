@@ -45,7 +45,11 @@ fn running_ticks_allocate_nothing_of_ours() {
     });
     log::set_logger(sink).unwrap();
     log::set_max_level(log::LevelFilter::Info);
-    let board = sim_board_config().unwrap();
+    let mut board = sim_board_config().unwrap();
+    // The flight recorder on: filling its ring each tick must not allocate either.
+    let flight = tempfile::tempdir().unwrap();
+    board.recorder.seconds = 5.0;
+    board.recorder.dir = flight.path().to_path_buf();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let b =
         armpilot::pipeline::prepare(&board, &dir, armpilot::pipeline::Origin::CommandLine).unwrap();

@@ -30,6 +30,46 @@ pub struct BoardConfig {
     /// `[teleop]` (optional): the teleoperation device and speed for `armpilot record`.
     #[serde(default)]
     pub teleop: crate::teleop::TeleopSection,
+    /// `[recorder]` (optional): the flight recorder of `armpilot run`.
+    #[serde(default)]
+    pub recorder: RecorderConfig,
+}
+
+/// `[recorder]`: the flight recorder keeps the last `seconds` of acting ticks (the
+/// network's input, the policy's state before the tick, the samples, the commands, the
+/// stage timings) and writes them as a dataset episode on a fault or SIGUSR1
+/// (`runtime::flight`; `armpilot replay` runs them again). Memory: two rings of
+/// `seconds × rate` ticks of `3·H·W` floats (4 Hz, 15 s, 128×128: ≈ 24 MB).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderConfig {
+    /// Seconds of ticks kept; 0 turns the recorder off.
+    #[serde(default)]
+    pub seconds: f32,
+    /// Where the dumps go: a dataset directory (created, appended to).
+    #[serde(default = "default_recorder_dir")]
+    pub dir: PathBuf,
+    /// This many acting ticks in a row with safety corrections count as a fault (0: never).
+    #[serde(default = "default_clamp_burst")]
+    pub clamp_burst: u32,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig {
+            seconds: 0.0,
+            dir: default_recorder_dir(),
+            clamp_burst: default_clamp_burst(),
+        }
+    }
+}
+
+fn default_recorder_dir() -> PathBuf {
+    PathBuf::from("/var/lib/armpilot/flight")
+}
+
+fn default_clamp_burst() -> u32 {
+    8
 }
 
 /// `[control]`.
@@ -171,6 +211,12 @@ impl BoardConfig {
             return Err(FieldError::new(
                 "control.stats_interval_s",
                 "a time in (0, 86400] seconds",
+            ));
+        }
+        if !(self.recorder.seconds.is_finite() && (0.0..=600.0).contains(&self.recorder.seconds)) {
+            return Err(FieldError::new(
+                "recorder.seconds",
+                "0..=600 seconds of ticks to keep (0: off)",
             ));
         }
         if !(1..=1 << 16).contains(&self.store.max_tensor_mib) {

@@ -12,6 +12,7 @@ pub mod progress;
 pub mod record;
 #[cfg(feature = "sim")]
 pub mod record_sim;
+pub mod replay;
 pub mod report;
 pub mod run;
 pub mod servo;

@@ -5,7 +5,8 @@
 //! default (a fallback is logged at ERROR and written to the status file, so
 //! `armpilot status --check` fails until a good bundle is loaded) — opens the real devices, starts (camera,
 //! warm-up, homing), tells systemd `READY=1`, then ticks until SIGINT/SIGTERM, when it
-//! homes (and releases if configured) and exits 0. SIGHUP, or `current` changing in the
+//! homes (and releases if configured) and exits 0. SIGUSR1 makes the flight recorder
+//! write its last seconds of ticks (`[recorder]`, `runtime::flight`). SIGHUP, or `current` changing in the
 //! store, reloads the bundle off the control thread (see `runtime::reload`).
 //! `WATCHDOG=1` is sent every half watchdog period while ticks complete; a hung loop is
 //! restarted by systemd (`WatchdogSec` in board/armpilot.service).
@@ -174,6 +175,9 @@ pub fn run(args: RunArgs) -> Result<()> {
     let dev = devices::open_real(&board)?;
     let settings = pipe.settings().clone();
     let mut rt = Runtime::new(board.clone(), pipe, dev)?;
+    // SIGUSR1: the flight recorder writes its ring (when `[recorder] seconds` > 0).
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, rt.dump_flag())
+        .context("installing SIGUSR1")?;
     rt.start()?;
     let reloader = Reloader::spawn(
         board.clone(),

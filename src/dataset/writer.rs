@@ -198,6 +198,21 @@ impl EpisodeWriter {
         Ok(())
     }
 
+    /// Add a file of the recorder's own beside the standard ones (the flight recorder's
+    /// inputs and policy states); written and fsynced now, renamed with the episode.
+    pub fn add_file(&mut self, name: &str, bytes: &[u8]) -> Result<(), DatasetError> {
+        if name.contains('/') || name.starts_with('.') || name.is_empty() {
+            return Err(DatasetError::Step {
+                path: self.tmp.join(name),
+                step: self.steps as usize,
+                what: "an extra file needs a plain name".into(),
+            });
+        }
+        write_atomic(&self.tmp.join(name), bytes)?;
+        self.bytes += bytes.len() as u64;
+        Ok(())
+    }
+
     /// End the episode with the operator's (or the judge's) `outcome`: fsync its files,
     /// write `episode.json` and rename the episode into place. An episode without steps
     /// is refused. (A mark made during the episode is also in that step's `flags`.)

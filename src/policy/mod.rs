@@ -12,7 +12,9 @@
 
 pub mod mdn;
 pub mod raw_golden;
+mod snapshot;
 pub use crate::rng;
+pub use snapshot::Snapshot;
 
 use crate::model::manifest::{FeatureBlock, MAX_JOINTS, SigmaActivation};
 use crate::model::{Bundle, BundleError, MdnParams};

@@ -25,7 +25,9 @@
 //! allocates (`tests/alloc_loop.rs` counts).
 
 pub mod devices;
+pub mod flight;
 pub mod reload;
+pub mod replay;
 #[cfg(feature = "sim")]
 pub mod simboard;
 pub mod state;
@@ -108,14 +110,16 @@ pub struct Runtime {
     next_summary: Duration,
     camera_ok: bool,
     reload: Option<reload::Reloader>,
+    flight: Option<flight::Flight>,
+    dump_request: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl Runtime {
     /// Take a prepared bundle (`pipeline::prepare`, which checked it against `board`) and
     /// size every buffer but the frame buffer. Opens no device.
     pub fn new(board: BoardConfig, pipe: Pipeline, dev: Devices) -> Result<Runtime, RuntimeError> {
+        let flight = flight::Flight::new(&board, &pipe);
         Ok(Runtime {
-            board,
             dev,
             pipe,
             running: None,
@@ -129,6 +133,9 @@ impl Runtime {
             next_summary: Duration::ZERO,
             camera_ok: true,
             reload: None,
+            flight,
+            dump_request: Arc::new(std::sync::atomic::AtomicBool::new(false)),
+            board,
         })
     }
 
@@ -230,6 +237,17 @@ impl Runtime {
     pub fn summary(&mut self) -> String {
         self.stats.summary(&mut self.scratch)
     }
+    /// Set it (SIGUSR1 in `armpilot run`) to have the flight recorder write its ring at
+    /// the next tick.
+    pub fn dump_flag(&self) -> Arc<std::sync::atomic::AtomicBool> {
+        self.dump_request.clone()
+    }
+
+    /// The flight recorder, when `recorder.seconds` > 0.
+    pub fn flight(&self) -> Option<&flight::Flight> {
+        self.flight.as_ref()
+    }
+
     /// Live reload of new bundles (see [`reload`]).
     pub fn set_reloader(&mut self, r: reload::Reloader) {
         self.reload = Some(r);

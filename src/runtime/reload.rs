@@ -227,6 +227,9 @@ impl Runtime {
             Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
         };
         std::mem::swap(&mut self.pipe, &mut p.pipe);
+        if let Some(f) = self.flight.as_mut() {
+            f.set_pipeline(&self.board, &self.pipe);
+        }
         if let Some(task) = self.state.running_task()
             && self.pipe.policy.reset(usize::from(task)).is_err()
         {

@@ -36,6 +36,13 @@ impl Runtime {
         let clock = self.dev.clock.clone();
         let now = clock.now();
         self.stats.counters.ticks += 1;
+        if self
+            .dump_request
+            .swap(false, std::sync::atomic::Ordering::Relaxed)
+            && let Some(f) = self.flight.as_mut()
+        {
+            f.dump("sigusr1");
+        }
         let outcome = self.tick_inner(now)?;
         let (leds, shown) = (&mut self.dev.leds, self.state.leds());
         let _ = in_device(|| leds.show(shown, now));
@@ -117,10 +124,13 @@ impl Runtime {
         let Some(running) = self.running.as_mut() else {
             return Err(RuntimeError::NotStarted);
         };
+        let mut stages = [Duration::ZERO; 6];
         let t = Instant::now();
         let (camera, frame) = (&mut self.dev.camera, &mut running.frame);
         let got = in_device(|| camera.latest(frame));
-        self.stats.record(Stage::Frame, t.elapsed());
+        stages[Stage::Frame as usize] = t.elapsed();
+        self.stats
+            .record(Stage::Frame, stages[Stage::Frame as usize]);
         let fresh = match got {
             Ok(Some(meta)) => {
                 if !self.camera_ok {
@@ -135,6 +145,9 @@ impl Runtime {
                 if self.camera_ok {
                     self.camera_ok = false;
                     log::warn!("{e}; holding the arm until frames return");
+                    if let Some(f) = self.flight.as_mut() {
+                        f.dump("camera-stall");
+                    }
                 }
                 false
             }
@@ -154,16 +167,29 @@ impl Runtime {
             }
             return Ok(TickOutcome::Held);
         }
-        self.stats.record(Stage::Preprocess, t.elapsed());
+        stages[Stage::Preprocess as usize] = t.elapsed();
+        self.stats
+            .record(Stage::Preprocess, stages[Stage::Preprocess as usize]);
+        if let Some(f) = self.flight.as_mut() {
+            f.begin(self.dev.clock.now(), &pipe.policy, &pipe.image);
+        }
         let t = Instant::now();
         let encoded = pipe.policy.encode(&pipe.image);
-        self.stats.record(Stage::Encoder, t.elapsed());
+        stages[Stage::Encoder as usize] = t.elapsed();
+        self.stats
+            .record(Stage::Encoder, stages[Stage::Encoder as usize]);
         let t = Instant::now();
         let decided = encoded.and_then(|()| pipe.policy.decide(&mut self.y));
-        self.stats.record(Stage::Controller, t.elapsed());
+        stages[Stage::Controller as usize] = t.elapsed();
+        self.stats
+            .record(Stage::Controller, stages[Stage::Controller as usize]);
         if let Err(e) = decided {
             self.stats.counters.model_faults += 1;
             log::error!("model fault, stopping the task: {e}");
+            if let Some(f) = self.flight.as_mut() {
+                f.end(None, self.dev.arm.last_commanded(), &stages);
+                f.dump("model-fault");
+            }
             if self.state.on_fault(FaultKind::Model) == Action::Home {
                 self.home();
             }
@@ -183,17 +209,34 @@ impl Runtime {
         let n = self.dev.arm.joints().len();
         let (arm, desired) = (&mut self.dev.arm, &self.desired[..n]);
         let sent = in_device(|| arm.command(desired, period_ms));
-        self.stats.record(Stage::Servo, t.elapsed());
+        stages[Stage::Servo as usize] = t.elapsed();
+        self.stats
+            .record(Stage::Servo, stages[Stage::Servo as usize]);
+        if let Some(f) = self.flight.as_mut() {
+            let n = self.pipe.map.n;
+            f.end(Some(&self.y[..n]), self.dev.arm.last_commanded(), &stages);
+        }
         match sent {
             Ok(()) => {
                 self.stats.counters.commands += 1;
                 let r = self.dev.arm.last_safety_report();
-                if r.non_finite + r.clamped + r.rate_limited > 0 {
+                let corrected = r.non_finite + r.clamped + r.rate_limited > 0;
+                if corrected {
                     self.stats.counters.safety_corrections += 1;
+                }
+                if let Some(f) = self.flight.as_mut()
+                    && f.clamped(corrected)
+                {
+                    f.dump("safety-clamps");
                 }
                 Ok(TickOutcome::Commanded)
             }
-            Err(e) if e.is_link_down() => Ok(self.link_lost(e)),
+            Err(e) if e.is_link_down() => {
+                if let Some(f) = self.flight.as_mut() {
+                    f.dump("link-lost");
+                }
+                Ok(self.link_lost(e))
+            }
             Err(e) => {
                 // Not the link (a refused command): the link stays up; stop and home.
                 log::error!("{e}; stopping the task");
