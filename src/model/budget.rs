@@ -11,7 +11,7 @@
 //! - a `ConstantOfShape` or `Expand` gets a constant shape whose tensor would be.
 //!
 //! After tract has typed and optimised a model, every node output with a concrete shape
-//! is held to the same budget ([`check_facts`]). The budget is the board config's
+//! is held to the same budget (`check_facts`). The budget is the board config's
 //! `store.max_tensor_mib` (default [`DEFAULT_MAX_TENSOR_BYTES`]); `armpilot check` on a
 //! development machine uses the default.
 
