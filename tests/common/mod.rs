@@ -69,6 +69,10 @@ pub fn robot_board(dir: &std::path::Path, port: &str) -> (std::path::PathBuf, st
         .replace(
             "root = \"/var/lib/armpilot/models\"",
             &format!("root = {:?}", dir.join("store")),
+        )
+        .replace(
+            "dir = \"/var/lib/armpilot/flight\"",
+            &format!("dir = {:?}", dir.join("flight")),
         );
     let cfg_path = dir.join("board.toml");
     std::fs::write(&cfg_path, cfg).unwrap();
