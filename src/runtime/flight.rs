@@ -13,7 +13,8 @@
 //! thread (a bounded channel, `try_send`: never blocks); the writer appends one episode
 //! to the dataset at `recorder.dir` (source `flight-recorder`; the standard files plus
 //! `flight.json`, `inputs.f32`, `lstm.f32`, `policy.csv`) and hands the ring back. While
-//! a dump is being written a second one is skipped (counted).
+//! a dump is being written a second one is skipped (counted); with less than
+//! [`MIN_FREE_BYTES`] free on the recorder's disk a dump is not written (logged).
 //!
 //! `armpilot replay EPISODE` runs the policy again on the recorded inputs from the
 //! recorded states and reports the first tick whose samples differ (`cli/replay.rs`).
@@ -284,8 +285,24 @@ impl Drop for Flight {
     }
 }
 
+/// A dump is not written when less than this is free on the recorder's disk.
+pub const MIN_FREE_BYTES: u64 = 512 << 20;
+
 fn write_dump(dir: &std::path::Path, d: &Dump) -> Result<PathBuf, crate::dataset::DatasetError> {
     let info = &d.info;
+    // A model that faults at every task start must not fill the robot's disk with dumps.
+    let free = crate::dataset::free_bytes(dir).unwrap_or(u64::MAX);
+    if free < MIN_FREE_BYTES {
+        return Err(crate::dataset::DatasetError::Meta {
+            path: dir.to_path_buf(),
+            what: format!(
+                "only {} MiB free (the recorder keeps {} MiB free): dump skipped; remove old \
+                 dumps from this directory",
+                free >> 20,
+                MIN_FREE_BYTES >> 20
+            ),
+        });
+    }
     let ds = Dataset::create_or_append(dir, info.meta.clone())?;
     let first = d.ring.iter().next().map_or(Duration::ZERO, |s| s.t);
     let task = d
