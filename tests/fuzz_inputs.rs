@@ -27,14 +27,11 @@ fn iterations(default: u64) -> u64 {
         .unwrap_or(if emulated { default / 10 } else { default })
 }
 
-/// xorshift64*: deterministic, so a failure reproduces with the same iteration count.
-struct Rng(u64);
+/// The project's seeded generator: a failure reproduces with the same iteration count.
+struct Rng(armpilot::rng::Rng);
 impl Rng {
     fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        self.0.next_u64()
     }
     fn below(&mut self, n: usize) -> usize {
         (self.next() % n.max(1) as u64) as usize
@@ -95,7 +92,7 @@ fn fuzz(
     mut f: impl FnMut(&[u8]),
 ) {
     let iters = iterations(default);
-    let mut rng = Rng(seed | 1);
+    let mut rng = Rng(armpilot::rng::Rng::new(seed));
     let t0 = Instant::now();
     for i in 0..iters {
         let input = mutate(&mut rng, &corpus, dict);
@@ -222,7 +219,7 @@ fn fuzz_golden_index() {
     let table = &manifest[manifest.find("[golden]").unwrap()..];
     let corpus = vec![table.as_bytes().to_vec()];
     let head = &manifest[..manifest.find("[golden]").unwrap()];
-    let mut rng = Rng(99);
+    let mut rng = Rng(armpilot::rng::Rng::new(99));
     fuzz("golden", 4, corpus, TOML_DICT, 10_000, |b| {
         let text = format!("{head}{}", String::from_utf8_lossy(b));
         let Ok(m) = Manifest::parse(&text) else {
