@@ -9,8 +9,8 @@
 //! 2. the signature, when the board lists `store.trusted_keys` and the bundle's
 //!    [`Origin`] requires one (a bundle from the store or the board config does; one the
 //!    operator names with `--bundle`, and the packaged default, do not);
-//! 3. both ONNX files loaded by tract with every shape fixed and checked, then the golden
-//!    vectors replayed (format 2 bundles also from a raw 8-bit frame through our own
+//! 3. both ONNX files loaded by tract with every shape fixed and checked, set to the
+//!    board's `control.model_threads`, then the golden vectors replayed (format 2 bundles also from a raw 8-bit frame through our own
 //!    preprocessing and feature assembly: `policy::raw_golden`);
 //! 4. the fit to this board (`board::fit`);
 //! 5. the preprocessor for this camera (crop, size), the joint map, the policy with the
@@ -148,6 +148,19 @@ impl JointMap {
         }
         map
     }
+
+    /// The model values of board pulses (`pulses` in board order): the inverse of the
+    /// manifest's mapping, what a `pose` feature block takes.
+    pub(crate) fn pose_of(&self, pulses: &[u16], out: &mut [f32; MAX_JOINTS]) {
+        for (j, o) in out.iter_mut().enumerate().take(self.n) {
+            let p = pulses.get(self.board[j]).map_or(0.0, |&p| f32::from(p));
+            *o = if self.scale[j] != 0.0 {
+                (p - self.offset[j]) / self.scale[j]
+            } else {
+                0.0
+            };
+        }
+    }
 }
 
 /// A bundle made ready for this board: everything the loop needs, built and warmed up.
@@ -235,6 +248,10 @@ pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeli
         None
     };
     let mut bundle = Bundle::load_within(dir, manifest, board.store.max_tensor_bytes())
+        .map_err(PrepareError::Load)?;
+    // Before the golden replay, so the vectors are checked at the board's thread count.
+    bundle
+        .set_threads(board.control.model_threads)
         .map_err(PrepareError::Load)?;
     let golden = bundle.check_golden().map_err(PrepareError::Golden)?;
     fit::check(bundle.manifest(), board)?;

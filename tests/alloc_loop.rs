@@ -45,14 +45,30 @@ fn running_ticks_allocate_nothing_of_ours() {
     });
     log::set_logger(sink).unwrap();
     log::set_max_level(log::LevelFilter::Info);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    // The default bundle, and one whose controller takes the arm's pose each tick.
+    for (dir, pose) in [
+        (root.join("models/default"), false),
+        (root.join("tests/fixtures/pose-bundle"), true),
+    ] {
+        ticks_allocate_nothing(sink, &dir, pose);
+    }
+}
+
+fn ticks_allocate_nothing(sink: &Sink, dir: &Path, pose: bool) {
     let mut board = sim_board_config().unwrap();
     // The flight recorder on: filling its ring each tick must not allocate either.
     let flight = tempfile::tempdir().unwrap();
     board.recorder.seconds = 5.0;
     board.recorder.dir = flight.path().to_path_buf();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let b =
-        armpilot::pipeline::prepare(&board, &dir, armpilot::pipeline::Origin::CommandLine).unwrap();
+        armpilot::pipeline::prepare(&board, dir, armpilot::pipeline::Origin::CommandLine).unwrap();
+    assert_eq!(
+        b.policy().wants_pose(),
+        pose,
+        "{}: pose block",
+        dir.display()
+    );
     let (dev, _sim) = open_sim(
         &board,
         &[(Duration::from_millis(500), ButtonEvent::Task(0))],
@@ -86,7 +102,12 @@ fn running_ticks_allocate_nothing_of_ours() {
         sink.lines.load(Ordering::Relaxed) > lines,
         "the periodic summary was logged in the window"
     );
-    assert_eq!(worst, 0, "a tick allocated {worst} times in our own code");
+    assert_eq!(
+        worst,
+        0,
+        "{}: a tick allocated {worst} times in our own code",
+        dir.display()
+    );
     assert!(
         tract > 0,
         "tract's allocations must be seen (is the probe installed?)"

@@ -18,17 +18,21 @@ fn default_bundle() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")
 }
 
+fn pose_bundle() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pose-bundle")
+}
+
 fn start(flight_dir: &Path) -> (Runtime, SimBoard) {
+    start_with(flight_dir, &default_bundle())
+}
+
+fn start_with(flight_dir: &Path, bundle: &Path) -> (Runtime, SimBoard) {
     let mut board = sim_board_config().unwrap();
     board.recorder.seconds = 3.0; // 12 ticks at 4 Hz
     board.recorder.clamp_burst = 0; // the untrained default model is rate-limited all the time
     board.recorder.dir = flight_dir.to_path_buf();
-    let pipe = armpilot::pipeline::prepare(
-        &board,
-        &default_bundle(),
-        armpilot::pipeline::Origin::CommandLine,
-    )
-    .unwrap();
+    let pipe = armpilot::pipeline::prepare(&board, bundle, armpilot::pipeline::Origin::CommandLine)
+        .unwrap();
     let (dev, sim) = open_sim(
         &board,
         &[(Duration::from_millis(500), ButtonEvent::Task(1))],
@@ -143,6 +147,85 @@ fn a_dump_replays_bit_for_bit_and_a_change_is_found_at_its_tick() {
     );
     assert_eq!(replay(&ep1, None).unwrap().divergence, None);
     rt.stop().unwrap();
+}
+
+/// Columns `name0..` (or `y_<joint>`) of a CSV file, per row.
+fn csv_columns(path: &Path, starts: &str) -> Vec<Vec<f32>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let cols: Vec<usize> = (0..head.len())
+        .filter(|&i| head[i].starts_with(starts))
+        .collect();
+    assert!(!cols.is_empty(), "{}: no {starts}* columns", path.display());
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            cols.iter().map(|&c| f[c].parse().unwrap()).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_pose_bundle_is_fed_the_last_commanded_pulses_and_replays_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fdir = tmp.path().join("flight");
+    let (mut rt, _sim) = start_with(&fdir, &pose_bundle());
+    run_until(&mut rt, Duration::from_secs(6));
+    rt.dump_flag().store(true, Ordering::Relaxed);
+    run_until(&mut rt, Duration::from_millis(6250));
+    let ep = episode(&fdir, 0);
+    rt.stop().unwrap();
+
+    // Each tick's pose block is the previous tick's command after the safety stage, in
+    // model units (steps.csv's y columns are that command, to 6 decimals).
+    let poses = csv_columns(&ep.join("policy.csv"), "pose");
+    let commanded = csv_columns(&ep.join("steps.csv"), "y_");
+    assert_eq!(poses.len(), 12);
+    assert_eq!(commanded.len(), 12);
+    for k in 1..12 {
+        for j in 0..6 {
+            assert!(
+                (poses[k][j] - commanded[k - 1][j]).abs() < 2e-6,
+                "tick {k} joint {j}: pose {} but the previous command was {}",
+                poses[k][j],
+                commanded[k - 1][j]
+            );
+        }
+    }
+    assert!(
+        poses[1].iter().all(|p| *p > 0.2),
+        "a real arm pose: {:?}",
+        poses[1]
+    );
+
+    let r = replay(&ep, None).unwrap();
+    assert_eq!((r.ticks, r.divergence.clone()), (12, None), "{r:?}");
+
+    // The pose is an input the network uses: another pose at tick 7 changes tick 7.
+    let copy = tmp.path().join("other-pose");
+    std::fs::create_dir(&copy).unwrap();
+    for e in std::fs::read_dir(&ep).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), copy.join(e.file_name())).unwrap();
+    }
+    let csv = std::fs::read_to_string(copy.join("policy.csv")).unwrap();
+    let head: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let at = head.iter().position(|c| *c == "pose0").unwrap();
+    let edited: Vec<String> = csv
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
+            if i == 8 {
+                f[at] = "0.3".into();
+            }
+            f.join(",")
+        })
+        .collect();
+    std::fs::write(copy.join("policy.csv"), edited.join("\n") + "\n").unwrap();
+    let r = replay(&copy, None).unwrap();
+    assert_eq!(r.divergence.map(|d| d.tick), Some(7));
 }
 
 /// The default bundle with the MDN head's mean biases moved by 0.01 (hash updated; its

@@ -126,6 +126,12 @@ pub enum FeatureBlock {
     Latent,
     /// Task one-hot (tasks.len() values).
     Task,
+    /// Where the arm was commanded to be before this tick: every joint in model units
+    /// (`(pulse - pulse_offset) / pulse_scale`, manifest joint order), the same for all the
+    /// tick's steps; zeros until the runtime sets it (joints.len() values). The paper's
+    /// controller has no such input; trainers that give the policy the robot's state
+    /// (LeRobot's `observation.state`) do.
+    Pose,
     /// The previously sampled joint value (1 value; 0 before the first joint of the first tick).
     PrevJoint,
     /// One-hot of the joint being predicted (joints.len() values).
@@ -138,6 +144,7 @@ impl FeatureBlock {
         match self {
             FeatureBlock::Latent => "latent",
             FeatureBlock::Task => "task",
+            FeatureBlock::Pose => "pose",
             FeatureBlock::PrevJoint => "prev_joint",
             FeatureBlock::JointIndex => "joint_index",
         }
@@ -295,6 +302,7 @@ impl Manifest {
         match b {
             FeatureBlock::Latent => self.encoder.latent_size,
             FeatureBlock::Task => self.tasks.len(),
+            FeatureBlock::Pose => self.joints.len(),
             FeatureBlock::PrevJoint => 1,
             FeatureBlock::JointIndex => self.joints.len(),
         }

@@ -2,10 +2,11 @@
 //!
 //! One encoder pass on the newest image, then one controller step per joint, in the
 //! manifest's joint order. Each step sees the features the manifest lists (latent, task
-//! one-hot, the previously sampled joint value, the joint-index one-hot), predicts a
+//! one-hot, optionally the arm's commanded pose ([`Policy::set_pose`]), the previously
+//! sampled joint value, the joint-index one-hot), predicts a
 //! mixture for its joint, and a value is sampled with bias *b* ([`mdn`]) and fed to the
 //! next step. The LSTM state and the previous joint value carry across steps and ticks;
-//! [`Policy::reset`] (a task change) clears both. The RNG is seeded: a run is reproducible.
+//! [`Policy::reset`] (a task change) clears both, and the pose. The RNG is seeded: a run is reproducible.
 //!
 //! All buffers are sized in [`Policy::new`]; [`Policy::tick`] allocates nothing itself
 //! (tract allocates inside its runs; see `alloc_probe`).
@@ -54,6 +55,7 @@ pub enum PolicyError {
 struct Layout {
     latent: Option<usize>,
     task: Option<usize>,
+    pose: Option<usize>,
     prev: Option<usize>,
     joint: Option<usize>,
 }
@@ -74,6 +76,7 @@ pub struct Policy {
     tasks: usize,
     task: Option<usize>,
     prev: f32,
+    pose: [f32; MAX_JOINTS],
 }
 
 impl Policy {
@@ -86,6 +89,7 @@ impl Policy {
             let (slot, len) = match b {
                 FeatureBlock::Latent => (&mut layout.latent, m.encoder.latent_size),
                 FeatureBlock::Task => (&mut layout.task, m.tasks.len()),
+                FeatureBlock::Pose => (&mut layout.pose, m.joints.len()),
                 FeatureBlock::PrevJoint => (&mut layout.prev, 1),
                 FeatureBlock::JointIndex => (&mut layout.joint, m.joints.len()),
             };
@@ -105,6 +109,7 @@ impl Policy {
             tasks: m.tasks.len(),
             task: None,
             prev: 0.0,
+            pose: [0.0; MAX_JOINTS],
             bundle,
         }
     }
@@ -134,7 +139,34 @@ impl Policy {
         self.bias = b.clamp(0.0, 10.0);
     }
 
-    /// Start (or restart) `task`: zero the LSTM state and the previous joint value.
+    /// Whether the controller takes the arm's pose (a `pose` feature block): then the
+    /// runtime calls [`set_pose`](Self::set_pose) before every tick.
+    pub fn wants_pose(&self) -> bool {
+        self.layout.pose.is_some()
+    }
+
+    /// Where the arm was commanded to be, in model units and manifest joint order (the
+    /// first [`joints`](Self::joints) values of `pose` are used): the `pose` block of the
+    /// next ticks' features. Does nothing for a controller without that block.
+    pub fn set_pose(&mut self, pose: &[f32]) {
+        let n = self.joints.min(pose.len());
+        self.pose[..n].copy_from_slice(&pose[..n]);
+        self.write_pose();
+    }
+
+    /// The pose the next tick's features hold.
+    pub fn pose(&self) -> &[f32] {
+        &self.pose[..self.joints]
+    }
+
+    fn write_pose(&mut self) {
+        if let Some(at) = self.layout.pose {
+            self.features[at..at + self.joints].copy_from_slice(&self.pose[..self.joints]);
+        }
+    }
+
+    /// Start (or restart) `task`: zero the LSTM state, the previous joint value and the
+    /// pose (the runtime sets the pose again before the task's first tick).
     pub fn reset(&mut self, task: usize) -> Result<(), PolicyError> {
         if task >= self.tasks {
             return Err(PolicyError::NoTask {
@@ -144,6 +176,8 @@ impl Policy {
         }
         self.bundle.controller.reset();
         self.prev = 0.0;
+        self.pose = [0.0; MAX_JOINTS];
+        self.write_pose();
         self.task = Some(task);
         if let Some(at) = self.layout.task {
             let onehot = &mut self.features[at..at + self.tasks];

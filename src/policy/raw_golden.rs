@@ -8,7 +8,9 @@
 //! cropped and area-averaged by [`Preprocessor`] with the manifest's own crop, encoded,
 //! and the first controller step of `golden.raw_task` is assembled by the policy exactly
 //! as on the robot; `raw.0.mean`, `raw.0.<mu|sigma|alpha>` must match within the
-//! golden tolerance.
+//! golden tolerance. Its `prev_joint` and `pose` blocks are zero, so swapping those two
+//! blocks in `controller.features` is not caught (a known gap: a non-zero pose in the
+//! case would need a `raw.0.pose` golden tensor).
 
 use super::{Policy, PolicyError};
 use crate::frame::{FrameBuf, FrameMeta, PixelFormat};

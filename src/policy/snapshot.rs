@@ -1,9 +1,11 @@
 //! [`Snapshot`]: everything that decides the policy's next tick besides the image — the
-//! task, the previous joint value, the sampler's RNG and the LSTM state. The flight
+//! task, the previous joint value, the arm's pose (a `pose` feature block), the sampler's
+//! RNG and the LSTM state. The flight
 //! recorder takes one before every acting tick (into a preallocated snapshot: no
 //! allocation); `armpilot replay` restores one and runs the tick again.
 
 use super::{Policy, PolicyError};
+use crate::model::manifest::MAX_JOINTS;
 use crate::rng::Rng;
 
 /// The policy's state before a tick.
@@ -13,6 +15,8 @@ pub struct Snapshot {
     pub task: Option<usize>,
     /// The previously sampled joint value (the next step's `prev_joint`).
     pub prev: f32,
+    /// The `pose` block of the tick's features (model units; zeros without that block).
+    pub pose: [f32; MAX_JOINTS],
     /// The sampler.
     pub rng: Rng,
     /// The controller's state tensors, concatenated in the manifest's order.
@@ -33,6 +37,7 @@ impl Policy {
         Snapshot {
             task: None,
             prev: 0.0,
+            pose: [0.0; MAX_JOINTS],
             rng: Rng::new(0),
             lstm: vec![0.0; n],
         }
@@ -43,6 +48,7 @@ impl Policy {
     pub fn snapshot_into(&self, out: &mut Snapshot) -> Result<(), PolicyError> {
         out.task = self.task;
         out.prev = self.prev;
+        out.pose = self.pose;
         out.rng = self.rng;
         let mut at = 0;
         for i in 0..self.bundle.manifest().controller.state.len() {
@@ -61,6 +67,8 @@ impl Policy {
             None => self.clear(),
         }
         self.prev = s.prev;
+        self.pose = s.pose;
+        self.write_pose();
         self.rng = s.rng;
         let sizes: Vec<usize> = self
             .bundle

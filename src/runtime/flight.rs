@@ -2,7 +2,7 @@
 //! allocated at start, written as a dataset episode when something goes wrong.
 //!
 //! Per acting tick a [`Slot`] holds the loop time, the policy's [`Snapshot`] *before*
-//! the tick (task, previous joint value, sampler RNG, LSTM state), the network input
+//! the tick (task, previous joint value, the `pose` block, sampler RNG, LSTM state), the network input
 //! exactly as the encoder got it (normalised floats), the sampled model values, the
 //! commanded pulses after the safety stage and the stage timings. Filling a slot copies
 //! into preallocated buffers: no allocation on the control thread.
@@ -328,6 +328,9 @@ fn write_dump(dir: &std::path::Path, d: &Dump) -> Result<PathBuf, crate::dataset
     for s in &stages {
         let _ = write!(csv, ",{s}_us");
     }
+    for j in 0..joints {
+        let _ = write!(csv, ",pose{j}");
+    }
     csv.push('\n');
     for (k, s) in d.ring.iter().enumerate() {
         // The picture the network saw, back to 8 bits for the dataset's JPEG.
@@ -372,6 +375,9 @@ fn write_dump(dir: &std::path::Path, d: &Dump) -> Result<PathBuf, crate::dataset
         }
         for us in s.stage_us {
             let _ = write!(csv, ",{us}");
+        }
+        for p in &s.snap.pose[..joints.min(MAX_JOINTS)] {
+            let _ = write!(csv, ",{p:?}");
         }
         csv.push('\n');
     }

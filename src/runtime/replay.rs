@@ -58,6 +58,7 @@ struct Row {
     rng: Rng,
     fault: bool,
     y: Vec<f32>,
+    pose: [f32; MAX_JOINTS],
 }
 
 fn read_err(path: &Path, what: impl Into<String>) -> ReplayError {
@@ -83,6 +84,11 @@ fn floats(path: &Path, n: usize) -> Result<Vec<f32>, ReplayError> {
 fn rows(path: &Path, joints: usize) -> Result<Vec<Row>, ReplayError> {
     let text = std::fs::read_to_string(path).map_err(|e| read_err(path, e.to_string()))?;
     let mut out = Vec::new();
+    // The pose columns (dumps before them: zeros, what a bundle without a pose block has).
+    let pose_at = text
+        .lines()
+        .next()
+        .and_then(|h| h.split(',').position(|c| c == "pose0"));
     for (i, line) in text.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let bad = |what: &str| read_err(path, format!("line {}: {what}", i + 1));
@@ -101,12 +107,22 @@ fn rows(path: &Path, joints: usize) -> Result<Vec<Row>, ReplayError> {
         let y = (0..joints)
             .map(|j| f[10 + j].parse::<f32>().map_err(|_| bad("sample")))
             .collect::<Result<Vec<_>, _>>()?;
+        let mut pose = [0.0f32; MAX_JOINTS];
+        if let Some(at) = pose_at {
+            for (j, p) in pose.iter_mut().enumerate().take(joints) {
+                *p = f
+                    .get(at + j)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| bad("pose"))?;
+            }
+        }
         out.push(Row {
             task,
             prev: f[3].parse().map_err(|_| bad("prev"))?,
             rng: Rng::from_state([u(4)?, u(5)?, u(6)?, u(7)?], spare),
             fault: f[9] == "1",
             y,
+            pose,
         });
     }
     Ok(out)
@@ -177,10 +193,13 @@ pub fn replay(dir: &Path, bundle: Option<&Path>) -> Result<ReplayReport, ReplayE
         let recorded = Snapshot {
             task: r.task,
             prev: r.prev,
+            pose: r.pose,
             rng: r.rng,
             lstm: lstm[k * lstm_len..(k + 1) * lstm_len].to_vec(),
         };
         let task_start = r.prev == 0.0 && recorded.lstm.iter().all(|v| *v == 0.0);
+        // The pose is an input the runtime sets before each tick, like the picture.
+        evolved.pose = recorded.pose;
         if k == 0 || task_start || evolved.task != recorded.task {
             policy.restore(&recorded)?;
         } else if evolved != recorded {
@@ -193,6 +212,7 @@ pub fn replay(dir: &Path, bundle: Option<&Path>) -> Result<ReplayReport, ReplayE
         if recorded.task.is_none() {
             continue;
         }
+        policy.set_pose(&r.pose);
         let out = policy.tick(&inputs[k * input_len..(k + 1) * input_len], &mut y);
         match (out, r.fault) {
             (Err(_), true) => {}

@@ -8,6 +8,7 @@ use super::stats::Stage;
 use super::{Runtime, RuntimeError};
 use crate::alloc_probe::in_device;
 use crate::buttons::ButtonEvent;
+use crate::model::manifest::MAX_JOINTS;
 use crate::servo::ServoError;
 use std::time::{Duration, Instant};
 
@@ -170,6 +171,12 @@ impl Runtime {
         stages[Stage::Preprocess as usize] = t.elapsed();
         self.stats
             .record(Stage::Preprocess, stages[Stage::Preprocess as usize]);
+        if pipe.policy.wants_pose() {
+            // Where the arm was last told to be (after the safety stage), in model units.
+            let mut pose = [0.0f32; MAX_JOINTS];
+            pipe.map.pose_of(self.dev.arm.last_commanded(), &mut pose);
+            pipe.policy.set_pose(&pose);
+        }
         if let Some(f) = self.flight.as_mut() {
             f.begin(self.dev.clock.now(), &pipe.policy, &pipe.image);
         }

@@ -181,6 +181,13 @@ def max_err(a, b) -> float:
     return float(np.max(np.abs(a - b) / np.maximum(1.0, np.abs(b))))
 
 
+def rollout_pose(cfg: Config, tick: int) -> np.ndarray:
+    """The pose block of rollout tick ``tick``: a plausible arm pose (model units, about
+    1,200-1,800 us) that changes from tick to tick."""
+    j = np.arange(cfg.num_joints, dtype=np.float32)
+    return (0.75 + 0.1 * np.sin(0.7 * j + 0.9 * tick)).astype(np.float32)[None]
+
+
 def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceSession, seed: int):
     cfg = net.cfg
     rng = np.random.default_rng(seed + 1000)
@@ -237,7 +244,8 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
         task[0, ROLLOUT_TASK] = 1.0
         joint = np.zeros((1, nj), np.float32)
         joint[0, j] = 1.0
-        feats = np.concatenate([latent, task, np.float32([[prev]]), joint], axis=1).astype(np.float32)
+        blocks = [latent, task] + ([rollout_pose(cfg, tick)] if cfg.pose_input else [])
+        feats = np.concatenate(blocks + [np.float32([[prev]]), joint], axis=1).astype(np.float32)
         outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, state)}})
         for o, r in zip(outs, torch_step(feats, state)):
             errs["rollout"] = max(errs["rollout"], max_err(o, r))
@@ -272,7 +280,9 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
     task[0, ROLLOUT_TASK] = 1.0
     joint = np.zeros((1, nj), np.float32)
     joint[0, 0] = 1.0
-    feats = np.concatenate([mean, task, np.float32([[0.0]]), joint], axis=1).astype(np.float32)
+    # the pose block (if any) is zero at a task's start until the runtime sets it
+    blocks = [mean, task] + ([np.zeros((1, nj), np.float32)] if cfg.pose_input else [])
+    feats = np.concatenate(blocks + [np.float32([[0.0]]), joint], axis=1).astype(np.float32)
     zero = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
     outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, zero)}})
     gold.add("raw.0.mean", mean)
@@ -326,7 +336,7 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L.append("[controller]")
     L.append(f'file = "{CONTROLLER_FILE}"')
     L.append('features_input = "features"')
-    L.append('features = ["latent", "task", "prev_joint", "joint_index"]')
+    L.append("features = [" + ", ".join(f'"{b}"' for b in cfg.feature_blocks) + "]")
     L.append('mu = "mu"')
     L.append('sigma = "sigma_raw"')
     L.append('alpha = "alpha_logits"')

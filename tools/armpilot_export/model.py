@@ -38,11 +38,25 @@ class Config:
     components: int = 50
     dropout: float = 0.5
     conv_channels: tuple = field(default=(16, 32, 64, 128))
+    # The "pose" feature block: where the arm was commanded to be before this tick (every
+    # joint, model units), the same for the tick's six steps. Not in the paper (its
+    # controller sees only the picture); what LeRobot's policies call observation.state.
+    pose_input: bool = False
+    # With pose_input: the mixture means are offsets from the pose of the joint being
+    # predicted (the graph adds it; the bundle contract is unchanged), so predicting "stay"
+    # is the starting point and the network learns the motion.
+    pose_residual: bool = False
+
+    @property
+    def feature_blocks(self) -> list:
+        """The manifest's ``controller.features``, in order."""
+        return ["latent", "task"] + (["pose"] if self.pose_input else []) + ["prev_joint", "joint_index"]
 
     @property
     def feature_size(self) -> int:
-        # latent, task one-hot, previously sampled joint value, joint-index one-hot
-        return self.latent_size + self.num_tasks + 1 + self.num_joints
+        # latent, task one-hot, [pose], previously sampled joint value, joint-index one-hot
+        return (self.latent_size + self.num_tasks + (self.num_joints if self.pose_input else 0)
+                + 1 + self.num_joints)
 
     @property
     def conv_out(self) -> int:
@@ -187,7 +201,22 @@ class Controller(nn.Module):
             x = torch.cat([features, h], dim=1)
         y = self.head(self.dropout(torch.cat(outs, dim=1)))
         m = self.cfg.components
-        return (y[:, :m], y[:, m : 2 * m], y[:, 2 * m :], *new_state)
+        mu = y[:, :m] + self.pose_offset(features)
+        return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
+
+    def pose_offset(self, features: torch.Tensor) -> torch.Tensor:
+        """With ``pose_residual``: the pose of the joint being predicted (the pose block
+        times the joint one-hot, summed), shape (..., 1); else 0."""
+        cfg = self.cfg
+        if not cfg.pose_residual:
+            return torch.zeros(features.shape[:-1] + (1,), dtype=features.dtype)
+        at = cfg.latent_size + cfg.num_tasks
+        nj = cfg.num_joints
+        pose = features[..., at:at + nj]
+        onehot = features[..., cfg.feature_size - nj:]
+        # a MatMul with ones rather than ReduceSum: the exported graph keeps to the ops
+        # the bundle contract lists
+        return torch.matmul(pose * onehot, torch.ones(nj, 1, dtype=features.dtype))
 
     def zero_state(self, batch: int = 1) -> list[torch.Tensor]:
         return [torch.zeros(batch, self.cfg.lstm_cells) for _ in range(2 * len(self.cells))]
@@ -213,7 +242,8 @@ def init_seeded(net: ArmPilotNet, seed: int) -> ArmPilotNet:
     * Encoder: PyTorch's default conv init, a unit-scale latent-mean head, random BatchNorm
       affine parameters, and running statistics from a few random batches in train mode (so BN folding is exercised).
     * MDN head: weights U(-0.01, 0.01); mu biases U(0.70, 0.80) (pulse = 2000*y, about
-      1400-1600 us, near the arm's home), sigma_raw biases ln(0.02), alpha biases N(0, 0.5).
+      1400-1600 us, near the arm's home; with pose_residual U(-0.005, 0.005) and the mu
+      rows' weights x0.1: "stay"), sigma_raw biases ln(0.02), alpha biases N(0, 0.5).
     """
     cfg = net.cfg
     torch.manual_seed(seed)
@@ -252,7 +282,11 @@ def init_seeded(net: ArmPilotNet, seed: int) -> ArmPilotNet:
     head = net.controller.head
     uniform_(head.weight, -0.01, 0.01)
     with torch.no_grad():
-        head.bias[:m].copy_(torch.rand(m, generator=g) * 0.10 + 0.70)
+        if cfg.pose_residual:  # offsets from the pose: within about 20 us of "stay"
+            head.bias[:m].copy_((torch.rand(m, generator=g) - 0.5) * 0.01)
+            head.weight[:m].mul_(0.1)
+        else:
+            head.bias[:m].copy_(torch.rand(m, generator=g) * 0.10 + 0.70)
         head.bias[m : 2 * m].fill_(math.log(0.02))
         head.bias[2 * m :].copy_(torch.randn(m, generator=g) * 0.5)
 

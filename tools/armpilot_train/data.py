@@ -4,7 +4,8 @@ The recorder stores steps at ~30 Hz (the paper's rate). The model runs at ``rate
 (4, as in the paper), so each episode becomes ``offsets`` sequences at that rate, each
 starting ``k / (rate * offsets)`` seconds later (the paper's 8 offset copies). Tick ``k`` of
 a sequence pairs the picture at ``t_k`` with the commanded joints at ``t_{k+1}``: where the
-arm should be one tick later (the last tick keeps its own command).
+arm should be one tick later (the last tick keeps its own command); its pose (the optional "pose" feature block) is the
+command at ``t_k`` itself: where the arm was told to be when the picture was taken.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ class Sequence:
     task: int             # 0-based one-hot index
     frames: np.ndarray    # (T,) frame indices into the episode's steps
     targets: np.ndarray   # (T, J) model values y of the next tick
+    poses: np.ndarray     # (T, J) model values y commanded at the picture's time (the "pose" block)
 
 
 @dataclass
@@ -53,7 +55,8 @@ def cut(s: Sequence, window: int, rng=None) -> Sequence:
     start = 0
     if rng is not None and rng.random() < 0.5:
         start = int(rng.integers(0, n - window + 1))
-    return Sequence(s.episode, s.task, s.frames[start:start + window], s.targets[start:start + window])
+    end = start + window
+    return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end])
 
 
 def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:
@@ -71,7 +74,7 @@ def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
         if len(idx) < 2:
             continue
         nxt = np.concatenate([idx[1:], idx[-1:]])
-        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32)))
+        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32), ep.y[idx].astype(np.float32)))
     return out
 
 

@@ -100,7 +100,7 @@ class SeqController(nn.Module):
                       ctl.cfg.feature_size)
         y = ctl.head(ctl.dropout(h))
         m = ctl.cfg.components
-        return y[..., :m], y[..., m:2 * m], y[..., 2 * m:]
+        return y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m], y[..., 2 * m:]
 
 
 def mdn_nll(mu, sigma_raw, alpha_logits, target, mask):

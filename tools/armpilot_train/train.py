@@ -124,9 +124,11 @@ def save(path: str, state: dict) -> None:
 
 
 def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Config,
-                task_vector: bool = True) -> torch.Tensor:
-    """One sequence's controller inputs: per tick, one step per joint:
-    [latent | task one-hot | previous joint value (teacher forced) | joint one-hot]."""
+                task_vector: bool = True, poses: torch.Tensor | None = None) -> torch.Tensor:
+    """One sequence's controller inputs: per tick, one step per joint, in the order of
+    ``cfg.feature_blocks``: [latent | task one-hot | pose (cfg.pose_input: the tick's
+    commanded joints, repeated for its steps) | previous joint value (teacher forced) |
+    joint one-hot]."""
     t, j = targets.shape
     flat = targets.reshape(-1)
     prev = torch.cat([flat.new_zeros(1), flat[:-1]])
@@ -135,12 +137,25 @@ def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Co
     if task_vector:
         onehot_task[:, task] = 1.0
     onehot_joint = torch.eye(j).repeat(t, 1)
-    return torch.cat([lat, onehot_task, prev.unsqueeze(1), onehot_joint], dim=1)
+    blocks = [lat, onehot_task]
+    if cfg.pose_input:
+        if poses is None:
+            raise ValueError("cfg.pose_input needs the sequence's poses")
+        blocks.append(poses.repeat_interleave(j, dim=0))
+    return torch.cat(blocks + [prev.unsqueeze(1), onehot_joint], dim=1)
 
 
-def batch_of(seqs, latents, cfg, task_vector=True):
-    feats = [features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
-                         torch.from_numpy(s.targets), cfg, task_vector) for s in seqs]
+def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
+    """Padded batch (x, y, mask) of sequences; ``pose_noise`` (model units) is Gaussian
+    noise added to the pose block (training only: the arm is never exactly where it was
+    commanded, and a policy must not learn to copy its input)."""
+    feats = []
+    for s in seqs:
+        poses = torch.from_numpy(s.poses)
+        if pose_noise > 0:
+            poses = poses + pose_noise * torch.randn(poses.shape, generator=gen)
+        feats.append(features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
+                                 torch.from_numpy(s.targets), cfg, task_vector, poses))
     targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
     steps = max(f.shape[0] for f in feats)
     b = len(seqs)
@@ -152,6 +167,35 @@ def batch_of(seqs, latents, cfg, task_vector=True):
         y[k, : t.shape[0]] = t
         m[k, : t.shape[0]] = 1.0
     return x, y, m
+
+
+def widen_for_pose(model: dict, opt_state: dict, net, cfg: Config):
+    """A controller state (and its RMSprop state) without a pose block, made to take one:
+    every LSTM layer's input weights get ``num_joints`` zero columns where the pose block
+    sits (after latent and task), so the widened network computes exactly what the old one
+    did; the new columns' RMSprop averages start at their row's mean (not zero: a zero
+    average would make the first steps on them huge)."""
+    at = cfg.latent_size + cfg.num_tasks
+    nj = cfg.num_joints
+
+    def widen(w: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+        return torch.cat([w[:, :at], fill.expand(w.shape[0], nj), w[:, at:]], dim=1)
+
+    model = dict(model)
+    wide = set()
+    for k in range(cfg.lstm_layers):
+        key = f"controller.cells.{k}.linear.weight"
+        model[key] = widen(model[key], model[key].new_zeros(1, 1))
+        wide.add(f"cells.{k}.linear.weight")
+    names = [n for n, _ in net.controller.named_parameters()]
+    state = {}
+    for i, st in opt_state["state"].items():
+        st = dict(st)
+        if names[int(i)] in wide and "square_avg" in st:
+            sq = st["square_avg"]
+            st["square_avg"] = widen(sq, sq.mean(dim=1, keepdim=True))
+        state[i] = st
+    return model, {"state": state, "param_groups": opt_state["param_groups"]}
 
 
 def main(argv=None) -> None:
@@ -173,6 +217,19 @@ def main(argv=None) -> None:
     p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
     p.add_argument("--lr", type=float, help="override the preset's controller learning rate")
     p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
+    p.add_argument("--pose-input", action="store_true",
+                   help="give the controller the arm's commanded pose each tick (a \"pose\" feature "
+                        "block; not in the paper)")
+    p.add_argument("--pose-residual", action="store_true",
+                   help="with --pose-input: the mixture means are offsets from the joint's pose (the "
+                        "exported graph adds the pose back; the bundle contract is unchanged)")
+    p.add_argument("--pose-noise-us", type=float, default=0.0,
+                   help="Gaussian noise on the pose block while training (with --pose-input), in "
+                        "model units x 2000: us for a joint whose pulse scale is 2000 (the "
+                        "gripper's is 1400, so it gets 0.7x)")
+    p.add_argument("--latents-from", metavar="FILE",
+                   help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
+                        "encoder) instead of recomputing it")
     p.add_argument("--name", default="armpilot-trained")
     p.add_argument("--model-version", default="1.0.0")
     p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
@@ -193,7 +250,9 @@ def main(argv=None) -> None:
     dev = torch.device(a.device)
     os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
     ckpt = os.path.join(a.out, "state.pt")
-    cfg = Config(conv_channels=tuple(pr["conv"]))
+    if a.pose_residual and not a.pose_input:
+        raise SystemExit("--pose-residual needs --pose-input")
+    cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual)
     torch.manual_seed(a.seed)
     net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
     disc = Discriminator(pr["disc"], cfg.image_size).to(dev)
@@ -205,6 +264,10 @@ def main(argv=None) -> None:
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
+        saved = dict({"pose_input": False, "pose_residual": False}, **(s.get("config") or {}))
+        if saved != asdict(cfg):
+            raise SystemExit(f"--resume: {ckpt} was trained with model config {s.get('config')}, "
+                             f"these arguments give {asdict(cfg)} (--preset or --pose-input differ)")
         net.load_state_dict(s["model"])
         disc.load_state_dict(s["disc"])
         for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
@@ -216,17 +279,46 @@ def main(argv=None) -> None:
         raise SystemExit(f"--resume: no {ckpt}")
     elif a.init_from:
         s = torch.load(a.init_from, map_location=dev, weights_only=False)
-        if s.get("config") != asdict(cfg):
+        theirs = dict(s.get("config") or {})
+        theirs.setdefault("pose_input", False)
+        theirs.setdefault("pose_residual", False)
+        mine = asdict(cfg)
+        ctl_keys = ("pose_input", "pose_residual")
+        if {k: v for k, v in theirs.items() if k not in ctl_keys} != \
+                {k: v for k, v in mine.items() if k not in ctl_keys}:
             raise SystemExit(f"--init-from {a.init_from}: its model config {s.get('config')} is not "
-                             f"this preset's {asdict(cfg)}")
-        net.load_state_dict(s["model"])
+                             f"this preset's {mine}")
+        widen = cfg.pose_input and not theirs["pose_input"]
+        if theirs["pose_input"] and not cfg.pose_input:
+            raise SystemExit(f"--init-from {a.init_from}: its controller takes a pose block; "
+                             "add --pose-input")
+        fresh = cfg.pose_residual != theirs["pose_residual"]
+        model, opt_state = s["model"], s["opt_c"]
+        if fresh:  # means of another kind: keep the seeded controller
+            model = {k: v for k, v in model.items() if not k.startswith("controller.")}
+            model.update({f"controller.{k}": v for k, v in net.controller.state_dict().items()})
+            widen = False
+        if widen:
+            model, opt_state = widen_for_pose(model, opt_state, net, cfg)
+        net.load_state_dict(model)
         disc.load_state_dict(s["disc"])
-        for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
+        for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d")):
             o.load_state_dict(s[k])
+        if not fresh:
+            opt_c.load_state_dict(opt_state)
         st = {"stage": "latents", "images": s["run"]["images"], "epoch": 0, "history": [],
               "seconds": {}, "init_from": os.path.abspath(a.init_from)}
-        log(f"initialised from {a.init_from} (stage {s['run']['stage']}, controller epoch "
-            f"{s['run']['epoch']}); recomputing the latents")
+        what = "VAE-GAN (a new controller: its means are pose offsets)" if fresh else \
+            ("VAE-GAN and controller (its input widened by a pose block whose weights start "
+                "at zero: the same network until training uses the pose)") if widen else \
+            "VAE-GAN and controller"
+        if a.latents_from:
+            shutil.copyfile(a.latents_from, os.path.join(a.out, "latents.pt"))
+            st["stage"] = "controller"
+            log(f"initialised the {what} from {a.init_from}; latents from {a.latents_from}")
+        else:
+            log(f"initialised the {what} from {a.init_from} (stage {s['run']['stage']}, controller "
+                f"epoch {s['run']['epoch']}); recomputing the latents")
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -358,11 +450,13 @@ def main(argv=None) -> None:
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"])
+            gen = torch.Generator().manual_seed(a.seed * 7919 + st["epoch"])
             order = rng.permutation(len(seqs))
             bar = Progress(f"controller epoch {st['epoch'] + 1}/{pr['ctl_epochs']}", len(order))
             run = 0.0
             for k, i in enumerate(range(0, len(order), bs)):
-                x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector)
+                x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
+                                   a.pose_noise_us / 2000.0, gen)
                 mu, sr, al = seq(x.to(dev))
                 loss = mdn_nll(mu, sr, al, y.to(dev), m.to(dev))
                 opt_c.zero_grad()

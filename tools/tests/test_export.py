@@ -70,7 +70,7 @@ def io_shapes(values) -> list[tuple[str, list[int]]]:
     return [(v.name, [d.dim_value for d in v.type.tensor_type.shape.dim]) for v in values]
 
 
-def check_bundle(d: Path) -> dict:
+def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     m = tomllib.loads((d / "manifest.toml").read_text())
     check_keys(m, "")
     for t in ["model", "image", "encoder", "controller", "mdn", "control", "golden"]:
@@ -87,8 +87,8 @@ def check_bundle(d: Path) -> dict:
     assert m["tasks"] == ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
     assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
     assert m["joints"][-1]["pulse_offset"] == 2400.0 and m["joints"][-1]["pulse_scale"] == -1400.0
-    assert m["controller"]["features"] == ["latent", "task", "prev_joint", "joint_index"]
-    assert m["mdn"] == {"components": 50, "sigma_activation": "exp", "default_bias": 1.0}
+    assert m["controller"]["features"] == cfg.feature_blocks
+    assert m["mdn"] == {"components": cfg.components, "sigma_activation": "exp", "default_bias": 1.0}
 
     # hashes cover every other file in the bundle
     assert set(m["files"]) == {p.name for p in d.iterdir() if p.name != "manifest.toml"}
@@ -105,10 +105,11 @@ def check_bundle(d: Path) -> dict:
         assert {n.op_type for n in g.graph.node} <= ALLOWED_OPS
         assert [o.version for o in g.opset_import if o.domain in ("", "ai.onnx")] == [17]
     assert io_shapes(enc.graph.input) == [("image", [1, 3, 128, 128])]
-    assert io_shapes(enc.graph.output) == [("mean", [1, 256])]
-    assert io_shapes(ctl.graph.input) == [("features", [1, 268])] + [(s["input"], [1, 100]) for s in st]
-    assert io_shapes(ctl.graph.output) == [(n, [1, 50]) for n in ("mu", "sigma_raw", "alpha_logits")] + [
-        (s["output"], [1, 100]) for s in st
+    L, F, N, M = cfg.latent_size, cfg.feature_size, cfg.lstm_cells, cfg.components
+    assert io_shapes(enc.graph.output) == [("mean", [1, L])]
+    assert io_shapes(ctl.graph.input) == [("features", [1, F])] + [(s["input"], [1, N]) for s in st]
+    assert io_shapes(ctl.graph.output) == [(n, [1, M]) for n in ("mu", "sigma_raw", "alpha_logits")] + [
+        (s["output"], [1, N]) for s in st
     ]
 
     # golden layout: contiguous, in order, filling the file exactly
@@ -143,10 +144,14 @@ def check_bundle(d: Path) -> dict:
         f = G[f"rollout.{t}.features"]
         tick, j = divmod(t, 6)
         latent = G["encoder.0.mean"] if tick < 2 else G["encoder.1.mean"]
-        np.testing.assert_array_equal(f[0, :256], latent[0])
-        np.testing.assert_array_equal(f[0, 256:261], np.eye(5, dtype=np.float32)[1])
-        assert f[0, 261] == np.float32(prev)
-        np.testing.assert_array_equal(f[0, 262:], np.eye(6, dtype=np.float32)[j])
+        np.testing.assert_array_equal(f[0, :L], latent[0])
+        np.testing.assert_array_equal(f[0, L:L + 5], np.eye(5, dtype=np.float32)[1])
+        p = L + 5 + (6 if cfg.pose_input else 0)
+        if cfg.pose_input:  # a plausible pose, the same for the tick's six steps
+            assert np.all((0.5 < f[0, L + 5:p]) & (f[0, L + 5:p] < 1.0))
+            np.testing.assert_array_equal(f[0, L + 5:p], G[f"rollout.{tick * 6}.features"][0, L + 5:p])
+        assert f[0, p] == np.float32(prev)
+        np.testing.assert_array_equal(f[0, p + 1:], np.eye(6, dtype=np.float32)[j])
         res = cs.run(outs, {"features": f, **{s["input"]: x for s, x in zip(st, state)}})
         for name, v in zip(outs[:3], res[:3]):
             np.testing.assert_allclose(v, G[f"rollout.{t}.{name}"], atol=tol, rtol=0)
@@ -226,3 +231,27 @@ def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     assert "warm-up" in r.stderr and "sampled value is inf" in r.stderr, r.stderr
     assert not (store / "current").exists()
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_export_with_a_pose_block(tmp_path, residual):
+    """A controller taking the arm's pose (its means absolute, or offsets from the pose
+    that the graph adds back): the manifest lists the block after the task, the golden
+    vectors replay, and `armpilot check` (with ARMPILOT_BIN) accepts it."""
+    import os
+    import subprocess
+    from dataclasses import asdict
+
+    cfg = Config(latent_size=32, lstm_cells=32, components=5, conv_channels=(4, 8, 8, 16), pose_input=True,
+                 pose_residual=residual)
+    net = init_seeded(ArmPilotNet(cfg), 1)
+    ckpt = tmp_path / "pose.pt"
+    torch.save({"model": net.state_dict(), "config": asdict(cfg)}, ckpt)
+    out = tmp_path / "bundle"
+    export_bundle(str(out), seed=1, checkpoint=str(ckpt), name="pose", verbose=False)
+    m = check_bundle(out, cfg)
+    assert m["controller"]["features"] == ["latent", "task", "pose", "prev_joint", "joint_index"]
+    binary = os.environ.get("ARMPILOT_BIN")
+    if binary:
+        r = subprocess.run([binary, "check", str(out)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr

@@ -34,10 +34,12 @@ def dataset(tmp_path_factory):
     return str(d)
 
 
-def test_the_sequence_controller_is_the_step_controller():
+@pytest.mark.parametrize("cfg", [TINY, Config(conv_channels=TINY.conv_channels, pose_input=True,
+                                                pose_residual=True)], ids=["paper", "pose-residual"])
+def test_the_sequence_controller_is_the_step_controller(cfg):
     torch.manual_seed(0)
-    net = init_seeded(ArmPilotNet(TINY), 3).eval()
-    feats = torch.randn(2, 7, TINY.feature_size)
+    net = init_seeded(ArmPilotNet(cfg), 3).eval()
+    feats = torch.randn(2, 7, cfg.feature_size)
     mu, sr, al = SeqController(net.controller)(feats)
     for b in range(2):
         state = net.controller.zero_state(1)
@@ -138,3 +140,73 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
     assert r.returncode == 0, r.stderr
     manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
     assert "trained on 3 episodes of demos" in manifest
+
+
+def test_the_pose_block_is_the_tick_command_repeated_and_only_it_gets_noise():
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True)
+    t, j = 3, cfg.num_joints
+    rng = np.random.default_rng(1)
+    y = rng.uniform(0.3, 1.1, (t + 1, j)).astype(np.float32)
+    s = data.Sequence(0, 2, np.arange(t), y[1:], y[:-1])
+    lat = [torch.randn(t, cfg.latent_size)]
+    x, _, _ = batch_of([s], lat, cfg)
+    assert x.shape == (1, t * j, cfg.feature_size)
+    at = cfg.latent_size + cfg.num_tasks
+    for k in range(t * j):
+        np.testing.assert_array_equal(x[0, k, at:at + j].numpy(), y[k // j])
+    assert cfg.feature_blocks == ["latent", "task", "pose", "prev_joint", "joint_index"]
+    noisy, _, _ = batch_of([s], lat, cfg, pose_noise=0.01, gen=torch.Generator().manual_seed(0))
+    diff = (noisy - x)[0].abs()
+    assert diff[:, at:at + j].max() > 0.001
+    assert diff[:, :at].max() == 0 and diff[:, at + j:].max() == 0
+    # a window of the sequence keeps its poses aligned with its frames
+    w = data.cut(s, 2)
+    assert len(w.poses) == len(w.frames) == 2
+
+
+def test_widening_a_controller_for_a_pose_block_keeps_what_it_computes():
+    from armpilot_train.train import widen_for_pose
+    old = init_seeded(ArmPilotNet(TINY), 1)
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True)
+    new = ArmPilotNet(cfg)
+    opt = torch.optim.RMSprop(old.controller.parameters(), lr=0.003, alpha=0.999)
+    x = torch.randn(1, TINY.feature_size)
+    st = [torch.zeros(1, TINY.lstm_cells)] * 6
+    old.controller(x, *st)[0].sum().backward()
+    opt.step()
+    model, state = widen_for_pose(old.state_dict(), opt.state_dict(), new, cfg)
+    new.load_state_dict(model)
+    opt2 = torch.optim.RMSprop(new.controller.parameters(), lr=0.003, alpha=0.999)
+    opt2.load_state_dict(state)
+    at = TINY.latent_size + TINY.num_tasks
+    xn = torch.cat([x[:, :at], torch.rand(1, 6), x[:, at:]], 1)
+    old.eval()
+    new.eval()
+    with torch.no_grad():
+        for a, b in zip(old.controller(x, *st), new.controller(xn, *st)):
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
+    sq = [s["square_avg"] for s in opt2.state_dict()["state"].values() if s["square_avg"].dim() == 2]
+    assert len(sq) >= 3
+    for q in sq[:3]:  # the three layers' input weights: the new columns hold the row's mean
+        rest = torch.cat([q[:, :at], q[:, at + 6:]], dim=1)
+        torch.testing.assert_close(q[:, at:at + 6], rest.mean(1, keepdim=True).expand(-1, 6))
+        assert rest.max() > 0
+
+
+def test_pose_residual_means_are_offsets_from_the_joints_pose():
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True)
+    net = init_seeded(ArmPilotNet(cfg), 2).eval()
+    at = cfg.latent_size + cfg.num_tasks
+    f = torch.zeros(1, cfg.feature_size)
+    f[0, at:at + 6] = torch.tensor([0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
+    f[0, -6 + 3] = 1.0  # predicting joint 3
+    g = f.clone()
+    g[0, at + 3] += 0.1  # that joint's pose moves; the other joints' poses do not matter here
+    state = net.controller.zero_state(1)
+    with torch.no_grad():
+        a = net.controller(f, *state)[0]
+        b = net.controller(g, *state)[0]
+    # the seeded head starts near "stay": means within ~0.01 of the joint's pose
+    assert (a - 0.8).abs().max() < 0.02
+    # moving the pose moves the means by as much (plus what the LSTM makes of the input)
+    assert ((b - a) - 0.1).abs().max() < 0.02
