@@ -6,8 +6,10 @@ biased MDN sample per joint -> pulses -> the SSC-32U group-move string.
     cd tools && .venv/bin/python bench_python.py ../models/default --iterations 200
     taskset -c 1 .venv/bin/python bench_python.py ../models/default   # one core, as armpilot
 
-Single-threaded onnxruntime by default (`--threads`). `--resize box` (Pillow's box filter:
-area averaging, armpilot's quality) or `nearest`. A benchmark, not a test.
+Single-threaded onnxruntime by default (`--threads`). `--resize box` (the whole frame to
+RGB, then Pillow's box filter: area averaging, armpilot's quality) or `nearest` (the lean
+version: pick the 128x128 sampled pixels out of the YUYV frame first and convert only
+those; aliased, but the fastest a user would reasonably write). A benchmark, not a test.
 """
 
 from __future__ import annotations
@@ -34,6 +36,18 @@ def yuyv_frame(w: int, h: int) -> np.ndarray:
     f[..., 2] = luma(x + 1)
     f[..., 3] = (100 + x % 64).astype(np.uint8)
     return f.reshape(h, w * 2)
+
+
+def nearest_rgb(frame: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Nearest-neighbour sampling in the YUYV frame, then BT.601 on the samples only."""
+    sub = frame[rows]                                  # (h, 2W) bytes of the sampled rows
+    y = sub[:, 2 * cols].astype(np.float32)
+    pair = (cols & ~1) * 2
+    u = sub[:, pair + 1].astype(np.float32) - 128.0
+    v = sub[:, pair + 3].astype(np.float32) - 128.0
+    c = (y - 16.0) * 1.164
+    rgb = np.stack([c + 1.596 * v, c - 0.392 * u - 0.813 * v, c + 2.017 * u], axis=-1)
+    return np.clip(rgb, 0, 255).astype(np.uint8)
 
 
 def yuyv_to_rgb(frame: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -79,16 +93,17 @@ def main() -> None:
     rng = np.random.default_rng(0)
     frame = yuyv_frame(W, H)
     out_names = [c["mu"], c["sigma"], c["alpha"]] + [s["output"] for s in states]
+    # nearest: the sampled source pixels of the crop, fixed once
+    rows = box[1] + np.arange(im["height"]) * (box[3] - box[1]) // im["height"]
+    cols = box[0] + np.arange(im["width"]) * (box[2] - box[0]) // im["width"]
 
     def tick():
         t = [time.perf_counter()]
-        rgb = yuyv_to_rgb(frame, W, H)[box[1]:box[3], box[0]:box[2]]
         if a.resize == "box":
+            rgb = yuyv_to_rgb(frame, W, H)[box[1]:box[3], box[0]:box[2]]
             small = np.asarray(Image.fromarray(rgb).resize((im["width"], im["height"]), Image.Resampling.BOX))
         else:
-            ys = (np.arange(im["height"]) * rgb.shape[0] // im["height"])
-            xs = (np.arange(im["width"]) * rgb.shape[1] // im["width"])
-            small = rgb[ys][:, xs]
+            small = nearest_rgb(frame, rows, cols)
         if im["channel_order"] == "bgr":
             small = small[..., ::-1]
         x = ((small.astype(np.float32) / 255.0 - mean) / std).transpose(2, 0, 1)[None]
@@ -98,8 +113,9 @@ def main() -> None:
         t.append(time.perf_counter())
         state = {s["input"]: np.zeros((1, s["size"]), np.float32) for s in states}
         prev, ys_ = 0.0, []
+        pose = np.float32([[0.75] * joints])  # the arm's last command, model units (a "pose" block)
         for j in range(joints):
-            blocks = {"latent": lat, "task": np.eye(tasks, dtype=np.float32)[:1],
+            blocks = {"latent": lat, "task": np.eye(tasks, dtype=np.float32)[:1], "pose": pose,
                       "prev_joint": np.float32([[prev]]), "joint_index": np.eye(joints, dtype=np.float32)[j:j + 1]}
             f = np.concatenate([blocks[b] for b in c["features"]], axis=1)
             outs = ctl.run(out_names, {c["features_input"]: f, **state})

@@ -14,18 +14,20 @@
 //!   redone), then the rows are averaged vertically. Weights are fixed point (sum 4096).
 //!   When the crop is smaller than the output (upscaling) this becomes nearest-neighbour
 //!   with blended edges.
-//! - Colour: straight from the source format — YUYV pixels are converted (BT.601 limited
-//!   range, see [`crate::frame::convert`]) only inside the crop as the resize reads them; RGB24 is
-//!   read directly; MJPEG is first decoded into a buffer allocated here.
+//! - Colour: straight from the source format — YUYV is averaged as Y, U and V (vertically
+//!   per byte column, then horizontally) and only the averaged output pixels are converted
+//!   (BT.601 limited range, the coefficients of [`crate::frame::convert`]): the same result
+//!   as converting every pixel first except for out-of-gamut colours, several times faster
+//!   ([`yuyv`]); RGB24 is read directly; MJPEG is first decoded into a buffer allocated here.
 //! - Output: `value = (pixel/255 − mean[c]) / std[c]`, channel `c` in the model's channel
 //!   order (`mean`/`std` are indexed in that order too), written CHW into the caller's
 //!   buffer of `3·H·W` floats.
 //!
-//! Everything (tap tables, row cache, YUV tables, decode buffer) is allocated in
+//! Everything (tap tables, row cache, column sums, decode buffer) is allocated in
 //! [`Preprocessor::new`]; [`Preprocessor::run`] allocates nothing for YUYV and RGB24.
 
 use super::manifest::{ChannelOrder, ImageSpec};
-use crate::frame::convert::{YuvTables, check_len, decode_jpeg_into};
+use crate::frame::convert::{check_len, decode_jpeg_into};
 use crate::frame::{CROP_EXPECTED, FrameBuf, FrameError, PixelFormat, crop_is_valid};
 use thiserror::Error;
 
@@ -41,6 +43,15 @@ pub enum ImageError {
         width: usize,
         /// `image.height`.
         height: usize,
+    },
+    /// A YUYV frame of odd width: its pixels come in pairs that share U and V.
+    #[error(
+        "camera preprocessing: a YUYV frame {width} pixels wide: expected an even width (YUYV \
+         pixels come in pairs sharing U and V; set camera.width to an even size)"
+    )]
+    OddYuyvWidth {
+        /// The frame's width.
+        width: u32,
     },
     /// The camera's frame size is outside what the preprocessor builds.
     #[error("camera preprocessing: source frame {width}x{height}: expected 1..=8192 pixels a side")]
@@ -94,6 +105,8 @@ const ONE: u32 = 4096;
 const H_SHIFT: u32 = 4;
 /// Units of the final accumulator per code value: 256 · 4096.
 const ACC_PER_CODE: f32 = (256 * ONE) as f32;
+
+mod yuyv;
 
 /// Area-averaging taps of one axis: output `i` reads `src[start[i]..start[i+1]]`.
 #[derive(Debug, Clone)]
@@ -164,13 +177,15 @@ pub struct Preprocessor {
     offset: [f32; 3],
     xt: Taps,
     yt: Taps,
-    yuv: Box<YuvTables>,
     /// Two cached horizontal passes (`out_w*3` each) and which source row each holds.
     rows: [Vec<u32>; 2],
     row_of: [usize; 2],
     acc: Vec<u32>,
     /// MJPEG decode target, `src_w*src_h*3`.
     rgb: Vec<u8>,
+    /// YUYV: the byte columns of a row the crop reads, and their vertical sums.
+    yuyv_range: (usize, usize),
+    cols: Vec<u32>,
 }
 
 impl Preprocessor {
@@ -227,7 +242,10 @@ impl Preprocessor {
             out_h,
             src_h,
         );
+        let yuyv_range = yuyv::byte_range(&xt);
         Ok(Preprocessor {
+            yuyv_range,
+            cols: vec![0; yuyv_range.1 - yuyv_range.0],
             out_w,
             out_h,
             src_w,
@@ -238,7 +256,6 @@ impl Preprocessor {
             offset,
             xt,
             yt,
-            yuv: YuvTables::new(),
             rows: [vec![0; out_w * 3], vec![0; out_w * 3]],
             row_of: [usize::MAX; 2],
             acc: vec![0; out_w * 3],
@@ -322,7 +339,22 @@ impl Preprocessor {
             rgb, rows, row_of, ..
         } = self;
         let src = match meta.format {
-            PixelFormat::Yuyv => Src::Yuyv(bytes),
+            PixelFormat::Yuyv => {
+                if self.src_w % 2 == 1 {
+                    return Err(ImageError::OddYuyvWidth { width: meta.width });
+                }
+                yuyv::Yuyv {
+                    bytes,
+                    src_w: self.src_w,
+                    xt: &self.xt,
+                    yt: &self.yt,
+                    range: self.yuyv_range,
+                    cols: &mut self.cols,
+                    acc: &mut self.acc,
+                }
+                .run(self.out_h, emit);
+                return Ok(());
+            }
             PixelFormat::Rgb24 => Src::Rgb(bytes),
             PixelFormat::Mjpeg => {
                 decode_jpeg_into(bytes, meta.width, meta.height, rgb)?;
@@ -344,7 +376,7 @@ impl Preprocessor {
                         } else {
                             1
                         };
-                        horizontal(&src, sy, self.src_w, &self.xt, &self.yuv, &mut rows[s]);
+                        horizontal(&src, sy, self.src_w, &self.xt, &mut rows[s]);
                         row_of[s] = sy;
                         s
                     }
@@ -360,30 +392,14 @@ impl Preprocessor {
 }
 
 enum Src<'a> {
-    Yuyv(&'a [u8]),
     Rgb(&'a [u8]),
 }
 
 /// Average source row `sy` horizontally into `row` (`out_w*3`, units of 1/256 code).
-fn horizontal(src: &Src, sy: usize, src_w: usize, xt: &Taps, yuv: &YuvTables, row: &mut [u32]) {
+fn horizontal(src: &Src, sy: usize, src_w: usize, xt: &Taps, row: &mut [u32]) {
     let n = row.len() / 3;
     let round = 1 << (H_SHIFT - 1);
     match src {
-        Src::Yuyv(b) => {
-            let line = &b[sy * src_w * 2..(sy + 1) * src_w * 2];
-            for ox in 0..n {
-                let mut s = [0u32; 3];
-                for (x, w) in xt.of(ox) {
-                    let p = yuv.yuyv_at(line, x);
-                    s[0] += w * p[0] as u32;
-                    s[1] += w * p[1] as u32;
-                    s[2] += w * p[2] as u32;
-                }
-                for c in 0..3 {
-                    row[3 * ox + c] = (s[c] + round) >> H_SHIFT;
-                }
-            }
-        }
         Src::Rgb(b) => {
             let line = &b[sy * src_w * 3..(sy + 1) * src_w * 3];
             for ox in 0..n {

@@ -232,6 +232,18 @@ fn mjpeg_frames_are_decoded_then_resized() {
 }
 
 #[test]
+fn an_odd_width_yuyv_frame_is_an_error_not_a_panic() {
+    let mut p = Preprocessor::new(&half(), None, 63, 48).unwrap();
+    let mut out = vec![0.0; p.output_len()];
+    let odd = frame(&vec![16; 63 * 48 * 2], 63, 48, PixelFormat::Yuyv);
+    let e = p.run(&odd, &mut out).unwrap_err();
+    assert!(
+        matches!(e, ImageError::OddYuyvWidth { width: 63 }) && e.to_string().contains("even"),
+        "{e}"
+    );
+}
+
+#[test]
 fn bad_frames_are_errors_not_panics() {
     let mut p = Preprocessor::new(&half(), None, 64, 48).unwrap();
     let mut out = vec![0.0; p.output_len()];
@@ -330,4 +342,86 @@ fn the_rgb_picture_is_the_network_input_before_normalisation() {
         p.run_rgb(&f, &mut short),
         Err(ImageError::Output { got: 10, .. })
     ));
+}
+
+/// A smooth 640×480 scene (gradients and soft blobs, in the RGB cube) as YUYV, with its
+/// pixels converted to RGB one by one the way the old path did (integer BT.601 tables).
+fn natural_yuyv_and_per_pixel_rgb(saturated: bool) -> (Vec<u8>, Vec<u8>) {
+    let (w, h) = (640usize, 480usize);
+    let mut rgb = vec![0u8; w * h * 3];
+    for y in 0..h {
+        for x in 0..w {
+            let (fx, fy) = (x as f32 / w as f32, y as f32 / h as f32);
+            let blob = (-((fx - 0.4).powi(2) + (fy - 0.6).powi(2)) * 30.0).exp();
+            let mut p = [
+                40.0 + 150.0 * fx + 60.0 * blob,
+                60.0 + 120.0 * fy,
+                90.0 + 80.0 * (6.0 * fx).sin() * (4.0 * fy).cos(),
+            ];
+            if saturated && fx > 0.5 {
+                // Vivid colours changing from pixel to pixel: a pair shares its chroma, so
+                // the per-pixel conversion clamps out-of-gamut pixels here.
+                p = if x % 2 == 0 {
+                    [250.0, 10.0, 10.0]
+                } else {
+                    [10.0, 10.0, 240.0 * fy]
+                };
+            }
+            for c in 0..3 {
+                rgb[(y * w + x) * 3 + c] = p[c].clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    // RGB → YUYV (BT.601 limited range, chroma of the pair's first pixel).
+    let mut yuyv = vec![0u8; w * h * 2];
+    for i in 0..w * h {
+        let [r, g, b] = [0, 1, 2].map(|c| rgb[3 * i + c] as f32);
+        let yv = 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0;
+        yuyv[2 * i] = yv.round() as u8;
+        if i % 2 == 0 {
+            let u = 128.0 + (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0;
+            let v = 128.0 + (112.0 * r - 93.786 * g - 18.214 * b) / 255.0;
+            yuyv[2 * i + 1] = u.round().clamp(16.0, 240.0) as u8;
+            yuyv[2 * i + 3] = v.round().clamp(16.0, 240.0) as u8;
+        }
+    }
+    let t = crate::frame::convert::YuvTables::new();
+    let mut per_pixel = vec![0u8; w * h * 3];
+    for y in 0..h {
+        let row = &yuyv[y * w * 2..(y + 1) * w * 2];
+        for x in 0..w {
+            per_pixel[(y * w + x) * 3..(y * w + x) * 3 + 3].copy_from_slice(&t.yuyv_at(row, x));
+        }
+    }
+    (yuyv, per_pixel)
+}
+
+#[test]
+fn yuyv_averaged_before_conversion_is_the_per_pixel_conversion_averaged() {
+    // The fast path (average Y, U, V, convert 128×128 pixels) against converting all
+    // 640×480 pixels first and then averaging the RGB frame (the RGB24 path). Measured:
+    // natural content max 0.57 / mean 0.18 codes (the integer tables' rounding); vivid
+    // colours alternating pixel by pixel max 17.4 / mean 1.7 codes, where the per-pixel
+    // conversion clamps the out-of-gamut colours that a pair's shared chroma gives.
+    let s = spec(128, 128, ChannelOrder::Rgb, [0.0; 3], [1.0; 3]);
+    let mut p = Preprocessor::new(&s, Some([0.05, 0.0, 0.95, 0.9]), 640, 480).unwrap();
+    let (mut fast, mut slow) = (vec![0.0; p.output_len()], vec![0.0; p.output_len()]);
+    for (saturated, max_codes, mean_codes) in [(false, 1.0, 0.25), (true, 24.0, 2.5)] {
+        let (yuyv, rgb) = natural_yuyv_and_per_pixel_rgb(saturated);
+        p.run(&frame(&yuyv, 640, 480, PixelFormat::Yuyv), &mut fast)
+            .unwrap();
+        p.run(&frame(&rgb, 640, 480, PixelFormat::Rgb24), &mut slow)
+            .unwrap();
+        let d: Vec<f32> = fast
+            .iter()
+            .zip(&slow)
+            .map(|(a, b)| (a - b).abs() * 255.0)
+            .collect();
+        let max = d.iter().cloned().fold(0.0, f32::max);
+        let mean = d.iter().sum::<f32>() / d.len() as f32;
+        assert!(
+            max <= max_codes && mean <= mean_codes,
+            "saturated {saturated}: max {max} codes, mean {mean} codes"
+        );
+    }
 }
