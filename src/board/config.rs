@@ -93,10 +93,20 @@ pub struct ControlConfig {
     /// The bundle to run when no store is used (`armpilot run --bundle` overrides).
     #[serde(default)]
     pub bundle: Option<PathBuf>,
+    /// Threads the models' large matrix products may use (tract's executor; default 1:
+    /// everything on the control thread). 2–4 on a 4-core Pi leaves a core for the
+    /// camera and the serial link; the results do not depend on it (each output tile
+    /// is summed by one thread in the same order).
+    #[serde(default = "default_model_threads")]
+    pub model_threads: usize,
 }
 
 fn default_stats_interval() -> f32 {
     10.0
+}
+
+fn default_model_threads() -> usize {
+    1
 }
 
 /// `[store]`: where installed model bundles live (see `crate::store`).
@@ -211,6 +221,15 @@ impl BoardConfig {
             return Err(FieldError::new(
                 "control.stats_interval_s",
                 "a time in (0, 86400] seconds",
+            ));
+        }
+        if !(1..=crate::model::MAX_MODEL_THREADS).contains(&c.model_threads) {
+            return Err(FieldError::new(
+                "control.model_threads",
+                format!(
+                    "1..={} threads for the models (1: the control thread only)",
+                    crate::model::MAX_MODEL_THREADS
+                ),
             ));
         }
         if !(self.recorder.seconds.is_finite() && (0.0..=600.0).contains(&self.recorder.seconds)) {

@@ -40,6 +40,14 @@ pub struct BenchArgs {
     /// Also write the figures (milliseconds, medians and p99) to this JSON file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Threads for the models' matrix products (default: the board config's
+    /// `control.model_threads`, 1 for the simulated board). Results do not change with it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Instead: time every node of the encoder and of a controller step (tract's plan
+    /// run node by node) and print the costliest.
+    #[arg(long)]
+    pub profile: bool,
     /// Benchmark the simulator instead: the whole loop at 4 and 30 Hz, the scripted
     /// demonstrators, a camera frame (simulated seconds per wall second, one core).
     #[cfg(feature = "sim")]
@@ -146,6 +154,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     }
     let n = args.iterations;
     #[cfg(feature = "sim")]
+    if args.threads.is_some() && (args.soak.is_some() || args.sim) {
+        bail!("--threads is for the model figures; --soak and --sim run the simulated board's");
+    }
+    #[cfg(feature = "sim")]
     if let Some(t) = args.soak {
         return super::soak::soak(t);
     }
@@ -159,10 +171,23 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         }
         return super::simbench::bench_sim(&dir, args.seconds, n);
     }
+    let mut board = match &args.config {
+        Some(p) => armpilot::board::BoardConfig::load(p)?,
+        None => armpilot::board::BoardConfig::parse(
+            include_str!("../../board/sim.toml"),
+            "board/sim.toml (embedded)",
+        )?,
+    };
+    if let Some(t) = args.threads {
+        board.control.model_threads = t;
+    }
+    let threads = board.control.model_threads;
     let t0 = Instant::now();
     let mut b = Bundle::open(&dir)?;
+    b.set_threads(threads)
+        .with_context(|| format!("--threads {threads}"))?;
     println!(
-        "bundle {} loaded and optimised in {:.1?}; {n} iterations, one thread",
+        "bundle {} loaded and optimised in {:.1?}; {n} iterations, {threads} model thread(s)",
         dir.display(),
         t0.elapsed()
     );
@@ -175,6 +200,9 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     for _ in 0..5 {
         b.encoder.encode(&image, &mut latent)?;
         b.controller.step(&features, &mut params)?;
+    }
+    if args.profile {
+        return profile(&mut b, n);
     }
     let (e50, e99) = time(n, || Ok(b.encoder.encode(&image, &mut latent)?))?;
     let (s50, s99) = time(n, || Ok(b.controller.step(&features, &mut params)?))?;
@@ -206,13 +234,6 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(t99)
     );
     // The whole tick the robot runs (frame hand-over to SSC-32U bytes).
-    let board = match &args.config {
-        Some(p) => armpilot::board::BoardConfig::load(p)?,
-        None => armpilot::board::BoardConfig::parse(
-            include_str!("../../board/sim.toml"),
-            "board/sim.toml (embedded)",
-        )?,
-    };
     let (f50, f99, stages) = super::benchtick::full_tick(&board, &dir, n)?;
     println!(
         "full tick ({}x{} YUYV → SSC-32U bytes) median {:>5.3} ms   p99 {:>8.3} ms",
@@ -227,7 +248,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         let v = serde_json::json!({
             "bundle": dir.display().to_string(),
             "iterations": n,
-            "threads": 1,
+            "threads": threads,
             "encoder_ms": fig(e50, e99),
             "controller_step_ms": fig(s50, s99),
             "policy_tick_ms": fig(t50, t99),
@@ -260,4 +281,27 @@ pub fn bench(args: BenchArgs) -> Result<()> {
 
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
+}
+
+/// `bench --profile`: where a run's time goes, node by node.
+fn profile(b: &mut Bundle, n: usize) -> Result<()> {
+    type Rows = Vec<(String, String, Duration)>;
+    let show = |what: &str, rows: Rows| {
+        let total: Duration = rows.iter().map(|r| r.2).sum();
+        println!(
+            "{what}: {} nodes, {:.3} ms a run in all (timed node by node; a little above the plain run)",
+            rows.len(),
+            ms(total) / n as f64
+        );
+        for (name, op, t) in rows.iter().take(12) {
+            println!(
+                "  {:>8.1} µs {:>5.1} %  {op:<24} {name}",
+                t.as_secs_f64() * 1e6 / n as f64,
+                100.0 * t.as_secs_f64() / total.as_secs_f64().max(1e-12)
+            );
+        }
+    };
+    show("encoder", b.encoder.profile(n)?);
+    show("controller step", b.controller.profile(n)?);
+    Ok(())
 }

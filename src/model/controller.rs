@@ -109,6 +109,11 @@ impl Controller {
         })
     }
 
+    /// Run under `t` (see [`super::Bundle::set_threads`]).
+    pub(crate) fn set_threads(&mut self, t: super::net::Threads) {
+        self.net.set_threads(t);
+    }
+
     /// Length of the features input of one step.
     pub fn feature_len(&self) -> usize {
         self.features
@@ -141,6 +146,16 @@ impl Controller {
     /// The current state, state input i at index i.
     pub fn state(&self, i: usize) -> Result<&[f32], BundleError> {
         as_f32(self.net.file(), &self.state[i])
+    }
+
+    /// Per-node wall time of `runs` steps from the current state with the last written
+    /// features (`armpilot bench --profile`): `(node, op, total)`, largest first.
+    pub fn profile(
+        &mut self,
+        runs: usize,
+    ) -> Result<Vec<(String, String, std::time::Duration)>, BundleError> {
+        let fed = self.state.clone();
+        self.net.profile(1, &fed, runs)
     }
 
     /// One step: `features` in, mixture parameters out, state carried.

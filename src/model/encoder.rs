@@ -32,6 +32,15 @@ impl Encoder {
         })
     }
 
+    /// Run under `t` (see [`super::Bundle::set_threads`]).
+    pub(crate) fn set_threads(&mut self, t: super::net::Threads) {
+        self.net.set_threads(t);
+    }
+    /// The thread count runs use.
+    pub fn threads(&self) -> usize {
+        self.net.threads()
+    }
+
     /// Values in one input image (`3 * height * width`).
     pub fn image_len(&self) -> usize {
         self.image_len
@@ -59,5 +68,14 @@ impl Encoder {
         let out = self.net.run(1, &[])?;
         latent.copy_from_slice(as_f32(self.net.file(), &out[0])?);
         Ok(())
+    }
+
+    /// Per-node wall time of `runs` encodes of the last written image (`armpilot bench
+    /// --profile`): `(node, op, total)`, largest first.
+    pub fn profile(
+        &mut self,
+        runs: usize,
+    ) -> Result<Vec<(String, String, std::time::Duration)>, BundleError> {
+        self.net.profile(1, &[], runs)
     }
 }

@@ -136,7 +136,21 @@ pub enum BundleError {
         /// What failed.
         what: String,
     },
+    /// The models' worker threads could not be started or are out of range.
+    #[error(
+        "cannot run the models on {threads} threads: {what} (control.model_threads in the \
+         board config, --threads on the command line; 1 runs them on the calling thread)"
+    )]
+    Threads {
+        /// The thread count asked for.
+        threads: usize,
+        /// Why not.
+        what: String,
+    },
 }
+
+/// The most worker threads [`Bundle::set_threads`] accepts.
+pub const MAX_MODEL_THREADS: usize = 64;
 
 /// A loaded, validated bundle: the manifest and both models, ready to run.
 #[derive(Debug)]
@@ -178,6 +192,24 @@ impl Bundle {
             encoder,
             controller,
         })
+    }
+
+    /// Run both models' large matrix products on a pool of `threads` worker threads
+    /// (the calling thread waits for them; small products stay on it); 1, the default
+    /// after loading, runs everything on the calling thread. The outputs are bit for bit those
+    /// of one thread: tract splits a product into output tiles, each summed by one
+    /// thread in the same order (`tests/model_threads.rs` checks the golden vectors and
+    /// a sampled episode at 1, 2 and 3 threads).
+    pub fn set_threads(&mut self, threads: usize) -> Result<(), BundleError> {
+        let t = net::Threads::new(threads)?;
+        self.encoder.set_threads(t.clone());
+        self.controller.set_threads(t);
+        Ok(())
+    }
+
+    /// The thread count set by [`Bundle::set_threads`] (1 unless changed).
+    pub fn threads(&self) -> usize {
+        self.encoder.threads()
     }
 
     /// The directory the bundle was loaded from.

@@ -15,6 +15,54 @@ use tract_onnx::prelude::*;
 type Plan = TypedSimplePlan;
 type State = TypedSimpleState;
 
+use tract_onnx::tract_core::tract_linalg::multithread::{Executor, multithread_tract_scope};
+
+/// The executor a [`Net`] runs under: the calling thread alone, or a rayon pool tract
+/// splits its large matrix products over (the calling thread waits for it). Tract keeps
+/// small products — every controller step's — on the calling thread, where a dispatch
+/// would cost more than it saves. Cloning shares the pool.
+#[derive(Clone, Default)]
+pub(crate) struct Threads {
+    n: usize,
+    executor: Option<Executor>,
+}
+
+impl Threads {
+    /// `n` threads (1..=[`super::MAX_MODEL_THREADS`]); 1 needs no pool.
+    pub fn new(n: usize) -> Result<Threads, BundleError> {
+        let err = |what: String| BundleError::Threads { threads: n, what };
+        if !(1..=super::MAX_MODEL_THREADS).contains(&n) {
+            return Err(err(format!("expected 1..={}", super::MAX_MODEL_THREADS)));
+        }
+        if n == 1 {
+            return Ok(Threads::default());
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .thread_name(|i| format!("armpilot-model-{i}"))
+            .build()
+            .map_err(|e| err(format!("the thread pool did not start: {e}")))?;
+        Ok(Threads {
+            n,
+            executor: Some(Executor::MultiThread(Arc::new(pool))),
+        })
+    }
+
+    /// The thread count (1 without a pool).
+    pub fn count(&self) -> usize {
+        self.n.max(1)
+    }
+
+    /// Run `f` under this executor.
+    fn scope<R>(&self, f: impl FnOnce() -> R) -> R {
+        match &self.executor {
+            // An `Arc` clone: no allocation.
+            Some(e) => multithread_tract_scope(e.clone(), f),
+            None => f(),
+        }
+    }
+}
+
 /// Expected name and shape of one input or output.
 #[derive(Debug, Clone)]
 pub(crate) struct Port {
@@ -61,6 +109,7 @@ pub(crate) struct Net {
     file: String,
     state: State,
     inputs: Vec<Arc<Tensor>>,
+    threads: Threads,
 }
 
 impl std::fmt::Debug for Net {
@@ -201,11 +250,22 @@ impl Net {
             file,
             state,
             inputs,
+            threads: Threads::default(),
         })
     }
 
     pub fn file(&self) -> &str {
         &self.file
+    }
+
+    /// Run under `threads` from now on (see [`Threads`]).
+    pub fn set_threads(&mut self, threads: Threads) {
+        self.threads = threads;
+    }
+
+    /// The thread count runs use.
+    pub fn threads(&self) -> usize {
+        self.threads.count()
     }
 
     /// Write input `i` in place. `f` gets the tensor's f32 buffer.
@@ -234,18 +294,65 @@ impl Net {
         let file = &self.file;
         let inputs = &self.inputs;
         let state = &mut self.state;
+        let threads = &self.threads;
         in_tract(|| {
             let mut v: TVec<TValue> = TVec::with_capacity(first + fed.len());
             for t in &inputs[..first] {
                 v.push(TValue::from_const(t.clone()));
             }
             v.extend(fed.iter().cloned());
-            state.run(v)
+            threads.scope(|| state.run(v))
         })
         .map_err(|e| BundleError::Run {
             file: file.clone(),
             what: format!("{e:#}"),
         })
+    }
+
+    /// Wall time per node over `runs` runs with the written inputs and `fed` (for `armpilot
+    /// bench --profile`; allocates): `(node name, op name, total)`, largest first.
+    pub fn profile(
+        &mut self,
+        first: usize,
+        fed: &[TValue],
+        runs: usize,
+    ) -> Result<Vec<(String, String, std::time::Duration)>, BundleError> {
+        let mut times: Vec<Option<(String, String, std::time::Duration)>> = Vec::new();
+        for _ in 0..runs {
+            let mut v: TVec<TValue> = TVec::with_capacity(first + fed.len());
+            for t in &self.inputs[..first] {
+                v.push(TValue::from_const(t.clone()));
+            }
+            v.extend(fed.iter().cloned());
+            let threads = self.threads.clone();
+            let state = &mut self.state;
+            threads
+                .scope(|| {
+                    state.run_plan_with_eval(v, |ctx, op_state, node, input| {
+                        let t = std::time::Instant::now();
+                        let r = tract_onnx::tract_core::plan::eval(ctx, op_state, node, input);
+                        if times.len() <= node.id {
+                            times.resize(node.id + 1, None);
+                        }
+                        let e = times[node.id].get_or_insert_with(|| {
+                            (
+                                node.name.clone(),
+                                node.op.name().to_string(),
+                                Default::default(),
+                            )
+                        });
+                        e.2 += t.elapsed();
+                        r
+                    })
+                })
+                .map_err(|e| BundleError::Run {
+                    file: self.file.clone(),
+                    what: format!("{e:#}"),
+                })?;
+        }
+        let mut out: Vec<_> = times.into_iter().flatten().collect();
+        out.sort_by_key(|r| std::cmp::Reverse(r.2));
+        Ok(out)
     }
 
     /// A zero tensor of `shape`, as a value to feed.
