@@ -8,7 +8,8 @@
 //! needs (policy, preprocessor, buffers). The loop takes it with a non-blocking
 //! `try_recv` at the start of a tick; if a task is running, the new policy starts it
 //! afresh (LSTM state reset). The old bundle is handed back and dropped on the
-//! housekeeping thread, so no tick pays for freeing it; `service-status.toml` names the new
+//! housekeeping thread, so no tick pays for freeing it, and its pages are given back to
+//! the system (`malloc_trim`: glibc would keep them); `service-status.toml` names the new
 //! bundle only once the loop has swapped it in. A bundle that fails any check — hashes,
 //! signature (when `store.trusted_keys` is set), golden vectors, fit to the board — is
 //! reported (log + `service-status.toml`) and the old one keeps running. The sampling bias
@@ -121,6 +122,7 @@ impl Reloader {
                     // The loop hands back what it replaced: drop it here, record the swap.
                     while let Ok(old) = back_rx.try_recv() {
                         drop(old);
+                        release_freed_memory();
                         if let Some((dir, manifest, trigger, msg)) = pending.take() {
                             status.record_loaded(&dir, &manifest, trigger, msg);
                             write_status(&status, &store_root);
@@ -157,6 +159,8 @@ impl Reloader {
                                 status.record_failure(&dir, trigger, e.clone());
                                 *last2.lock().unwrap_or_else(|e| e.into_inner()) = LastReload::Failed(dir, e);
                                 write_status(&status, &store_root);
+                                // What the refused bundle had loaded is freed by now.
+                                release_freed_memory();
                             }
                         }
                     }
@@ -247,5 +251,20 @@ impl Runtime {
         if let Some(r) = self.reload.as_ref() {
             let _ = r.back.try_send(p);
         }
+    }
+}
+
+/// Give the pages of a dropped pipeline (the old bundle's weights, tract's plan and
+/// scratch) back to the system. glibc keeps freed memory in the arena of the thread that
+/// allocated it: in the 10⁶-tick soak (a reload every 20,000 ticks) resident memory rose
+/// from 41 to 98 MiB over the first ten reloads and stayed there — not a leak: one
+/// `malloc_trim(0)` on that process brought it back to 43 MiB. Runs on the reload thread,
+/// after a swap (the control thread may wait on an arena lock for the trim's
+/// milliseconds then), and after a refused bundle. Other C libraries need nothing.
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only walks and shrinks the allocator's own free lists.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
