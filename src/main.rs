@@ -65,6 +65,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    cli::mark_start();
     let cli = Cli::parse();
     logger::init(cli.log.parse().unwrap_or(log::LevelFilter::Info));
     match dispatch(cli.command) {

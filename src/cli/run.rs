@@ -179,6 +179,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     signal_hook::flag::register(signal_hook::consts::SIGUSR1, rt.dump_flag())
         .context("installing SIGUSR1")?;
     rt.start()?;
+    super::log_ready("bundle prepared, camera and servo link open, arm homed");
     let reloader = Reloader::spawn(
         board.clone(),
         settings,

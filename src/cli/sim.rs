@@ -135,6 +135,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         Some(&script),
     )
     .with_context(|| format!("bundle {}", dir.display()))?;
+    super::log_ready("bundle prepared, simulated board open, arm homed");
     let rt = ep.runtime().context("a bundle episode has a runtime")?;
     let period = rt.settings().period;
     let total_ticks = (seconds / period.as_secs_f64()).ceil().max(1.0) as u64;
