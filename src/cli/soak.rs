@@ -9,6 +9,12 @@
 //! task time limit ends each). Reported: resident memory (`/proc/self/statm`) at 20
 //! points, its growth after warm-up (first 2 % of the ticks), safety violations
 //! (commands outside a joint's limits or stepping more than `max_step_us`), the counters.
+//!
+//! Resident memory swings by ~20 MiB around each reload (two pipelines are alive while
+//! the new one is prepared), so a sample's value depends on where it falls in the reload
+//! cycle. The growth figure that tells a leak from that swing is the *settled* one: the
+//! memory sampled at the same phase of every cycle, the tick before each reload is asked
+//! (10,000 ticks after the previous one), first against last.
 
 use crate::cli::model::default_bundle_dir;
 use anyhow::{Context, Result, bail};
@@ -111,6 +117,7 @@ pub fn soak(ticks: u64) -> Result<()> {
     let sample_every = (ticks / 20).max(1);
     let mut rss_warm = 0u64;
     let mut rss_max = 0u64;
+    let mut settled: Vec<(u64, u64)> = Vec::new();
     let wall = Instant::now();
     println!(
         "soak: {ticks} ticks at {:.0} Hz on the simulated board",
@@ -153,6 +160,9 @@ pub fn soak(ticks: u64) -> Result<()> {
         if i == warm {
             rss_warm = rss_bytes();
         }
+        if i % 20_000 == 9_999 && i > warm {
+            settled.push((i, rss_bytes()));
+        }
         if i % sample_every == 0 || i + 1 == ticks {
             let r = rss_bytes();
             rss_max = rss_max.max(r);
@@ -176,6 +186,23 @@ pub fn soak(ticks: u64) -> Result<()> {
         rss_max as f64 / 1048576.0,
         growth / 1048576.0
     );
+    if let (Some(&(t0, r0)), Some(&(t1, r1))) = (settled.first(), settled.last()) {
+        let mib = |r: u64| r as f64 / 1048576.0;
+        let lo = settled.iter().map(|s| s.1).min().unwrap_or(r0);
+        let hi = settled.iter().map(|s| s.1).max().unwrap_or(r0);
+        println!(
+            "settled (the tick before each reload, {} samples): {:.2} MiB at tick {t0}, {:.2} MiB \
+             at tick {t1}, range {:.2}–{:.2} MiB: growth {:+.3} MiB (goal < 1 MiB)",
+            settled.len(),
+            mib(r0),
+            mib(r1),
+            mib(lo),
+            mib(hi),
+            (r1 as f64 - r0 as f64) / 1048576.0
+        );
+        let curve: Vec<String> = settled.iter().map(|s| format!("{:.1}", mib(s.1))).collect();
+        println!("settled curve, MiB: {}", curve.join(" "));
+    }
     println!(
         "safety violations: {violations} (goal 0); ticks {}, commands {}, stale {}, link faults {}, \
          reloads {} of {reloads_asked} asked, reload failures {}, overruns {}",
