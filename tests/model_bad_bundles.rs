@@ -7,15 +7,7 @@ use armpilot::model::{Bundle, BundleError};
 use std::path::{Path, PathBuf};
 
 fn copy_default() -> (tempfile::TempDir, PathBuf) {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("bundle");
-    std::fs::create_dir(&dir).unwrap();
-    for e in std::fs::read_dir(&src).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
-    }
-    (tmp, dir)
+    common::copy_bundle("models/default")
 }
 
 fn edit_manifest(dir: &Path, f: impl FnOnce(String) -> String) {

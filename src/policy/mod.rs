@@ -245,14 +245,19 @@ impl Policy {
     }
 
     /// The raw mixture of the first joint of the first tick of `task` on `image`
-    /// (state reset), through the same feature assembly as [`decide`](Self::decide):
-    /// what the raw-image golden case checks. Leaves the policy idle.
+    /// (state reset; `pose`, when given, in the `pose` block), through the same feature
+    /// assembly as [`decide`](Self::decide): what the raw-image golden case checks. Leaves
+    /// the policy idle.
     pub fn first_step(
         &mut self,
         task: usize,
         image: &[f32],
+        pose: Option<&[f32]>,
     ) -> Result<(&[f32], &MdnParams), PolicyError> {
         self.reset(task)?;
+        if let Some(p) = pose {
+            self.set_pose(p);
+        }
         self.encode(image)?;
         self.step(0)?;
         self.bundle.controller.reset();

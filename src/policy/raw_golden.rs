@@ -8,9 +8,9 @@
 //! cropped and area-averaged by [`Preprocessor`] with the manifest's own crop, encoded,
 //! and the first controller step of `golden.raw_task` is assembled by the policy exactly
 //! as on the robot; `raw.0.mean`, `raw.0.<mu|sigma|alpha>` must match within the
-//! golden tolerance. Its `prev_joint` and `pose` blocks are zero, so swapping those two
-//! blocks in `controller.features` is not caught (a known gap: a non-zero pose in the
-//! case would need a `raw.0.pose` golden tensor).
+//! golden tolerance. A controller with a `pose` block gets the case's own non-zero pose,
+//! `raw.0.pose` (required for such a bundle): the `prev_joint` block is zero in a first
+//! step, so without it a `pose`/`prev_joint` swap in `controller.features` would pass.
 
 use super::{Policy, PolicyError};
 use crate::frame::{FrameBuf, FrameMeta, PixelFormat};
@@ -66,7 +66,24 @@ pub fn replay_raw(policy: &mut Policy) -> Result<Option<Vec<RawRow>>, PolicyErro
     pre.run(&frame, &mut input)
         .map_err(|e| golden_err(&file, "raw", e.to_string()))?;
     let g = Golden::read(&dir, spec)?;
-    let (latent, params) = policy.first_step(task, &input)?;
+    let pose = if policy.wants_pose() {
+        let p = g.get("raw.0.pose")?;
+        if p.len() != policy.joints() {
+            return Err(golden_err(
+                &dir.join(&spec.file).display().to_string(),
+                "raw.0.pose",
+                format!(
+                    "holds {} values, the bundle has {} joints",
+                    p.len(),
+                    policy.joints()
+                ),
+            ));
+        }
+        Some(p.to_vec())
+    } else {
+        None
+    };
+    let (latent, params) = policy.first_step(task, &input, pose.as_deref())?;
     let c = &m.controller;
     let mut rows = Vec::new();
     for (what, name, got) in [

@@ -78,3 +78,17 @@ pub fn robot_board(dir: &std::path::Path, port: &str) -> (std::path::PathBuf, st
     std::fs::write(&cfg_path, cfg).unwrap();
     (cfg_path, fifo)
 }
+
+/// A copy of the bundle at `rel` (relative to the repository) in a fresh temporary
+/// directory, to edit: the guard and the copy's path.
+pub fn copy_bundle(rel: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(rel);
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("bundle");
+    std::fs::create_dir(&dir).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.join(e.file_name())).unwrap();
+    }
+    (tmp, dir)
+}

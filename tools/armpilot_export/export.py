@@ -280,12 +280,16 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
     task[0, ROLLOUT_TASK] = 1.0
     joint = np.zeros((1, nj), np.float32)
     joint[0, 0] = 1.0
-    # the pose block (if any) is zero at a task's start until the runtime sets it
-    blocks = [mean, task] + ([np.zeros((1, nj), np.float32)] if cfg.pose_input else [])
+    # the pose block (if any) gets a non-zero pose of its own (raw.0.pose), so that a
+    # manifest swapping `pose` and `prev_joint` (zero in a first step) fails `check`
+    pose = np.linspace(-0.4, 0.6, nj, dtype=np.float32)[None] if cfg.pose_input else None
+    blocks = [mean, task] + ([pose] if cfg.pose_input else [])
     feats = np.concatenate(blocks + [np.float32([[0.0]]), joint], axis=1).astype(np.float32)
     zero = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
     outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, zero)}})
     gold.add("raw.0.mean", mean)
+    if cfg.pose_input:
+        gold.add("raw.0.pose", pose)
     for name, o in zip(["mu", "sigma_raw", "alpha_logits"], outs[:3]):
         gold.add(f"raw.0.{name}", o)
     return gold, errs, min_gap, raw

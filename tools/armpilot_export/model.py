@@ -201,7 +201,9 @@ class Controller(nn.Module):
             x = torch.cat([features, h], dim=1)
         y = self.head(self.dropout(torch.cat(outs, dim=1)))
         m = self.cfg.components
-        mu = y[:, :m] + self.pose_offset(features)
+        mu = y[:, :m]
+        if self.cfg.pose_residual:  # (no Add of zeros in the graph without it)
+            mu = mu + self.pose_offset(features)
         return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
 
     def pose_offset(self, features: torch.Tensor) -> torch.Tensor:

@@ -51,7 +51,7 @@ def check_keys(table: dict, where: str) -> None:
     assert keys <= required | optional, f"[{where}] has unknown keys {keys - required - optional}"
 
 
-def expected_golden_names() -> list[str]:
+def expected_golden_names(pose: bool = False) -> list[str]:
     st = ["h0", "c0", "h1", "c1", "h2", "c2"]
     out = [s + "_out" for s in st]
     names = []
@@ -62,7 +62,7 @@ def expected_golden_names() -> list[str]:
     for t in range(24):
         names += [f"rollout.{t}.{n}" for n in ["features", "mu", "sigma_raw", "alpha_logits"]]
     names += [f"rollout.final.{o}" for o in out]
-    names += [f"raw.0.{n}" for n in ["mean", "mu", "sigma_raw", "alpha_logits"]]
+    names += [f"raw.0.{n}" for n in ["mean"] + (["pose"] if pose else []) + ["mu", "sigma_raw", "alpha_logits"]]
     return names
 
 
@@ -115,7 +115,7 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     # golden layout: contiguous, in order, filling the file exactly
     gold = np.fromfile(d / m["golden"]["file"], dtype="<f4")
     tensors = m["golden"]["tensors"]
-    assert [t["name"] for t in tensors] == expected_golden_names()
+    assert [t["name"] for t in tensors] == expected_golden_names(cfg.pose_input)
     off = 0
     G = {}
     for t in tensors:
@@ -237,7 +237,8 @@ def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
 def test_export_with_a_pose_block(tmp_path, residual):
     """A controller taking the arm's pose (its means absolute, or offsets from the pose
     that the graph adds back): the manifest lists the block after the task, the golden
-    vectors replay, and `armpilot check` (with ARMPILOT_BIN) accepts it."""
+    vectors replay, and `armpilot check` (with ARMPILOT_BIN) accepts it — and refuses the
+    same manifest with the pose and prev_joint blocks swapped (the raw case's own pose)."""
     import os
     import subprocess
     from dataclasses import asdict
@@ -255,3 +256,10 @@ def test_export_with_a_pose_block(tmp_path, residual):
     if binary:
         r = subprocess.run([binary, "check", str(out)], capture_output=True, text=True)
         assert r.returncode == 0, r.stdout + r.stderr
+        man = out / "manifest.toml"
+        text = man.read_text()
+        order = '"pose", "prev_joint"'
+        assert order in text
+        man.write_text(text.replace(order, '"prev_joint", "pose"'))
+        r = subprocess.run([binary, "check", str(out)], capture_output=True, text=True)
+        assert r.returncode != 0 and "raw image" in r.stdout + r.stderr, r.stdout + r.stderr
