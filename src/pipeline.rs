@@ -10,8 +10,9 @@
 //!    [`Origin`] requires one (a bundle from the store or the board config does; one the
 //!    operator names with `--bundle`, and the packaged default, do not);
 //! 3. both ONNX files loaded by tract with every shape fixed and checked, set to the
-//!    board's `control.model_threads`, then the golden vectors replayed (format 2 bundles also from a raw 8-bit frame through our own
-//!    preprocessing and feature assembly: `policy::raw_golden`);
+//!    board's `control.model_threads`, then the golden vectors replayed (format 2 bundles
+//!    also from a raw 8-bit frame through our own preprocessing and feature assembly:
+//!    `policy::raw_golden`);
 //! 4. the fit to this board (`board::fit`);
 //! 5. the preprocessor for this camera (crop, size), the joint map, the policy with the
 //!    board's bias and seed, and one untimed warm-up tick — so nothing of this is paid on
