@@ -122,6 +122,68 @@ fn record_sim_killed_mid_episode_keeps_every_finished_episode() {
     ok(dataset("check", &d));
 }
 
+/// `(flags, pulses)` of every row of an episode's `steps.csv`.
+fn rows(dir: &Path, n: u32) -> Vec<(u8, Vec<i64>)> {
+    let csv = std::fs::read_to_string(dir.join(format!("episodes/{n:06}/steps.csv"))).unwrap();
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let pulses = f[6..12].iter().map(|v| v.parse().unwrap()).collect();
+            (f[3].parse().unwrap(), pulses)
+        })
+        .collect()
+}
+
+#[test]
+fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_are_the_teachers() {
+    // The same trial recorded plainly and with DART pushes: until the first push the two
+    // agree step for step; the pushed steps carry flags::PERTURBED (8) and other pulses.
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, pushed) = (tmp.path().join("plain"), tmp.path().join("pushed"));
+    let common = [
+        "--task",
+        "3",
+        "--episodes",
+        "1",
+        "--seed",
+        "5",
+        "--threads",
+        "1",
+    ];
+    ok(record(&plain, &common).output().unwrap());
+    ok(record(&pushed, &common)
+        .args(["--perturb-us", "60"])
+        .output()
+        .unwrap());
+    let (a, b) = (rows(&plain, 0), rows(&pushed, 0));
+    let first = b
+        .iter()
+        .position(|(f, _)| f & 8 != 0)
+        .expect("a pushed step");
+    assert!(first >= 30, "quiet for the first second (step {first})");
+    assert_eq!(
+        a[..first],
+        b[..first],
+        "the same demonstration before the push"
+    );
+    let n_pushed = b.iter().filter(|(f, _)| f & 8 != 0).count();
+    assert!(
+        n_pushed > b.len() / 10 && n_pushed < b.len() * 3 / 5,
+        "{n_pushed} of {} steps pushed",
+        b.len()
+    );
+    let moved = (first..first + 12)
+        .filter(|&k| k < a.len().min(b.len()) && a[k].1 != b[k].1)
+        .count();
+    assert!(moved > 0, "a push moves the arm");
+    assert!(a.iter().all(|(f, _)| f & 8 == 0), "no flag without pushes");
+    let s = ok(dataset("check", &pushed));
+    assert!(s.contains("1 episodes, every step ok"), "{s}");
+    let meta = std::fs::read_to_string(pushed.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("sim-scripted-perturbed"), "{meta}");
+}
+
 #[test]
 fn record_sim_stops_cleanly_when_a_file_cannot_grow() {
     // RLIMIT_FSIZE makes writes past 1.8 MB fail (EFBIG), as a full disk makes them fail
@@ -175,6 +237,18 @@ fn record_refuses_to_start_on_a_nearly_full_disk_and_bad_arguments() {
     assert!(!d.exists(), "nothing written");
     let o = record(&d, &["--task", "7"]).output().unwrap();
     assert!(String::from_utf8_lossy(&o.stderr).contains("--task 7"));
+    for bad in ["-1", "NaN", "500"] {
+        let o = record(&d, &[&format!("--perturb-us={bad}")])
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("--perturb-us") && e.contains("0..=200"),
+            "{bad}: {e}"
+        );
+        assert!(!d.exists(), "{bad}: nothing written");
+    }
     let o = dataset("check", &tmp.path().join("none"));
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);

@@ -45,6 +45,10 @@ pub struct RecordArgs {
     /// `--sim`: worker threads (default: all cores). The dataset does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// `--sim`: push the demonstrator off course in bursts of this many µs (σ, per arm
+    /// joint; DART) and flag the pushed steps, so a policy learns corrections. 0: never.
+    #[arg(long, default_value_t = 0.0)]
+    pub perturb_us: f32,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,

@@ -17,6 +17,12 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
     if a.episodes == 0 || a.episodes > 100_000 {
         bail!("--episodes {}: expected 1..=100000", a.episodes);
     }
+    if !(0.0..=200.0).contains(&a.perturb_us) {
+        bail!(
+            "--perturb-us {}: expected 0..=200 µs (σ of the pushes; 0 records undisturbed demonstrations)",
+            a.perturb_us
+        );
+    }
     let free = dataset::free_bytes(&a.out)
         .with_context(|| format!("--out {}: cannot tell the free space", a.out.display()))?;
     if free < a.min_free_mib.saturating_mul(1 << 20) {
@@ -62,6 +68,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         episodes: a.episodes,
         seed: a.seed,
         threads,
+        perturb_us: a.perturb_us,
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

@@ -20,7 +20,7 @@
 //! ```
 //! `steps.csv` columns: `step, t_s` (monotonic seconds since the episode started), `task`
 //! (1-based, as the buttons), `flags` ([`flags`]: episode start, operator-marked success
-//! or failure), `frame_offset, frame_len` (the step's JPEG in `frames.mjpg`), then
+//! or failure, a deliberately disturbed command), `frame_offset, frame_len` (the step's JPEG in `frames.mjpg`), then
 //! `pulse_<joint>` (µs, commanded after the safety stage) and `y_<joint>` (the same as model
 //! values, `y = (pulse − pulse_offset) / pulse_scale`), joints in `dataset.json` order.
 //! Images are the network's view: 128×128 (the dataset's size) RGB after the crop and the
@@ -70,6 +70,10 @@ pub mod flags {
     pub const SUCCESS: u8 = 2;
     /// The operator (or the judge) marked the episode a failure.
     pub const FAILURE: u8 = 4;
+    /// The command was deliberately pushed off the demonstrator's (`record --sim
+    /// --perturb-us`, DART): a trainer takes the step's picture and pose as inputs but not
+    /// its command as a target.
+    pub const PERTURBED: u8 = 8;
 }
 
 /// What can go wrong with a dataset; every variant names the file and what was expected.

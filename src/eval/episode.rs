@@ -30,6 +30,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 mod access;
+mod perturb;
+
+pub use perturb::Perturbation;
 
 /// The task's test must hold this long for a success (an object at rest, not passing by).
 pub const SETTLE: Duration = Duration::from_millis(500);
@@ -132,6 +135,10 @@ pub struct Episode {
     times: StepTimes,
     /// A camera on a scripted episode (recording demonstrations), and its last frame.
     camera: Option<(Box<SimCamera>, FrameBuf)>,
+    /// Disturbances of a scripted episode's commands ([`Episode::perturb`]).
+    perturbation: Option<Perturbation>,
+    /// The last command was disturbed.
+    perturbed: bool,
 }
 
 impl Episode {
@@ -220,6 +227,8 @@ impl Episode {
             done: None,
             times: StepTimes::default(),
             camera: None,
+            perturbation: None,
+            perturbed: false,
         })
     }
 
@@ -257,12 +266,20 @@ impl Episode {
                     if let Some((cam, buf)) = &mut self.camera {
                         cam.latest(buf)?;
                     }
-                    let p = demo.tick(
+                    let mut p = demo.tick(
                         demo_period.as_secs_f32(),
                         &self.world,
                         &self.judge,
                         &self.setup,
                     );
+                    let push = self
+                        .perturbation
+                        .as_mut()
+                        .and_then(|d| d.at(t.as_secs_f32()));
+                    self.perturbed = push.is_some();
+                    for (v, o) in p.iter_mut().zip(push.unwrap_or_default()) {
+                        *v += o;
+                    }
                     self.next_tick += demo_period;
                     if demo.finished() {
                         self.done = Some(outcome(self.task, self.seed, None, t, self.commands));

@@ -14,7 +14,7 @@
 pub mod episode;
 pub mod gif;
 
-pub use episode::{Episode, Outcome, Policy, StepTimes, Stepped};
+pub use episode::{Episode, Outcome, Perturbation, Policy, StepTimes, Stepped};
 
 use crate::board::BoardConfig;
 use crate::sim::task::Task;

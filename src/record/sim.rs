@@ -12,7 +12,7 @@
 
 use super::{RecordError, image_spec};
 use crate::board::BoardConfig;
-use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step};
+use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step, flags};
 use crate::eval::{Episode, Policy, episode_seed};
 use crate::model::image::Preprocessor;
 use crate::sim::task::Task;
@@ -30,22 +30,32 @@ pub struct SimPlan<'a> {
     pub seed: u64,
     /// Worker threads (the dataset does not depend on it).
     pub threads: usize,
+    /// σ of the demonstrator's disturbances, µs ([`crate::eval::Perturbation`]; 0: none).
+    /// Disturbed steps are flagged [`crate::dataset::flags::PERTURBED`].
+    pub perturb_us: f32,
 }
 
-/// Record one scripted episode of `task` from `seed` as episode `index` of `ds`.
+/// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
+/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all).
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
     index: u32,
-    task: Task,
-    seed: u64,
+    (task, seed): (Task, u64),
+    perturb_us: f32,
 ) -> Result<EpisodeMeta, RecordError> {
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
+    let source = if perturb_us > 0.0 {
+        ep.perturb(perturb_us);
+        "sim-scripted-perturbed"
+    } else {
+        "sim-scripted"
+    };
     let spec = image_spec(board);
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
     let mut rgb = vec![0u8; pre.output_len()];
-    let mut w = ds.begin(index, task.number() as u8, "sim-scripted", Some(seed))?;
+    let mut w = ds.begin(index, task.number() as u8, source, Some(seed))?;
     loop {
         let t = ep.elapsed();
         let s = ep.step()?;
@@ -57,7 +67,11 @@ pub fn record_episode(
                 t,
                 pulses: ep.commanded(),
                 rgb: &rgb,
-                flags: 0,
+                flags: if ep.last_perturbed() {
+                    flags::PERTURBED
+                } else {
+                    0
+                },
             })?;
         }
         if let Some(o) = s.done {
@@ -99,7 +113,8 @@ pub fn record_all(
                     let Some(&(task, seed)) = jobs.get(i) else {
                         return;
                     };
-                    let r = record_episode(board, ds, first + i as u32, task, seed);
+                    let r =
+                        record_episode(board, ds, first + i as u32, (task, seed), plan.perturb_us);
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),
                         Err(_) => failed.store(true, Ordering::SeqCst),

@@ -352,7 +352,7 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L.append("[mdn]")
     L.append(f"components = {cfg.components}")
     L.append('sigma_activation = "exp"')
-    L.append("default_bias = 1.0")
+    L.append(f"default_bias = {float(info.get('bias', 1.0))!r}")
     L.append("")
     L.append("[control]")
     L.append("rate_hz = 4.0")
@@ -391,9 +391,13 @@ def export_bundle(
     version: str = "0.1.0",
     description: str | None = None,
     verbose: bool = True,
+    bias: float = 1.0,
 ) -> dict:
     """Write encoder.onnx, controller.onnx, golden.bin and manifest.toml into `out`.
+    ``bias`` is the manifest's ``[mdn] default_bias`` (the paper's b the runtime samples with).
     Returns the max torch-vs-onnxruntime errors and the smallest top-2 alpha-logit gap."""
+    if not 0.0 <= bias <= 10.0:
+        raise SystemExit(f"bias {bias}: expected 0..=10 (the runtime's range for b)")
     torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -426,7 +430,7 @@ def export_bundle(
     Image.fromarray(raw).save(out / RAW_IMAGE_FILE, optimize=True)
 
     files = {f: sha256(out / f) for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, RAW_IMAGE_FILE)}
-    info = {"name": name, "version": version, "description": description}
+    info = {"name": name, "version": version, "description": description, "bias": bias}
     (out / MANIFEST_FILE).write_text(manifest_text(cfg, info, files, gold))
 
     if verbose:
@@ -458,8 +462,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--name", default="armpilot-default", help="[model].name")
     p.add_argument("--model-version", default="0.1.0", help="[model].version")
     p.add_argument("--description", help="[model].description")
+    p.add_argument("--bias", type=float, default=1.0, help="[mdn].default_bias: the paper's b, 0..=10")
     a = p.parse_args(argv)
-    export_bundle(a.out, a.seed, a.checkpoint, a.name, a.model_version, a.description)
+    export_bundle(a.out, a.seed, a.checkpoint, a.name, a.model_version, a.description, bias=a.bias)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,11 @@ starting ``k / (rate * offsets)`` seconds later (the paper's 8 offset copies). T
 a sequence pairs the picture at ``t_k`` with the commanded joints at ``t_{k+1}``: where the
 arm should be one tick later (the last tick keeps its own command); its pose (the optional "pose" feature block) is the
 command at ``t_k`` itself: where the arm was told to be when the picture was taken.
+
+Steps the recorder flags ``PERTURBED`` (``armpilot record --sim --perturb-us``: the
+demonstrator's command deliberately pushed off course, DART) are inputs — their pictures
+and poses — but never targets: a tick whose next command was pushed is left out of the
+loss (``Sequence.valid``), so the targets after a push are the demonstrator's corrections.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_dataset import Dataset  # noqa: E402
 
+PERTURBED = 8  # the dataset's flags bit (src/dataset/mod.rs, flags::PERTURBED)
+
 
 @dataclass
 class Sequence:
@@ -27,6 +34,7 @@ class Sequence:
     frames: np.ndarray    # (T,) frame indices into the episode's steps
     targets: np.ndarray   # (T, J) model values y of the next tick
     poses: np.ndarray     # (T, J) model values y commanded at the picture's time (the "pose" block)
+    valid: np.ndarray     # (T,) bool: the target is a demonstrator's command (not a pushed one)
 
 
 @dataclass
@@ -56,7 +64,8 @@ def cut(s: Sequence, window: int, rng=None) -> Sequence:
     if rng is not None and rng.random() < 0.5:
         start = int(rng.integers(0, n - window + 1))
     end = start + window
-    return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end])
+    return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end],
+                    s.valid[start:end])
 
 
 def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:
@@ -74,7 +83,9 @@ def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
         if len(idx) < 2:
             continue
         nxt = np.concatenate([idx[1:], idx[-1:]])
-        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32), ep.y[idx].astype(np.float32)))
+        valid = (ep.flags[nxt] & PERTURBED) == 0
+        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32), ep.y[idx].astype(np.float32),
+                            valid))
     return out
 
 

@@ -146,7 +146,8 @@ def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Co
 
 
 def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
-    """Padded batch (x, y, mask) of sequences; ``pose_noise`` (model units) is Gaussian
+    """Padded batch (x, y, mask) of sequences (mask 0 on padding and on ticks whose target
+    is a pushed command, ``Sequence.valid``); ``pose_noise`` (model units) is Gaussian
     noise added to the pose block (training only: the arm is never exactly where it was
     commanded, and a policy must not learn to copy its input)."""
     feats = []
@@ -162,10 +163,11 @@ def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
     x = torch.zeros(b, steps, feats[0].shape[1])
     y = torch.zeros(b, steps)
     m = torch.zeros(b, steps)
-    for k, (f, t) in enumerate(zip(feats, targ)):
+    for k, (f, t, s) in enumerate(zip(feats, targ, seqs)):
         x[k, : f.shape[0]] = f
         y[k, : t.shape[0]] = t
-        m[k, : t.shape[0]] = 1.0
+        # A tick whose target was a pushed command (DART) is an input only.
+        m[k, : t.shape[0]] = torch.from_numpy(s.valid.astype(np.float32)).repeat_interleave(s.targets.shape[1])
     return x, y, m
 
 
@@ -216,6 +218,9 @@ def main(argv=None) -> None:
     p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
     p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
     p.add_argument("--lr", type=float, help="override the preset's controller learning rate")
+    p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
+                   help="the controller's optimiser: the paper's RMSProp (decay 0.999), or Adam "
+                        "(fewer steps to the same loss on a CPU budget)")
     p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
     p.add_argument("--pose-input", action="store_true",
                    help="give the controller the arm's commanded pose each tick (a \"pose\" feature "
@@ -231,6 +236,9 @@ def main(argv=None) -> None:
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it")
     p.add_argument("--name", default="armpilot-trained")
+    p.add_argument("--bias", type=float, default=1.0,
+                   help="the bundle's default bias b (manifest [mdn] default_bias; the runtime's "
+                        "sampling sharpness, 0..=10)")
     p.add_argument("--model-version", default="1.0.0")
     p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
     p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
@@ -260,7 +268,10 @@ def main(argv=None) -> None:
     opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
     opt_g = torch.optim.Adam(net.generator.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
     opt_d = torch.optim.Adam(disc.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
-    opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=pr["lr"], alpha=0.999)
+    if a.optimizer == "adam":
+        opt_c = torch.optim.Adam(net.controller.parameters(), lr=pr["lr"])
+    else:
+        opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=pr["lr"], alpha=0.999)
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
@@ -273,6 +284,9 @@ def main(argv=None) -> None:
         for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
             o.load_state_dict(s[k])
         st = s["run"]
+        if st.get("optimizer", "rmsprop") != a.optimizer:
+            raise SystemExit(f"--resume: {ckpt} trained the controller with --optimizer "
+                             f"{st.get('optimizer', 'rmsprop')}, not {a.optimizer}")
         torch.set_rng_state(s["torch_rng"])
         log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
     elif a.resume:
@@ -304,7 +318,7 @@ def main(argv=None) -> None:
         disc.load_state_dict(s["disc"])
         for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d")):
             o.load_state_dict(s[k])
-        if not fresh:
+        if not fresh and s["run"].get("optimizer", "rmsprop") == a.optimizer:
             opt_c.load_state_dict(opt_state)
         st = {"stage": "latents", "images": s["run"]["images"], "epoch": 0, "history": [],
               "seconds": {}, "init_from": os.path.abspath(a.init_from)}
@@ -319,6 +333,8 @@ def main(argv=None) -> None:
         else:
             log(f"initialised the {what} from {a.init_from} (stage {s['run']['stage']}, controller "
                 f"epoch {s['run']['epoch']}); recomputing the latents")
+
+    st["optimizer"] = a.optimizer
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -444,7 +460,19 @@ def main(argv=None) -> None:
                 n += m.sum().item()
         return tot / max(n, 1), 2000.0 * err / max(n, 1)
 
+    def copy_baseline(seqs):
+        """The mode error's yardstick: predict each command as the tick's pose (stand
+        still), mean abs error in microseconds over the same windows and ticks."""
+        err, n = 0.0, 0
+        for q in seqs:
+            w = data.cut(q, pr["window"])
+            err += float((np.abs(w.targets - w.poses) * w.valid[:, None]).sum())
+            n += int(w.valid.sum()) * w.targets.shape[1]
+        return 2000.0 * err / max(n, 1)
+
     if st["stage"] == "controller":
+        log(f"validation: standing still (each command = the tick's pose) errs "
+            f"{copy_baseline(split.val):.1f} us a joint")
         t0 = time.time() - st["seconds"].get("controller", 0.0)
         bs = pr["ctl_batch"]
         while st["epoch"] < pr["ctl_epochs"]:
@@ -493,7 +521,7 @@ def main(argv=None) -> None:
             f"{names} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
             + (f", task {a.single_task} only" if a.single_task else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
-                  description=desc)
+                  description=desc, bias=a.bias)
     with open(os.path.join(a.out, "history.json"), "w") as f:
         json.dump(st, f, indent=1)
     log(f"stage seconds: {json.dumps({k: round(v) for k, v in st['seconds'].items()})}")

@@ -88,7 +88,9 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
     assert m["joints"][-1]["pulse_offset"] == 2400.0 and m["joints"][-1]["pulse_scale"] == -1400.0
     assert m["controller"]["features"] == cfg.feature_blocks
-    assert m["mdn"] == {"components": cfg.components, "sigma_activation": "exp", "default_bias": 1.0}
+    assert {k: v for k, v in m["mdn"].items() if k != "default_bias"} == \
+        {"components": cfg.components, "sigma_activation": "exp"}
+    assert 0.0 <= m["mdn"]["default_bias"] <= 10.0
 
     # hashes cover every other file in the bundle
     assert set(m["files"]) == {p.name for p in d.iterdir() if p.name != "manifest.toml"}
@@ -167,6 +169,7 @@ def test_export_seeded(tmp_path):
     assert max(res["encoder"], res["step"], res["rollout"]) < 1e-5
     m = check_bundle(tmp_path)
     assert m["model"]["name"] == "armpilot-default"
+    assert m["mdn"]["default_bias"] == 1.0
     total = sum(p.stat().st_size for p in tmp_path.iterdir())
     assert total < 15 * 1024 * 1024
     # the untrained demo model stays near home: mu in model units ~0.75 (pulse ~1500 us)
@@ -182,9 +185,13 @@ def test_export_checkpoint(tmp_path):
     ckpt = tmp_path / "net.pt"
     torch.save({"state_dict": net.state_dict()}, ckpt)
     out = tmp_path / "bundle"
-    export_bundle(out, seed=0, checkpoint=str(ckpt), name="ckpt-test", verbose=False)
+    export_bundle(out, seed=0, checkpoint=str(ckpt), name="ckpt-test", verbose=False, bias=2.5)
     m = check_bundle(out)
     assert m["model"]["name"] == "ckpt-test" and "net.pt" in m["model"]["description"]
+    assert m["mdn"]["default_bias"] == 2.5
+    with pytest.raises(SystemExit, match="bias 11"):
+        export_bundle(tmp_path / "b11", seed=0, checkpoint=str(ckpt), verbose=False, bias=11.0)
+    assert not (tmp_path / "b11").exists(), "refused before anything is written"
     # the exported controller computes the checkpoint's network, not the seed-0 one
     cs = ort.InferenceSession(str(out / "controller.onnx"), providers=["CPUExecutionProvider"])
     feats = np.random.default_rng(3).standard_normal((1, 268)).astype(np.float32)

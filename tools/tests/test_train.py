@@ -147,7 +147,7 @@ def test_the_pose_block_is_the_tick_command_repeated_and_only_it_gets_noise():
     t, j = 3, cfg.num_joints
     rng = np.random.default_rng(1)
     y = rng.uniform(0.3, 1.1, (t + 1, j)).astype(np.float32)
-    s = data.Sequence(0, 2, np.arange(t), y[1:], y[:-1])
+    s = data.Sequence(0, 2, np.arange(t), y[1:], y[:-1], np.ones(t, bool))
     lat = [torch.randn(t, cfg.latent_size)]
     x, _, _ = batch_of([s], lat, cfg)
     assert x.shape == (1, t * j, cfg.feature_size)
@@ -162,6 +162,32 @@ def test_the_pose_block_is_the_tick_command_repeated_and_only_it_gets_noise():
     # a window of the sequence keeps its poses aligned with its frames
     w = data.cut(s, 2)
     assert len(w.poses) == len(w.frames) == 2
+
+
+def test_pushed_commands_are_inputs_but_never_targets():
+    # An episode at 8 Hz (exact binary times) whose steps 8..=15 were pushed (flags
+    # PERTURBED, DART).
+    n, j = 40, 6
+
+    class Ep:
+        t_s = np.arange(n) * 0.125
+        y = np.linspace(0.4, 0.8, n * j).reshape(n, j).astype(np.float32)
+        flags = np.zeros(n, np.int64)
+
+    Ep.flags[8:16] = data.PERTURBED
+    Ep.flags[0] |= 1  # START, not a push
+    (s,) = data.sequences_of(Ep, 0, 1, rate=2.0, offsets=1)  # every 4th step
+    assert list(s.frames) == [0, 4, 8, 12, 16, 20, 24, 28, 32, 36]
+    # tick k's target is step frames[k+1]: pushed for the ticks at 4 and 8 only
+    assert list(s.valid) == [True, False, False, True, True, True, True, True, True, True]
+    # its pose is the pushed command all the same
+    np.testing.assert_array_equal(s.poses[2], Ep.y[8])
+    lat = [torch.randn(n, TINY.latent_size)]
+    _, _, m = batch_of([s], lat, TINY)
+    assert m.shape == (1, len(s.frames) * j)
+    np.testing.assert_array_equal(m[0].reshape(-1, j)[:, 0].numpy(), s.valid.astype(np.float32))
+    w = data.cut(s, 3)
+    assert len(w.valid) == 3 and not w.valid[1]
 
 
 def test_widening_a_controller_for_a_pose_block_keeps_what_it_computes():

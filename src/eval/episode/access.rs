@@ -1,6 +1,6 @@
 //! The episode's accessors: time, trial, arm, objects, camera frame, runtime.
 
-use super::{Driver, Episode, Outcome, StepTimes, scene_for};
+use super::{Driver, Episode, Outcome, Perturbation, StepTimes, scene_for};
 use crate::board::BoardConfig;
 use crate::camera::{Camera, FrameBuf};
 use crate::clock::Clock;
@@ -47,6 +47,20 @@ impl Episode {
             (_, Some((_, buf))) => buf.meta.is_some().then_some(buf),
             _ => None,
         }
+    }
+
+    /// Disturb a scripted episode's commands from now on ([`Perturbation`]: DART bursts of
+    /// `sigma_us` µs per arm joint, drawn from the trial's seed); the safety stage still
+    /// limits every command. A bundle's episode is not disturbed (this does nothing there).
+    pub fn perturb(&mut self, sigma_us: f32) {
+        if matches!(self.driver, Driver::Scripted(..)) {
+            self.perturbation = Some(Perturbation::new(sigma_us, self.seed));
+        }
+    }
+
+    /// The last scripted command was disturbed ([`perturb`](Self::perturb)).
+    pub fn last_perturbed(&self) -> bool {
+        self.perturbed
     }
 
     /// The pulses last commanded (after the safety stage), in the board's joint order.
