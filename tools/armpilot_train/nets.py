@@ -82,11 +82,19 @@ class SeqController(nn.Module):
     of ``Controller.forward`` from a zero state (``tests/test_train.py`` checks it). The
     features' share of every layer's input projection is computed for all steps at once;
     only the recurrent part loops, in TorchScript.
+
+    ``mu_scale`` (with ``pose_residual``) trains the means' rows of the head in units of
+    ``mu_scale`` model units: mu = pose + mu_scale * head. The offsets a residual head
+    predicts are a few tens of microseconds (~0.01 model units), a thousandth of what one
+    optimiser step moves an output of unit scale; trained at their own scale they fit
+    (measured in docs/results.md). :func:`fold_mu_scale` writes the scale into the head's
+    weights for the export, so the bundle's graph is the plain residual one.
     """
 
-    def __init__(self, ctl: Controller):
+    def __init__(self, ctl: Controller, mu_scale: float = 1.0):
         super().__init__()
         self.ctl = ctl
+        self.mu_scale = mu_scale
 
     def forward(self, features: torch.Tensor):
         ctl = self.ctl
@@ -100,7 +108,17 @@ class SeqController(nn.Module):
                       ctl.cfg.feature_size)
         y = ctl.head(ctl.dropout(h))
         m = ctl.cfg.components
-        return y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m], y[..., 2 * m:]
+        return (self.mu_scale * y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m],
+                y[..., 2 * m:])
+
+
+def fold_mu_scale(ctl: Controller, scale: float) -> None:
+    """Multiply the head's mean rows by ``scale`` in place (``scale`` 1/s undoes it): the
+    plain controller then computes what ``SeqController(ctl, s)`` did."""
+    m = ctl.cfg.components
+    with torch.no_grad():
+        ctl.head.weight[:m] *= scale
+        ctl.head.bias[:m] *= scale
 
 
 def mdn_nll(mu, sigma_raw, alpha_logits, target, mask):

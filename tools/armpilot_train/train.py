@@ -51,7 +51,7 @@ from armpilot_export.export import export_bundle  # noqa: E402
 from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
-from .nets import Discriminator, SeqController, kl_loss, mdn_nll  # noqa: E402
+from .nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
 
 STAGES = ["vaegan", "latents", "controller", "joint", "export"]
 
@@ -217,7 +217,8 @@ def main(argv=None) -> None:
     p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
     p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
     p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
-    p.add_argument("--lr", type=float, help="override the preset's controller learning rate")
+    p.add_argument("--lr", type=float, help="override the preset's controller learning rate (with "
+                   "--resume: the rate from here on)")
     p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
                    help="the controller's optimiser: the paper's RMSProp (decay 0.999), or Adam "
                         "(fewer steps to the same loss on a CPU budget)")
@@ -232,6 +233,10 @@ def main(argv=None) -> None:
                    help="Gaussian noise on the pose block while training (with --pose-input), in "
                         "model units x 2000: us for a joint whose pulse scale is 2000 (the "
                         "gripper's is 1400, so it gets 0.7x)")
+    p.add_argument("--mu-scale-us", type=float, default=0.0,
+                   help="with --pose-residual: train the mixture means' offsets in units of this "
+                        "many us (e.g. 40; folded into the exported head, the bundle is unchanged). "
+                        "0: in model units, as before")
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it")
@@ -260,9 +265,15 @@ def main(argv=None) -> None:
     ckpt = os.path.join(a.out, "state.pt")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
+    if a.mu_scale_us and not a.pose_residual:
+        raise SystemExit("--mu-scale-us needs --pose-residual")
+    if not (0.0 <= a.mu_scale_us <= 2000.0):
+        raise SystemExit(f"--mu-scale-us {a.mu_scale_us}: expected 0..=2000")
+    mu_scale = a.mu_scale_us / 2000.0 if a.mu_scale_us else 1.0
     cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual)
     torch.manual_seed(a.seed)
     net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
+    fold_mu_scale(net.controller, 1.0 / mu_scale)  # the same initial means, in scaled units
     disc = Discriminator(pr["disc"], cfg.image_size).to(dev)
     lr = pr["vae_lr"]
     opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
@@ -283,7 +294,13 @@ def main(argv=None) -> None:
         disc.load_state_dict(s["disc"])
         for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d"), (opt_c, "opt_c")):
             o.load_state_dict(s[k])
+        if a.lr is not None:  # a new rate for the rest of the run
+            for g in opt_c.param_groups:
+                g["lr"] = a.lr
         st = s["run"]
+        if st.get("mu_scale", 1.0) != mu_scale:
+            raise SystemExit(f"--resume: {ckpt} trained the means at scale {st.get('mu_scale', 1.0)} "
+                             f"model units, --mu-scale-us gives {mu_scale}")
         if st.get("optimizer", "rmsprop") != a.optimizer:
             raise SystemExit(f"--resume: {ckpt} trained the controller with --optimizer "
                              f"{st.get('optimizer', 'rmsprop')}, not {a.optimizer}")
@@ -306,7 +323,8 @@ def main(argv=None) -> None:
         if theirs["pose_input"] and not cfg.pose_input:
             raise SystemExit(f"--init-from {a.init_from}: its controller takes a pose block; "
                              "add --pose-input")
-        fresh = cfg.pose_residual != theirs["pose_residual"]
+        fresh = cfg.pose_residual != theirs["pose_residual"] or \
+            s["run"].get("mu_scale", 1.0) != mu_scale
         model, opt_state = s["model"], s["opt_c"]
         if fresh:  # means of another kind: keep the seeded controller
             model = {k: v for k, v in model.items() if not k.startswith("controller.")}
@@ -335,6 +353,7 @@ def main(argv=None) -> None:
                 f"epoch {s['run']['epoch']}); recomputing the latents")
 
     st["optimizer"] = a.optimizer
+    st["mu_scale"] = mu_scale
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -438,7 +457,7 @@ def main(argv=None) -> None:
     latents = torch.load(lat_path, weights_only=False)["latents"] if os.path.exists(lat_path) else None
 
     # ---------------------------------------------------------------- 3. controller
-    seq = SeqController(net.controller)
+    seq = SeqController(net.controller, mu_scale)
     task_vector = a.single_task is None
 
     def evaluate(seqs):
@@ -511,6 +530,7 @@ def main(argv=None) -> None:
 
     # ---------------------------------------------------------------- 5. export
     final = os.path.join(a.out, "final.pt")
+    fold_mu_scale(net.controller, mu_scale)  # the plain controller computes the same
     save(final, {"model": net.state_dict(), "config": asdict(cfg)})
     bundle = os.path.join(a.out, "bundle")
     if os.path.exists(bundle):

@@ -17,7 +17,7 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
 from armpilot_train import data  # noqa: E402
-from armpilot_train.nets import Discriminator, SeqController, kl_loss, mdn_nll  # noqa: E402
+from armpilot_train.nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
 from armpilot_train.train import PRESETS, batch_of, main  # noqa: E402
 
 BIN = os.environ.get("ARMPILOT_BIN")
@@ -48,6 +48,28 @@ def test_the_sequence_controller_is_the_step_controller(cfg):
             state = list(out[3:])
             for got, want in zip((mu, sr, al), out[:3]):
                 assert torch.allclose(got[b, t], want[0], atol=1e-5)
+
+
+def test_a_scaled_residual_head_folds_into_the_exported_controller():
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True)
+    torch.manual_seed(0)
+    net = init_seeded(ArmPilotNet(cfg), 3).eval()
+    feats = torch.randn(1, 5, cfg.feature_size)
+    before = SeqController(net.controller)(feats)[0]
+    fold_mu_scale(net.controller, 1 / 0.02)  # as the trainer starts: the same means
+    scaled = SeqController(net.controller, 0.02)
+    np.testing.assert_allclose(scaled(feats)[0].detach(), before.detach(), atol=1e-6)
+    with torch.no_grad():  # training moves the head's means in units of 0.02
+        net.controller.head.bias[:cfg.components] += 1.0
+    trained = scaled(feats)
+    assert torch.allclose(trained[0], before + 0.02, atol=1e-5)
+    fold_mu_scale(net.controller, 0.02)  # as the trainer exports
+    state = net.controller.zero_state(1)
+    for t in range(5):
+        out = net.controller(feats[:, t], *state)
+        state = list(out[3:])
+        for got, want in zip(trained, out[:3]):
+            assert torch.allclose(got[0, t], want[0], atol=1e-5)
 
 
 def test_offsets_and_targets(dataset):
