@@ -10,7 +10,10 @@ below LeRobot's 100 MB / 200 MB file sizes per shard at 128x128):
 - ``data/chunk-000/file-000.parquet``: one row per step — ``observation.state`` (the
   commanded joints as model values y, manifest order), ``action`` (the next step's
   command; the last step repeats its own), ``timestamp`` (s from the episode's start),
-  ``frame_index``, ``episode_index``, ``index`` (global), ``task_index``.
+  ``frame_index``, ``episode_index``, ``index`` (global), ``task_index``, and
+  ``armpilot.action_pushed`` (1 where that next command was deliberately pushed off the
+  demonstrator's — ``record --sim --perturb-us``, DART — so the action is not a teacher's:
+  a trainer should use the row as an input only).
 - ``videos/observation.images.top/chunk-000/file-000.mp4``: every episode's 128x128
   pictures (the network's view) concatenated at the dataset's fps.
 - ``meta/info.json`` (codebase_version ``v3.0``, features, paths, totals),
@@ -37,6 +40,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_dataset import Dataset  # noqa: E402
 
 VIDEO_KEY = "observation.images.top"
+PERTURBED = 8  # the dataset's flags bit for a pushed command (src/dataset/mod.rs)
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 
@@ -84,7 +88,7 @@ def convert(src: str, dst: str, codec: str = "libsvtav1", successes_only: bool =
     video, stream = _open_video(vpath, codec, fps, w, h)
 
     cols = {k: [] for k in ("observation.state", "action", "timestamp", "frame_index",
-                            "episode_index", "index", "task_index")}
+                            "episode_index", "index", "task_index", "armpilot.action_pushed")}
     ep_rows = []
     pixel_sum = np.zeros(3)
     pixel_sq = np.zeros(3)
@@ -96,6 +100,8 @@ def convert(src: str, dst: str, codec: str = "libsvtav1", successes_only: bool =
         n = len(ep)
         y = ep.y.astype(np.float32)
         action = np.concatenate([y[1:], y[-1:]])
+        flags = np.asarray(ep.flags)
+        pushed = (np.concatenate([flags[1:], flags[-1:]]) & PERTURBED) != 0
         t = (ep.t_s - ep.t_s[0]).astype(np.float32)
         task = int(ep.meta["task"]) - 1
         start = index
@@ -117,6 +123,7 @@ def convert(src: str, dst: str, codec: str = "libsvtav1", successes_only: bool =
         cols["episode_index"] += [e_i] * n
         cols["index"] += list(range(index, index + n))
         cols["task_index"] += [task] * n
+        cols["armpilot.action_pushed"] += pushed.astype(int).tolist()
         index += n
         ep_rows.append({
             "episode_index": e_i, "tasks": [tasks[task]], "length": n,
@@ -143,6 +150,7 @@ def convert(src: str, dst: str, codec: str = "libsvtav1", successes_only: bool =
         "episode_index": pa.array(cols["episode_index"], type=pa.int64()),
         "index": pa.array(cols["index"], type=pa.int64()),
         "task_index": pa.array(cols["task_index"], type=pa.int64()),
+        "armpilot.action_pushed": pa.array(cols["armpilot.action_pushed"], type=pa.int64()),
     })
     pq.write_table(table, os.path.join(tmp, DATA_PATH.format(chunk_index=0, file_index=0)))
     pq.write_table(pa.Table.from_pylist(ep_rows), os.path.join(tmp, "meta/episodes/chunk-000/file-000.parquet"))
@@ -187,6 +195,7 @@ def convert(src: str, dst: str, codec: str = "libsvtav1", successes_only: bool =
             "episode_index": {"dtype": "int64", "shape": [1], "names": None},
             "index": {"dtype": "int64", "shape": [1], "names": None},
             "task_index": {"dtype": "int64", "shape": [1], "names": None},
+            "armpilot.action_pushed": {"dtype": "int64", "shape": [1], "names": None},
         },
         "armpilot": {"source": os.path.abspath(src), "joints": ds.meta["joints"],
                      "note": "observation.state = commanded joints as model values y (pulse = offset + scale*y)"},

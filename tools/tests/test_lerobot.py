@@ -62,3 +62,28 @@ def test_a_converted_dataset_reads_back_as_recorded(tmp_path):
     assert np.abs(frames[0].astype(np.float64) - first).mean() < 12.0
     last = eps[-1].image(len(eps[-1]) - 1).astype(np.float64)
     assert np.abs(frames[-1].astype(np.float64) - last).mean() < 12.0
+
+
+def test_pushed_commands_are_marked_so_a_lerobot_trainer_can_leave_them_out(tmp_path):
+    if not DATASET:
+        pytest.skip("ARMPILOT_DATASET not set")
+    import shutil
+    src = tmp_path / "pushed"
+    shutil.copytree(DATASET, src)
+    ds = Dataset(str(src))
+    ep = ds.episodes()[0]
+    csv = os.path.join(ep.path, "steps.csv")
+    lines = open(csv).read().splitlines()
+    for k in (3, 4, 5):  # steps 3..=5 pushed (flags column 3, bit 8)
+        f = lines[1 + k].split(",")
+        f[3] = str(int(f[3]) | 8)
+        lines[1 + k] = ",".join(f)
+    open(csv, "w").write("\n".join(lines) + "\n")
+    out = str(tmp_path / "lerobot")
+    info = convert(str(src), out, codec="libx264")
+    assert info["features"]["armpilot.action_pushed"]["dtype"] == "int64"
+    data = pq.read_table(os.path.join(out, "data/chunk-000/file-000.parquet")).to_pydict()
+    n = len(ep)
+    # row i's action is step i+1's command: pushed for rows 2..=4
+    assert data["armpilot.action_pushed"][:n] == [1 if k in (2, 3, 4) else 0 for k in range(n)]
+    assert sum(data["armpilot.action_pushed"]) == 3
