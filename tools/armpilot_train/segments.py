@@ -3,46 +3,55 @@ does the LSTM hold up past its training window, and does it predict motion?
 
     MODE=mode|mean python -m armpilot_train.segments RUN/state.pt RUN/latents.pt DATASET [...]
 
-MODE=mode: the heaviest component's mean; MODE=mean: the mixture's mean.
+MODE=mode: the heaviest component's mean; MODE=mean: the mixture's mean. The split is the
+trainer's (seed 0, 20 % held out); the first 60 validation episodes are read.
 """
-import os, sys, torch, numpy as np
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
-from armpilot_export.model import ArmPilotNet, Config
-from armpilot_train import data
-from armpilot_train.nets import SeqController
-from armpilot_train.train import batch_of
-torch.set_num_threads(1)
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.model import ArmPilotNet, Config  # noqa: E402
+from armpilot_train import data  # noqa: E402
+from armpilot_train.nets import SeqController  # noqa: E402
+from armpilot_train.train import batch_of  # noqa: E402
+
+SEG = 32
+
 if len(sys.argv) < 4:
-    raise SystemExit('usage: [MODE=mode|mean] python -m armpilot_train.segments RUN/state.pt RUN/latents.pt DATASET [...]')
-state = sys.argv[1]
-s = torch.load(state, weights_only=False)
+    raise SystemExit("usage: [MODE=mode|mean] python -m armpilot_train.segments RUN/state.pt "
+                     "RUN/latents.pt DATASET [...]")
+torch.set_num_threads(1)
+mode = os.environ.get("MODE", "mode")
+s = torch.load(sys.argv[1], weights_only=False)
 cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in s["config"].items()})
-net = ArmPilotNet(cfg); net.load_state_dict(s["model"]); net.eval()
+net = ArmPilotNet(cfg)
+net.load_state_dict(s["model"])
+net.eval()
 lat = torch.load(sys.argv[2], weights_only=False)["latents"]
 split = data.load(sys.argv[3:], 4.0, 8, 0.2, 0)
-seq = SeqController(net.controller, s['run'].get('mu_scale', 1.0))
-seg = 32
-MODE = os.environ.get('MODE','mode')
-PJ=[];PS=[];PN=[]
-err = {}; still = {}
+seq = SeqController(net.controller, s["run"].get("mu_scale", 1.0))
+model_err, still_err, ticks = [], [], []  # per tick: (J,) abs errors, valid
 with torch.no_grad():
     for q in split.val[:60]:
         x, y, m = batch_of([q], lat, cfg)
-        mu, sr, al = seq(x)
-        best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
-        if MODE == "mean":
-            best = (torch.softmax(al, -1) * mu).sum(-1)
-        e = ((best - y).abs() * m)[0].reshape(-1, 6).sum(1).numpy()
-        pj = ((best - y).abs() * m)[0].reshape(-1, 6).sum(0).numpy()
-        PJ.append(pj); PS.append((np.abs(q.targets - q.poses) * q.valid[:, None]).sum(0)); PN.append(q.valid.sum())
-        st = (np.abs(q.targets - q.poses) * q.valid[:, None]).sum(1)
-        n = q.valid * 6
-        for k in range(len(e)):
-            b = k // seg
-            err.setdefault(b, [0, 0]); still.setdefault(b, 0)
-            err[b][0] += e[k]; err[b][1] += n[k]; still[b] += st[k]
-for b in sorted(err):
-    print(f"ticks {b*seg}-{b*seg+seg-1}: mode error {2000*err[b][0]/max(err[b][1],1):.1f} us, stand still {2000*still[b]/max(err[b][1],1):.1f} us, {err[b][1]//6} ticks")
-
-n=sum(PN)
-print("per joint model", np.round(2000*np.sum(PJ,0)/n,1), "stand still", np.round(2000*np.sum(PS,0)/n,1))
+        mu, _, al = seq(x)
+        if mode == "mean":
+            pred = (torch.softmax(al, -1) * mu).sum(-1)
+        else:
+            pred = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
+        model_err.append(((pred - y).abs() * m)[0].reshape(-1, cfg.num_joints).numpy())
+        still_err.append(np.abs(q.targets - q.poses) * q.valid[:, None])
+        ticks.append(np.arange(len(q.frames)))
+me, se, tk = np.concatenate(model_err), np.concatenate(still_err), np.concatenate(ticks)
+valid = se.shape[1] * np.concatenate([q.valid for q in split.val[:60]])
+print(f"controller epoch {s['run']['epoch']}, {mode} of the mixture")
+for b in range(tk.max() // SEG + 1):
+    k = tk // SEG == b
+    n = max(valid[k].sum(), 1)
+    print(f"ticks {b * SEG}-{b * SEG + SEG - 1}: {2000 * me[k].sum() / n:.1f} us, "
+          f"standing still {2000 * se[k].sum() / n:.1f} us, {int(valid[k].sum()) // se.shape[1]} ticks")
+n = valid.sum() / se.shape[1]
+print("per joint: model", np.round(2000 * me.sum(0) / n, 1), "standing still", np.round(2000 * se.sum(0) / n, 1))
