@@ -44,12 +44,24 @@ FORMAT_VERSION = 2
 MANIFEST_FILE = "manifest.toml"
 
 
-def state_names(cfg: Config) -> list[tuple[str, str]]:
-    """(input, output) names of the controller state, in graph order."""
+def state_specs(cfg: Config) -> list[tuple[str, str, int]]:
+    """(input, output, size) of each controller state tensor, in graph order: h and c of
+    every layer, then (``motion_input``) the motion state."""
     out = []
     for k in range(cfg.lstm_layers):
-        out += [(f"h{k}", f"h{k}_out"), (f"c{k}", f"c{k}_out")]
+        out += [(f"h{k}", f"h{k}_out", cfg.lstm_cells), (f"c{k}", f"c{k}_out", cfg.lstm_cells)]
+    if cfg.motion_input:
+        out.append(("motion", "motion_out", cfg.motion_state_size))
     return out
+
+
+def state_names(cfg: Config) -> list[tuple[str, str]]:
+    """(input, output) names of the controller state, in graph order."""
+    return [(i, o) for i, o, _ in state_specs(cfg)]
+
+
+def zero_states(cfg: Config) -> list[np.ndarray]:
+    return [np.zeros((1, n), np.float32) for _, _, n in state_specs(cfg)]
 
 
 # --------------------------------------------------------------------------- model
@@ -221,7 +233,7 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
     # single steps with random features and state
     for k in range(STEP_CASES):
         feats = (rng.standard_normal((1, cfg.feature_size)) * 0.5).astype(np.float32)
-        state = [(rng.standard_normal((1, cfg.lstm_cells)) * 0.5).astype(np.float32) for _ in sn]
+        state = [(rng.standard_normal((1, n)) * 0.5).astype(np.float32) for _, _, n in state_specs(cfg)]
         outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, state)}})
         for o, r in zip(outs, torch_step(feats, state)):
             errs["step"] = max(errs["step"], max_err(o, r))
@@ -232,7 +244,7 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
             gold.add(f"step.{k}.{name}", o)
 
     # rollout: 4 ticks x 6 joints, state carried, prev_joint = mu of the top alpha logit
-    state = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
+    state = zero_states(cfg)
     tstate = [s.copy() for s in state]
     prev = 0.0
     min_gap = float("inf")
@@ -285,7 +297,7 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
     pose = np.linspace(-0.4, 0.6, nj, dtype=np.float32)[None] if cfg.pose_input else None
     blocks = [mean, task] + ([pose] if cfg.pose_input else [])
     feats = np.concatenate(blocks + [np.float32([[0.0]]), joint], axis=1).astype(np.float32)
-    zero = [np.zeros((1, cfg.lstm_cells), np.float32) for _ in sn]
+    zero = zero_states(cfg)
     outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, zero)}})
     gold.add("raw.0.mean", mean)
     if cfg.pose_input:
@@ -345,8 +357,8 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L.append('sigma = "sigma_raw"')
     L.append('alpha = "alpha_logits"')
     L.append("state = [")
-    for i, o in state_names(cfg):
-        L.append(f'  {{ input = "{i}", output = "{o}", size = {cfg.lstm_cells} }},')
+    for i, o, n in state_specs(cfg):
+        L.append(f'  {{ input = "{i}", output = "{o}", size = {n} }},')
     L.append("]")
     L.append("")
     L.append("[mdn]")
@@ -414,7 +426,7 @@ def export_bundle(
     export_onnx(EncoderMean(net.encoder).eval(), (image,), out / ENCODER_FILE, ["image"], ["mean"])
     sn = state_names(cfg)
     feats = torch.zeros(1, cfg.feature_size)
-    state = tuple(torch.zeros(1, cfg.lstm_cells) for _ in sn)
+    state = tuple(torch.from_numpy(z) for z in zero_states(cfg))
     export_onnx(
         net.controller,
         (feats, *state),

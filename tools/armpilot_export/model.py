@@ -46,6 +46,17 @@ class Config:
     # predicted (the graph adds it; the bundle contract is unchanged), so predicting "stay"
     # is the starting point and the network learns the motion.
     pose_residual: bool = False
+    # With pose_input, how the LSTM sees the pose: (pose - pose_center) * pose_gain, so that
+    # the arm's few hundred microseconds of travel (0.1 model units) weigh like the latent's
+    # unit-scale values; the residual means still start from the raw pose. 0 and 1: as is.
+    pose_center: float = 0.0
+    pose_gain: float = 1.0
+    # With pose_input: the LSTM also sees the last tick's motion, (pose - the previous tick's
+    # pose) * motion_gain (50: 40 us of travel reads 1.0), which the graph computes from a
+    # state tensor of its own ("motion": previous pose, motion, started); zero on the first
+    # tick after a reset. The bundle's features are unchanged.
+    motion_input: bool = False
+    motion_gain: float = 50.0
 
     @property
     def feature_blocks(self) -> list:
@@ -57,6 +68,16 @@ class Config:
         # latent, task one-hot, [pose], previously sampled joint value, joint-index one-hot
         return (self.latent_size + self.num_tasks + (self.num_joints if self.pose_input else 0)
                 + 1 + self.num_joints)
+
+    @property
+    def lstm_input_size(self) -> int:
+        """What the first LSTM layer sees: the features, plus the motion block."""
+        return self.feature_size + (self.num_joints if self.motion_input else 0)
+
+    @property
+    def motion_state_size(self) -> int:
+        """The motion state: previous pose, motion (num_joints each) and a started flag."""
+        return 2 * self.num_joints + 1
 
     @property
     def conv_out(self) -> int:
@@ -183,7 +204,7 @@ class Controller(nn.Module):
     def __init__(self, cfg: Config = Config()):
         super().__init__()
         self.cfg = cfg
-        f, n = cfg.feature_size, cfg.lstm_cells
+        f, n = cfg.lstm_input_size, cfg.lstm_cells
         self.cells = nn.ModuleList(
             LayerNormLSTMCell(f if k == 0 else f + n, n) for k in range(cfg.lstm_layers)
         )
@@ -191,20 +212,76 @@ class Controller(nn.Module):
         self.head = nn.Linear(cfg.lstm_layers * n, 3 * cfg.components)
 
     def forward(self, features: torch.Tensor, *state: torch.Tensor):
-        assert len(state) == 2 * len(self.cells)
+        layers = len(self.cells)
+        assert len(state) == 2 * layers + (1 if self.cfg.motion_input else 0)
         outs, new_state = [], []
-        x = features
+        inp, motion = self.step_input(features, state[2 * layers] if self.cfg.motion_input else None)
+        x = inp
         for k, cell in enumerate(self.cells):
             h, c = cell(x, state[2 * k], state[2 * k + 1])
             outs.append(h)
             new_state += [h, c]
-            x = torch.cat([features, h], dim=1)
+            x = torch.cat([inp, h], dim=1)
+        if motion is not None:
+            new_state.append(motion)
         y = self.head(self.dropout(torch.cat(outs, dim=1)))
         m = self.cfg.components
         mu = y[:, :m]
         if self.cfg.pose_residual:  # (no Add of zeros in the graph without it)
             mu = mu + self.pose_offset(features)
         return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
+
+    def _pose_parts(self, features: torch.Tensor):
+        at = self.cfg.latent_size + self.cfg.num_tasks
+        nj = self.cfg.num_joints
+        return features[..., :at], features[..., at:at + nj], features[..., at + nj:]
+
+    def _conditioned(self, pose: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        if cfg.pose_center == 0.0 and cfg.pose_gain == 1.0:
+            return pose
+        # Mul and Add, no Sub: the graph keeps to the ops the bundle contract lists
+        return pose * cfg.pose_gain + (-cfg.pose_center * cfg.pose_gain)
+
+    def step_input(self, features: torch.Tensor, motion_state: torch.Tensor | None):
+        """One step's LSTM input from its features (the pose block conditioned, the motion
+        block added) and the next motion state (None without ``motion_input``). The motion
+        is taken at a tick's first step (joint one-hot 0) and held for its other steps."""
+        cfg = self.cfg
+        if not cfg.pose_input:
+            return features, None
+        head, pose, tail = self._pose_parts(features)
+        parts = [head, self._conditioned(pose)]
+        new_state = None
+        if cfg.motion_input:
+            nj = cfg.num_joints
+            prev, held, started = (motion_state[:, :nj], motion_state[:, nj:2 * nj],
+                                   motion_state[:, 2 * nj:2 * nj + 1])
+            first = features[:, cfg.feature_size - nj:cfg.feature_size - nj + 1]
+            rest = first * -1.0 + 1.0  # 1 at the tick's other steps (no Sub, as above)
+            motion = first * started * (pose + prev * -1.0) * cfg.motion_gain + rest * held
+            prev = first * pose + rest * prev
+            started = started + first * (started * -1.0 + 1.0)
+            parts.append(motion)
+            new_state = torch.cat([prev, motion, started], dim=1)
+        return torch.cat(parts + [tail], dim=1), new_state
+
+    def sequence_input(self, features: torch.Tensor) -> torch.Tensor:
+        """``step_input`` over whole sequences (B, S, F) from a zero state: S steps of
+        ``num_joints`` per tick, the motion the pose's change since the previous tick."""
+        cfg = self.cfg
+        if not cfg.pose_input:
+            return features
+        head, pose, tail = self._pose_parts(features)
+        parts = [head, self._conditioned(pose)]
+        if cfg.motion_input:
+            nj = cfg.num_joints
+            before = torch.cat([pose[:, :nj], pose[:, :-nj]], dim=1)
+            parts.append((pose - before) * cfg.motion_gain)
+        return torch.cat(parts + [tail], dim=-1)
+
+    def zero_motion(self, batch: int = 1) -> torch.Tensor:
+        return torch.zeros(batch, self.cfg.motion_state_size)
 
     def pose_offset(self, features: torch.Tensor) -> torch.Tensor:
         """With ``pose_residual``: the pose of the joint being predicted (the pose block
@@ -221,7 +298,8 @@ class Controller(nn.Module):
         return torch.matmul(pose * onehot, torch.ones(nj, 1, dtype=features.dtype))
 
     def zero_state(self, batch: int = 1) -> list[torch.Tensor]:
-        return [torch.zeros(batch, self.cfg.lstm_cells) for _ in range(2 * len(self.cells))]
+        out = [torch.zeros(batch, self.cfg.lstm_cells) for _ in range(2 * len(self.cells))]
+        return out + ([self.zero_motion(batch)] if self.cfg.motion_input else [])
 
 
 # --------------------------------------------------------------------------- whole net

@@ -43,14 +43,16 @@ class Split:
     train: list           # per training episode, its offset copies (lists of Sequence)
     val: list             # per validation episode, its first copy (Sequence)
 
-    def epoch(self, rng, window: int = 0) -> list:
-        """One pass: every training episode once, at a random offset copy; with
-        ``window`` > 0, a window of that many ticks of it — from the start half of the time
-        (the LSTM starts from zero there, as on the robot), else from a random tick."""
+    def epoch(self, rng, window: int = 0, per_episode: int = 1) -> list:
+        """One pass: every training episode ``per_episode`` times, each at a random offset
+        copy; with ``window`` > 0, a window of that many ticks of it — from the start half
+        of the time (the LSTM starts from zero there, as on the robot), else from a random
+        tick."""
         out = []
         for copies in self.train:
-            s = copies[rng.integers(len(copies))]
-            out.append(cut(s, window, rng))
+            for _ in range(per_episode):
+                s = copies[rng.integers(len(copies))]
+                out.append(cut(s, window, rng))
         return out
 
 

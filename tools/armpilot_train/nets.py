@@ -104,8 +104,8 @@ class SeqController(nn.Module):
         gate_b = [torch.stack([g.bias for g in c.ln_gates]) for c in cells]
         cell_w = [c.ln_cell.weight for c in cells]
         cell_b = [c.ln_cell.bias for c in cells]
-        h = _sequence(features, ws, gate_w, gate_b, cell_w, cell_b, ctl.cfg.lstm_cells,
-                      ctl.cfg.feature_size)
+        h = _sequence(ctl.sequence_input(features), ws, gate_w, gate_b, cell_w, cell_b,
+                      ctl.cfg.lstm_cells, ctl.cfg.lstm_input_size)
         y = ctl.head(ctl.dropout(h))
         m = ctl.cfg.components
         return (self.mu_scale * y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m],
@@ -121,10 +121,13 @@ def fold_mu_scale(ctl: Controller, scale: float) -> None:
         ctl.head.bias[:m] *= scale
 
 
-def mdn_nll(mu, sigma_raw, alpha_logits, target, mask):
+def mdn_nll(mu, sigma_raw, alpha_logits, target, mask, sigma_floor: float = 1e-4):
     """Mean negative log-likelihood of ``target`` (B, S) under the mixture (sigma = exp(raw),
-    alpha = softmax(logits)), over the steps where ``mask`` is 1."""
-    sigma_raw = sigma_raw.clamp(min=math.log(1e-4), max=math.log(10.0))
+    alpha = softmax(logits)), over the steps where ``mask`` is 1. Sigma is clamped to
+    ``sigma_floor``..10 model units: with a floor of a few microseconds a component on the
+    ticks where a joint holds exactly still cannot buy an unbounded likelihood (each
+    halving of its sigma gains log 2 a step) while the moving ticks go unlearnt."""
+    sigma_raw = sigma_raw.clamp(min=math.log(sigma_floor), max=math.log(10.0))
     log_alpha = torch.log_softmax(alpha_logits, dim=-1)
     z = (target.unsqueeze(-1) - mu) * torch.exp(-sigma_raw)
     log_n = -0.5 * z * z - sigma_raw - 0.5 * math.log(2 * math.pi)

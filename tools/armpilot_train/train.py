@@ -72,6 +72,11 @@ PRESETS = {
 }
 
 
+# The controller's config fields, with what a checkpoint written before them means.
+CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
+                "motion_input": False, "motion_gain": 50.0}
+
+
 def log(msg: str) -> None:
     print(time.strftime("%H:%M:%S"), msg, flush=True)
 
@@ -217,6 +222,9 @@ def main(argv=None) -> None:
     p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
     p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
     p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
+    p.add_argument("--windows-per-episode", type=int, default=1, metavar="K",
+                   help="controller windows drawn from each training episode per epoch (short "
+                        "windows and large batches: more gradient steps an epoch)")
     p.add_argument("--lr", type=float, help="override the preset's controller learning rate (with "
                    "--resume: the rate from here on)")
     p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
@@ -237,6 +245,17 @@ def main(argv=None) -> None:
                    help="with --pose-residual: train the mixture means' offsets in units of this "
                         "many us (e.g. 40; folded into the exported head, the bundle is unchanged). "
                         "0: in model units, as before")
+    p.add_argument("--pose-gain", type=float, default=1.0,
+                   help="with --pose-input: the LSTM sees the pose as (pose - 0.75) x G (e.g. 10: "
+                        "the arm's travel at the latent's scale; in the graph). 1: as is")
+    p.add_argument("--motion-input", action="store_true",
+                   help="with --pose-input: the LSTM also sees the last tick's motion (pose change "
+                        "x 50; the graph derives it from a state of its own, the bundle's features "
+                        "are unchanged)")
+    p.add_argument("--sigma-floor-us", type=float, default=0.2,
+                   help="the MDN loss's smallest sigma, in model units x 2000 (0.2: 1e-4, as before; "
+                        "e.g. 10: the ticks where a joint holds still cannot dominate the loss). "
+                        "May change on --resume")
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it")
@@ -261,7 +280,6 @@ def main(argv=None) -> None:
         if getattr(a, key) is not None:
             pr[key] = getattr(a, key)
     dev = torch.device(a.device)
-    os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
     ckpt = os.path.join(a.out, "state.pt")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
@@ -270,7 +288,19 @@ def main(argv=None) -> None:
     if not (0.0 <= a.mu_scale_us <= 2000.0):
         raise SystemExit(f"--mu-scale-us {a.mu_scale_us}: expected 0..=2000")
     mu_scale = a.mu_scale_us / 2000.0 if a.mu_scale_us else 1.0
-    cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual)
+    if not (1 <= a.windows_per_episode <= 1000):
+        raise SystemExit(f"--windows-per-episode {a.windows_per_episode}: expected 1..=1000")
+    if not (0.01 <= a.sigma_floor_us <= 200.0):
+        raise SystemExit(f"--sigma-floor-us {a.sigma_floor_us}: expected 0.01..=200")
+    floor = a.sigma_floor_us / 2000.0
+    if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
+        raise SystemExit("--motion-input and --pose-gain need --pose-input")
+    if not (0.0 < a.pose_gain <= 100.0):
+        raise SystemExit(f"--pose-gain {a.pose_gain}: expected more than 0, at most 100")
+    cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
+                 pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
+                 motion_input=a.motion_input)
+    os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
     torch.manual_seed(a.seed)
     net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
     fold_mu_scale(net.controller, 1.0 / mu_scale)  # the same initial means, in scaled units
@@ -286,7 +316,7 @@ def main(argv=None) -> None:
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
-        saved = dict({"pose_input": False, "pose_residual": False}, **(s.get("config") or {}))
+        saved = dict(CTL_DEFAULTS, **(s.get("config") or {}))
         if saved != asdict(cfg):
             raise SystemExit(f"--resume: {ckpt} was trained with model config {s.get('config')}, "
                              f"these arguments give {asdict(cfg)} (--preset or --pose-input differ)")
@@ -310,11 +340,9 @@ def main(argv=None) -> None:
         raise SystemExit(f"--resume: no {ckpt}")
     elif a.init_from:
         s = torch.load(a.init_from, map_location=dev, weights_only=False)
-        theirs = dict(s.get("config") or {})
-        theirs.setdefault("pose_input", False)
-        theirs.setdefault("pose_residual", False)
+        theirs = dict(CTL_DEFAULTS, **(s.get("config") or {}))
         mine = asdict(cfg)
-        ctl_keys = ("pose_input", "pose_residual")
+        ctl_keys = tuple(CTL_DEFAULTS)
         if {k: v for k, v in theirs.items() if k not in ctl_keys} != \
                 {k: v for k, v in mine.items() if k not in ctl_keys}:
             raise SystemExit(f"--init-from {a.init_from}: its model config {s.get('config')} is not "
@@ -323,7 +351,7 @@ def main(argv=None) -> None:
         if theirs["pose_input"] and not cfg.pose_input:
             raise SystemExit(f"--init-from {a.init_from}: its controller takes a pose block; "
                              "add --pose-input")
-        fresh = cfg.pose_residual != theirs["pose_residual"] or \
+        fresh = any(mine[k] != theirs[k] for k in ctl_keys if k != "pose_input") or \
             s["run"].get("mu_scale", 1.0) != mu_scale
         model, opt_state = s["model"], s["opt_c"]
         if fresh:  # means of another kind: keep the seeded controller
@@ -340,7 +368,7 @@ def main(argv=None) -> None:
             opt_c.load_state_dict(opt_state)
         st = {"stage": "latents", "images": s["run"]["images"], "epoch": 0, "history": [],
               "seconds": {}, "init_from": os.path.abspath(a.init_from)}
-        what = "VAE-GAN (a new controller: its means are pose offsets)" if fresh else \
+        what = "VAE-GAN (a new controller: its inputs or means differ)" if fresh else \
             ("VAE-GAN and controller (its input widened by a pose block whose weights start "
                 "at zero: the same network until training uses the pose)") if widen else \
             "VAE-GAN and controller"
@@ -354,6 +382,7 @@ def main(argv=None) -> None:
 
     st["optimizer"] = a.optimizer
     st["mu_scale"] = mu_scale
+    st["sigma_floor"] = floor
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -461,23 +490,26 @@ def main(argv=None) -> None:
     task_vector = a.single_task is None
 
     def evaluate(seqs):
-        """Validation NLL, and the mean abs error of the heaviest component's mu in
-        microseconds (pulse = 2000 y; teacher forced): a figure a roboticist can read."""
+        """Validation NLL, and the mean abs errors of the heaviest component's mu and of the
+        mixture's mean in microseconds (pulse = 2000 y; teacher forced): figures a roboticist
+        can read."""
         if not seqs:
-            return float("nan"), float("nan")
+            return float("nan"), float("nan"), float("nan")
         net.controller.eval()
-        tot, err, n = 0.0, 0.0, 0
+        tot, err, err_mean, n = 0.0, 0.0, 0.0, 0
         with torch.no_grad():
             for i in range(0, len(seqs), pr["ctl_batch"]):
                 x, y, m = batch_of([data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]],
                                    latents, cfg, task_vector)
                 mu, sr, al = seq(x.to(dev))
                 y, m = y.to(dev), m.to(dev)
-                tot += mdn_nll(mu, sr, al, y, m).item() * m.sum().item()
+                tot += mdn_nll(mu, sr, al, y, m, floor).item() * m.sum().item()
                 best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
                 err += ((best - y).abs() * m).sum().item()
+                mean = (torch.softmax(al, -1) * mu).sum(-1)
+                err_mean += ((mean - y).abs() * m).sum().item()
                 n += m.sum().item()
-        return tot / max(n, 1), 2000.0 * err / max(n, 1)
+        return tot / max(n, 1), 2000.0 * err / max(n, 1), 2000.0 * err_mean / max(n, 1)
 
     def copy_baseline(seqs):
         """The mode error's yardstick: predict each command as the tick's pose (stand
@@ -496,7 +528,7 @@ def main(argv=None) -> None:
         bs = pr["ctl_batch"]
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
-            seqs = split.epoch(rng, pr["window"])
+            seqs = split.epoch(rng, pr["window"], a.windows_per_episode)
             gen = torch.Generator().manual_seed(a.seed * 7919 + st["epoch"])
             order = rng.permutation(len(seqs))
             bar = Progress(f"controller epoch {st['epoch'] + 1}/{pr['ctl_epochs']}", len(order))
@@ -505,7 +537,7 @@ def main(argv=None) -> None:
                 x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
                                    a.pose_noise_us / 2000.0, gen)
                 mu, sr, al = seq(x.to(dev))
-                loss = mdn_nll(mu, sr, al, y.to(dev), m.to(dev))
+                loss = mdn_nll(mu, sr, al, y.to(dev), m.to(dev), floor)
                 opt_c.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(net.controller.parameters(), 1.0)
@@ -513,11 +545,12 @@ def main(argv=None) -> None:
                 run = loss.item() if k == 0 else 0.95 * run + 0.05 * loss.item()
                 bar.show(min(i + bs, len(order)), f"nll {run:.3f}")
             st["epoch"] += 1
-            val, val_us = evaluate(split.val)
+            val, val_us, val_mean_us = evaluate(split.val)
             st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run,
-                                  "val_nll": val, "val_mode_error_us": val_us})
+                                  "val_nll": val, "val_mode_error_us": val_us,
+                                  "val_mean_error_us": val_mean_us})
             log(f"controller epoch {st['epoch']}: train nll {run:.3f}, validation nll {val:.3f}, "
-                f"mode error {val_us:.0f} us")
+                f"mode error {val_us:.0f} us, mixture mean's error {val_mean_us:.0f} us")
             st["seconds"]["controller"] = time.time() - t0
             checkpoint()
         stage_done("controller")

@@ -51,8 +51,8 @@ def check_keys(table: dict, where: str) -> None:
     assert keys <= required | optional, f"[{where}] has unknown keys {keys - required - optional}"
 
 
-def expected_golden_names(pose: bool = False) -> list[str]:
-    st = ["h0", "c0", "h1", "c1", "h2", "c2"]
+def expected_golden_names(pose: bool = False, motion: bool = False) -> list[str]:
+    st = ["h0", "c0", "h1", "c1", "h2", "c2"] + (["motion"] if motion else [])
     out = [s + "_out" for s in st]
     names = []
     for k in range(2):
@@ -109,15 +109,17 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     assert io_shapes(enc.graph.input) == [("image", [1, 3, 128, 128])]
     L, F, N, M = cfg.latent_size, cfg.feature_size, cfg.lstm_cells, cfg.components
     assert io_shapes(enc.graph.output) == [("mean", [1, L])]
-    assert io_shapes(ctl.graph.input) == [("features", [1, F])] + [(s["input"], [1, N]) for s in st]
+    sizes = [N] * (2 * cfg.lstm_layers) + ([2 * cfg.num_joints + 1] if cfg.motion_input else [])
+    assert [s["size"] for s in st] == sizes
+    assert io_shapes(ctl.graph.input) == [("features", [1, F])] + [(s["input"], [1, n]) for s, n in zip(st, sizes)]
     assert io_shapes(ctl.graph.output) == [(n, [1, M]) for n in ("mu", "sigma_raw", "alpha_logits")] + [
-        (s["output"], [1, N]) for s in st
+        (s["output"], [1, n]) for s, n in zip(st, sizes)
     ]
 
     # golden layout: contiguous, in order, filling the file exactly
     gold = np.fromfile(d / m["golden"]["file"], dtype="<f4")
     tensors = m["golden"]["tensors"]
-    assert [t["name"] for t in tensors] == expected_golden_names(cfg.pose_input)
+    assert [t["name"] for t in tensors] == expected_golden_names(cfg.pose_input, cfg.motion_input)
     off = 0
     G = {}
     for t in tensors:
@@ -240,18 +242,22 @@ def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
     assert not (store / "current").exists()
 
 
-@pytest.mark.parametrize("residual", [False, True])
-def test_export_with_a_pose_block(tmp_path, residual):
+@pytest.mark.parametrize("residual,motion", [(False, False), (True, False), (True, True)],
+                         ids=["absolute", "residual", "residual-motion"])
+def test_export_with_a_pose_block(tmp_path, residual, motion):
     """A controller taking the arm's pose (its means absolute, or offsets from the pose
-    that the graph adds back): the manifest lists the block after the task, the golden
-    vectors replay, and `armpilot check` (with ARMPILOT_BIN) accepts it — and refuses the
-    same manifest with the pose and prev_joint blocks swapped (the raw case's own pose)."""
+    that the graph adds back; with ``motion``, the pose conditioned and the last tick's
+    motion derived in the graph from a state tensor of its own): the manifest lists the
+    block after the task, the golden vectors replay, and `armpilot check` (with
+    ARMPILOT_BIN) accepts it — and refuses the same manifest with the pose and prev_joint
+    blocks swapped (the raw case's own pose)."""
     import os
     import subprocess
     from dataclasses import asdict
 
     cfg = Config(latent_size=32, lstm_cells=32, components=5, conv_channels=(4, 8, 8, 16), pose_input=True,
-                 pose_residual=residual)
+                 pose_residual=residual, motion_input=motion, pose_center=0.75 if motion else 0.0,
+                 pose_gain=10.0 if motion else 1.0)
     net = init_seeded(ArmPilotNet(cfg), 1)
     ckpt = tmp_path / "pose.pt"
     torch.save({"model": net.state_dict(), "config": asdict(cfg)}, ckpt)

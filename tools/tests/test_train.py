@@ -6,6 +6,7 @@ The dataset is written by the Rust recorder: set ARMPILOT_BIN to the armpilot bi
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -48,6 +49,90 @@ def test_the_sequence_controller_is_the_step_controller(cfg):
             state = list(out[3:])
             for got, want in zip((mu, sr, al), out[:3]):
                 assert torch.allclose(got[b, t], want[0], atol=1e-5)
+
+
+def tick_features(cfg, ticks, gen):
+    """Features laid out as the runtime feeds them: per tick one step per joint, the pose
+    the same for the tick's steps, the joint one-hot cycling."""
+    nj = cfg.num_joints
+    at = cfg.latent_size + cfg.num_tasks
+    f = torch.randn(1, ticks * nj, cfg.feature_size, generator=gen)
+    pose = 0.75 + 0.05 * torch.randn(ticks, nj, generator=gen)
+    f[0, :, at:at + nj] = pose.repeat_interleave(nj, dim=0)
+    f[0, :, cfg.feature_size - nj:] = torch.eye(nj).repeat(ticks, 1)
+    return f
+
+
+def test_the_motion_block_is_the_pose_change_the_graph_carries():
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True,
+                 pose_center=0.75, pose_gain=10.0, motion_input=True)
+    torch.manual_seed(0)
+    net = init_seeded(ArmPilotNet(cfg), 3).eval()
+    feats = tick_features(cfg, 4, torch.Generator().manual_seed(1))
+    nj = cfg.num_joints
+    at = cfg.latent_size + cfg.num_tasks
+    x = net.controller.sequence_input(feats)
+    assert x.shape[-1] == cfg.lstm_input_size == cfg.feature_size + nj
+    pose = feats[0, ::nj, at:at + nj]
+    motion = x[0, ::nj, at + nj:at + 2 * nj]
+    assert torch.all(motion[0] == 0)  # nothing before the first tick
+    assert torch.allclose(motion[1:], (pose[1:] - pose[:-1]) * 50.0, atol=1e-5)
+    assert torch.allclose(x[0, ::nj, at:at + nj], (pose - 0.75) * 10.0, atol=1e-6)
+    mu, sr, al = SeqController(net.controller)(feats)
+    state = net.controller.zero_state(1)
+    assert len(state) == 2 * cfg.lstm_layers + 1 and state[-1].shape == (1, 2 * nj + 1)
+    for t in range(feats.shape[1]):
+        out = net.controller(feats[:, t], *state)
+        state = list(out[3:])
+        for got, want in zip((mu, sr, al), out[:3]):
+            assert torch.allclose(got[0, t], want[0], atol=1e-5)
+    # the motion columns of the LSTM's input weights are used: zeroed, the predictions
+    # after the first tick change, and the first tick's (motion 0) do not
+    with torch.no_grad():
+        for cell in net.controller.cells:
+            cell.linear.weight[:, at + nj:at + 2 * nj] = 0.0
+    blind = SeqController(net.controller)(feats)[0]
+    assert torch.allclose(blind[0, :nj], mu[0, :nj], atol=1e-6)
+    assert not torch.allclose(blind[0, nj:], mu[0, nj:], atol=1e-4)
+
+
+def test_the_sigma_floor_bounds_what_a_still_joint_can_buy():
+    target = torch.full((1, 4), 0.75)
+    mu = torch.full((1, 4, 2), 0.75)
+    alpha = torch.zeros(1, 4, 2)
+    mask = torch.ones(1, 4)
+    tiny = torch.full((1, 4, 2), math.log(1e-6))
+    at_floor = torch.full((1, 4, 2), math.log(0.005))
+    floored = mdn_nll(mu, tiny, alpha, target, mask, sigma_floor=0.005)
+    assert floored.item() == pytest.approx(mdn_nll(mu, at_floor, alpha, target, mask, 0.005).item())
+    # the old floor (1e-4 model units) lets it buy about log(50) more a step
+    old = mdn_nll(mu, tiny, alpha, target, mask)
+    assert floored.item() - old.item() == pytest.approx(math.log(50.0), rel=1e-4)
+
+
+def test_an_epoch_draws_windows_per_episode():
+    s = data.Sequence(0, 0, np.arange(30), np.zeros((30, 6), np.float32), np.zeros((30, 6), np.float32),
+                      np.ones(30, bool))
+    split = data.Split([None], [[s], [s]], [])
+    rng = np.random.default_rng(0)
+    assert len(split.epoch(rng, 8)) == 2
+    windows = split.epoch(rng, 8, per_episode=5)
+    assert len(windows) == 10 and all(len(w.frames) == 8 for w in windows)
+    assert len({int(w.frames[0]) for w in windows}) > 1  # not all from the start
+
+
+@pytest.mark.parametrize("bad,why", [
+    (["--motion-input"], "need --pose-input"),
+    (["--pose-input", "--pose-gain", "0"], "--pose-gain 0.0"),
+    (["--sigma-floor-us", "0"], "--sigma-floor-us 0.0"),
+    (["--windows-per-episode", "0"], "--windows-per-episode 0"),
+])
+def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad, why):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        main(["--data", str(tmp_path / "no-such-dataset"), "--out", str(out), "--preset", "tiny"] + bad)
+    assert why in str(e.value)
+    assert not out.exists()
 
 
 def test_a_scaled_residual_head_folds_into_the_exported_controller():
