@@ -21,8 +21,11 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    teacher forcing of the previous joint; plain MDN negative log-likelihood, RMSProp,
    gradient clip 1.0, dropout 0.5; an epoch passes every training episode once at a
    random one of its offset copies, as a window of ``window`` ticks (the paper's 50; from
-   the episode's start half of the time, the LSTM starting from zero); validation NLL
-   per epoch on the first window of the held-out episodes.
+   the episode's start half of the time, the LSTM starting from zero;
+   ``--windows-per-episode`` draws several an epoch); validation NLL, the heaviest
+   component's and the mixture mean's errors (µs) per epoch on the first window of the
+   held-out episodes. ``--sigma-floor-us`` bounds the mixture's sigma in the loss, so that
+   the ticks where a joint holds exactly still cannot buy an unbounded likelihood.
 4. ``joint`` (``--joint-epochs``): encoder and controller fine-tuned together through
    the pictures, with the VAE-GAN losses kept on (the paper trains everything jointly;
    on a CPU this stage is short or skipped, see the presets).
@@ -32,8 +35,6 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
 
 from __future__ import annotations
 
-import argparse
-import io
 import json
 import os
 import shutil
@@ -48,33 +49,12 @@ from PIL import Image
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.export import export_bundle  # noqa: E402
-from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
+from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
+from .args import CTL_DEFAULTS, PRESETS, STAGES, parse  # noqa: E402,F401  (PRESETS: tests)
+from .batches import batch_of, features_of, widen_for_pose  # noqa: E402,F401  (tests import them here)
 from .nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
-
-STAGES = ["vaegan", "latents", "controller", "joint", "export"]
-
-PRESETS = {
-    # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
-    "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=24_000, vae_batch=32,
-                    pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0, window=50),
-    # The paper's sizes, for a GPU.
-    "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
-                  pixel=0.0, feat=1.0, gan=1.0, d_floor=0.0, vae_lr=1e-4,
-                  vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
-                  joint_epochs=50, window=50),
-    # Seconds, for tests.
-    "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
-                 pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0, window=20),
-}
-
-
-# The controller's config fields, with what a checkpoint written before them means.
-CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
-                "motion_input": False, "motion_gain": 50.0}
 
 
 def log(msg: str) -> None:
@@ -128,178 +108,12 @@ def save(path: str, state: dict) -> None:
     os.replace(tmp, path)
 
 
-def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Config,
-                task_vector: bool = True, poses: torch.Tensor | None = None) -> torch.Tensor:
-    """One sequence's controller inputs: per tick, one step per joint, in the order of
-    ``cfg.feature_blocks``: [latent | task one-hot | pose (cfg.pose_input: the tick's
-    commanded joints, repeated for its steps) | previous joint value (teacher forced) |
-    joint one-hot]."""
-    t, j = targets.shape
-    flat = targets.reshape(-1)
-    prev = torch.cat([flat.new_zeros(1), flat[:-1]])
-    lat = latents.repeat_interleave(j, dim=0)
-    onehot_task = torch.zeros(t * j, cfg.num_tasks)
-    if task_vector:
-        onehot_task[:, task] = 1.0
-    onehot_joint = torch.eye(j).repeat(t, 1)
-    blocks = [lat, onehot_task]
-    if cfg.pose_input:
-        if poses is None:
-            raise ValueError("cfg.pose_input needs the sequence's poses")
-        blocks.append(poses.repeat_interleave(j, dim=0))
-    return torch.cat(blocks + [prev.unsqueeze(1), onehot_joint], dim=1)
-
-
-def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
-    """Padded batch (x, y, mask) of sequences (mask 0 on padding and on ticks whose target
-    is a pushed command, ``Sequence.valid``); ``pose_noise`` (model units) is Gaussian
-    noise added to the pose block (training only: the arm is never exactly where it was
-    commanded, and a policy must not learn to copy its input)."""
-    feats = []
-    for s in seqs:
-        poses = torch.from_numpy(s.poses)
-        if pose_noise > 0:
-            poses = poses + pose_noise * torch.randn(poses.shape, generator=gen)
-        feats.append(features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
-                                 torch.from_numpy(s.targets), cfg, task_vector, poses))
-    targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
-    steps = max(f.shape[0] for f in feats)
-    b = len(seqs)
-    x = torch.zeros(b, steps, feats[0].shape[1])
-    y = torch.zeros(b, steps)
-    m = torch.zeros(b, steps)
-    for k, (f, t, s) in enumerate(zip(feats, targ, seqs)):
-        x[k, : f.shape[0]] = f
-        y[k, : t.shape[0]] = t
-        # A tick whose target was a pushed command (DART) is an input only.
-        m[k, : t.shape[0]] = torch.from_numpy(s.valid.astype(np.float32)).repeat_interleave(s.targets.shape[1])
-    return x, y, m
-
-
-def widen_for_pose(model: dict, opt_state: dict, net, cfg: Config):
-    """A controller state (and its RMSprop state) without a pose block, made to take one:
-    every LSTM layer's input weights get ``num_joints`` zero columns where the pose block
-    sits (after latent and task), so the widened network computes exactly what the old one
-    did; the new columns' RMSprop averages start at their row's mean (not zero: a zero
-    average would make the first steps on them huge)."""
-    at = cfg.latent_size + cfg.num_tasks
-    nj = cfg.num_joints
-
-    def widen(w: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
-        return torch.cat([w[:, :at], fill.expand(w.shape[0], nj), w[:, at:]], dim=1)
-
-    model = dict(model)
-    wide = set()
-    for k in range(cfg.lstm_layers):
-        key = f"controller.cells.{k}.linear.weight"
-        model[key] = widen(model[key], model[key].new_zeros(1, 1))
-        wide.add(f"cells.{k}.linear.weight")
-    names = [n for n, _ in net.controller.named_parameters()]
-    state = {}
-    for i, st in opt_state["state"].items():
-        st = dict(st)
-        if names[int(i)] in wide and "square_avg" in st:
-            sq = st["square_avg"]
-            st["square_avg"] = widen(sq, sq.mean(dim=1, keepdim=True))
-        state[i] = st
-    return model, {"state": state, "param_groups": opt_state["param_groups"]}
-
-
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="python -m armpilot_train", description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True, nargs="+",
-                   help="dataset directory written by armpilot record (several: trained together)")
-    p.add_argument("--out", required=True, help="run directory: checkpoints, grids, log, bundle/")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="sim-cpu")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument("--rate", type=float, default=4.0, help="the model's control rate, Hz")
-    p.add_argument("--offsets", type=int, default=8, help="offset copies per episode")
-    p.add_argument("--val", type=float, default=0.2, help="fraction of episodes held out")
-    p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--ctl-epochs", type=int, help="override the preset's controller epochs")
-    p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
-    p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
-    p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
-    p.add_argument("--windows-per-episode", type=int, default=1, metavar="K",
-                   help="controller windows drawn from each training episode per epoch (short "
-                        "windows and large batches: more gradient steps an epoch)")
-    p.add_argument("--lr", type=float, help="override the preset's controller learning rate (with "
-                   "--resume: the rate from here on)")
-    p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
-                   help="the controller's optimiser: the paper's RMSProp (decay 0.999), or Adam "
-                        "(fewer steps to the same loss on a CPU budget)")
-    p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
-    p.add_argument("--pose-input", action="store_true",
-                   help="give the controller the arm's commanded pose each tick (a \"pose\" feature "
-                        "block; not in the paper)")
-    p.add_argument("--pose-residual", action="store_true",
-                   help="with --pose-input: the mixture means are offsets from the joint's pose (the "
-                        "exported graph adds the pose back; the bundle contract is unchanged)")
-    p.add_argument("--pose-noise-us", type=float, default=0.0,
-                   help="Gaussian noise on the pose block while training (with --pose-input), in "
-                        "model units x 2000: us for a joint whose pulse scale is 2000 (the "
-                        "gripper's is 1400, so it gets 0.7x)")
-    p.add_argument("--mu-scale-us", type=float, default=0.0,
-                   help="with --pose-residual: train the mixture means' offsets in units of this "
-                        "many us (e.g. 40; folded into the exported head, the bundle is unchanged). "
-                        "0: in model units, as before")
-    p.add_argument("--pose-gain", type=float, default=1.0,
-                   help="with --pose-input: the LSTM sees the pose as (pose - 0.75) x G (e.g. 10: "
-                        "the arm's travel at the latent's scale; in the graph). 1: as is")
-    p.add_argument("--motion-input", action="store_true",
-                   help="with --pose-input: the LSTM also sees the last tick's motion (pose change "
-                        "x 50; the graph derives it from a state of its own, the bundle's features "
-                        "are unchanged)")
-    p.add_argument("--sigma-floor-us", type=float, default=0.2,
-                   help="the MDN loss's smallest sigma, in model units x 2000 (0.2: 1e-4, as before; "
-                        "e.g. 10: the ticks where a joint holds still cannot dominate the loss). "
-                        "May change on --resume")
-    p.add_argument("--latents-from", metavar="FILE",
-                   help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
-                        "encoder) instead of recomputing it")
-    p.add_argument("--name", default="armpilot-trained")
-    p.add_argument("--bias", type=float, default=1.0,
-                   help="the bundle's default bias b (manifest [mdn] default_bias; the runtime's "
-                        "sampling sharpness, 0..=10)")
-    p.add_argument("--model-version", default="1.0.0")
-    p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
-    p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
-    p.add_argument("--init-from", metavar="STATE",
-                   help="start from another run's state.pt (its VAE-GAN and controller weights): "
-                        "skip the vaegan stage, recompute the latents of --data, then train the "
-                        "controller --ctl-epochs more epochs (e.g. after recording more demonstrations)")
-    a = p.parse_args(argv)
-
+    a = parse(argv)
+    pr, cfg, mu_scale, floor = a.pr, a.cfg, a.mu_scale, a.floor
     torch.set_num_threads(a.threads)
-    pr = dict(PRESETS[a.preset])
-    if a.ctl_epochs is not None:
-        pr["ctl_epochs"] = a.ctl_epochs
-    for key in ("vaegan_images", "window", "ctl_batch", "lr"):
-        if getattr(a, key) is not None:
-            pr[key] = getattr(a, key)
     dev = torch.device(a.device)
     ckpt = os.path.join(a.out, "state.pt")
-    if a.pose_residual and not a.pose_input:
-        raise SystemExit("--pose-residual needs --pose-input")
-    if a.mu_scale_us and not a.pose_residual:
-        raise SystemExit("--mu-scale-us needs --pose-residual")
-    if not (0.0 <= a.mu_scale_us <= 2000.0):
-        raise SystemExit(f"--mu-scale-us {a.mu_scale_us}: expected 0..=2000")
-    mu_scale = a.mu_scale_us / 2000.0 if a.mu_scale_us else 1.0
-    if not (1 <= a.windows_per_episode <= 1000):
-        raise SystemExit(f"--windows-per-episode {a.windows_per_episode}: expected 1..=1000")
-    if not (0.01 <= a.sigma_floor_us <= 200.0):
-        raise SystemExit(f"--sigma-floor-us {a.sigma_floor_us}: expected 0.01..=200")
-    floor = a.sigma_floor_us / 2000.0
-    if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
-        raise SystemExit("--motion-input and --pose-gain need --pose-input")
-    if not (0.0 < a.pose_gain <= 100.0):
-        raise SystemExit(f"--pose-gain {a.pose_gain}: expected more than 0, at most 100")
-    cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
-                 pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
-                 motion_input=a.motion_input)
     os.makedirs(os.path.join(a.out, "recon"), exist_ok=True)
     torch.manual_seed(a.seed)
     net = init_seeded(ArmPilotNet(cfg), a.seed).to(dev)
@@ -317,7 +131,8 @@ def main(argv=None) -> None:
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
         saved = dict(CTL_DEFAULTS, **(s.get("config") or {}))
-        if saved != asdict(cfg):
+        if {k: v for k, v in saved.items() if k != "dropout"} != \
+                {k: v for k, v in asdict(cfg).items() if k != "dropout"}:
             raise SystemExit(f"--resume: {ckpt} was trained with model config {s.get('config')}, "
                              f"these arguments give {asdict(cfg)} (--preset or --pose-input differ)")
         net.load_state_dict(s["model"])
@@ -343,8 +158,8 @@ def main(argv=None) -> None:
         theirs = dict(CTL_DEFAULTS, **(s.get("config") or {}))
         mine = asdict(cfg)
         ctl_keys = tuple(CTL_DEFAULTS)
-        if {k: v for k, v in theirs.items() if k not in ctl_keys} != \
-                {k: v for k, v in mine.items() if k not in ctl_keys}:
+        if {k: v for k, v in theirs.items() if k not in ctl_keys + ("dropout",)} != \
+                {k: v for k, v in mine.items() if k not in ctl_keys + ("dropout",)}:
             raise SystemExit(f"--init-from {a.init_from}: its model config {s.get('config')} is not "
                              f"this preset's {mine}")
         widen = cfg.pose_input and not theirs["pose_input"]

@@ -126,6 +126,7 @@ def test_an_epoch_draws_windows_per_episode():
     (["--pose-input", "--pose-gain", "0"], "--pose-gain 0.0"),
     (["--sigma-floor-us", "0"], "--sigma-floor-us 0.0"),
     (["--windows-per-episode", "0"], "--windows-per-episode 0"),
+    (["--dropout", "1"], "--dropout 1.0"),
 ])
 def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad, why):
     out = tmp_path / "run"

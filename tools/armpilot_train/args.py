@@ -1,0 +1,138 @@
+"""The trainer's command line: presets, arguments, and their checks (done before anything
+is read or written)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.model import Config  # noqa: E402
+
+STAGES = ["vaegan", "latents", "controller", "joint", "export"]
+
+PRESETS = {
+    # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
+    "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=24_000, vae_batch=32,
+                    pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
+                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0, window=50),
+    # The paper's sizes, for a GPU.
+    "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
+                  pixel=0.0, feat=1.0, gan=1.0, d_floor=0.0, vae_lr=1e-4,
+                  vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
+                  joint_epochs=50, window=50),
+    # Seconds, for tests.
+    "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
+                 pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
+                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0, window=20),
+}
+
+
+# The controller's config fields, with what a checkpoint written before them means.
+CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
+                "motion_input": False, "motion_gain": 50.0}
+
+
+def parse(argv=None) -> argparse.Namespace:
+    """The arguments, checked; adds ``pr`` (the preset with its overrides), ``cfg`` (the
+    model config), ``mu_scale`` and ``floor`` (model units)."""
+    p = argparse.ArgumentParser(prog="python -m armpilot_train",
+                                description="Train the paper's network on an armpilot dataset and export the bundle.")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset directory written by armpilot record (several: trained together)")
+    p.add_argument("--out", required=True, help="run directory: checkpoints, grids, log, bundle/")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="sim-cpu")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--rate", type=float, default=4.0, help="the model's control rate, Hz")
+    p.add_argument("--offsets", type=int, default=8, help="offset copies per episode")
+    p.add_argument("--val", type=float, default=0.2, help="fraction of episodes held out")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--ctl-epochs", type=int, help="override the preset's controller epochs")
+    p.add_argument("--vaegan-images", type=int, help="override the preset's VAE-GAN images")
+    p.add_argument("--window", type=int, help="override the preset's controller window (ticks)")
+    p.add_argument("--ctl-batch", type=int, help="override the preset's controller batch (windows)")
+    p.add_argument("--windows-per-episode", type=int, default=1, metavar="K",
+                   help="controller windows drawn from each training episode per epoch (short "
+                        "windows and large batches: more gradient steps an epoch)")
+    p.add_argument("--lr", type=float, help="override the preset's controller learning rate (with "
+                   "--resume: the rate from here on)")
+    p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
+                   help="the controller's optimiser: the paper's RMSProp (decay 0.999), or Adam "
+                        "(fewer steps to the same loss on a CPU budget)")
+    p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
+    p.add_argument("--pose-input", action="store_true",
+                   help="give the controller the arm's commanded pose each tick (a \"pose\" feature "
+                        "block; not in the paper)")
+    p.add_argument("--pose-residual", action="store_true",
+                   help="with --pose-input: the mixture means are offsets from the joint's pose (the "
+                        "exported graph adds the pose back; the bundle contract is unchanged)")
+    p.add_argument("--pose-noise-us", type=float, default=0.0,
+                   help="Gaussian noise on the pose block while training (with --pose-input), in "
+                        "model units x 2000: us for a joint whose pulse scale is 2000 (the "
+                        "gripper's is 1400, so it gets 0.7x)")
+    p.add_argument("--mu-scale-us", type=float, default=0.0,
+                   help="with --pose-residual: train the mixture means' offsets in units of this "
+                        "many us (e.g. 40; folded into the exported head, the bundle is unchanged). "
+                        "0: in model units, as before")
+    p.add_argument("--pose-gain", type=float, default=1.0,
+                   help="with --pose-input: the LSTM sees the pose as (pose - 0.75) x G (e.g. 10: "
+                        "the arm's travel at the latent's scale; in the graph). 1: as is")
+    p.add_argument("--motion-input", action="store_true",
+                   help="with --pose-input: the LSTM also sees the last tick's motion (pose change "
+                        "x 50; the graph derives it from a state of its own, the bundle's features "
+                        "are unchanged)")
+    p.add_argument("--sigma-floor-us", type=float, default=0.2,
+                   help="the MDN loss's smallest sigma, in model units x 2000 (0.2: 1e-4, as before; "
+                        "e.g. 10: the ticks where a joint holds still cannot dominate the loss). "
+                        "May change on --resume")
+    p.add_argument("--dropout", type=float, default=0.5,
+                   help="dropout on the MDN head's input while training (the paper's 0.5); may change "
+                        "on --resume (it is not part of the exported network)")
+    p.add_argument("--latents-from", metavar="FILE",
+                   help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
+                        "encoder) instead of recomputing it")
+    p.add_argument("--name", default="armpilot-trained")
+    p.add_argument("--bias", type=float, default=1.0,
+                   help="the bundle's default bias b (manifest [mdn] default_bias; the runtime's "
+                        "sampling sharpness, 0..=10)")
+    p.add_argument("--model-version", default="1.0.0")
+    p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
+    p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
+    p.add_argument("--init-from", metavar="STATE",
+                   help="start from another run's state.pt (its VAE-GAN and controller weights): "
+                        "skip the vaegan stage, recompute the latents of --data, then train the "
+                        "controller --ctl-epochs more epochs (e.g. after recording more demonstrations)")
+    a = p.parse_args(argv)
+
+    pr = dict(PRESETS[a.preset])
+    if a.ctl_epochs is not None:
+        pr["ctl_epochs"] = a.ctl_epochs
+    for key in ("vaegan_images", "window", "ctl_batch", "lr"):
+        if getattr(a, key) is not None:
+            pr[key] = getattr(a, key)
+    if a.pose_residual and not a.pose_input:
+        raise SystemExit("--pose-residual needs --pose-input")
+    if a.mu_scale_us and not a.pose_residual:
+        raise SystemExit("--mu-scale-us needs --pose-residual")
+    if not (0.0 <= a.mu_scale_us <= 2000.0):
+        raise SystemExit(f"--mu-scale-us {a.mu_scale_us}: expected 0..=2000")
+    mu_scale = a.mu_scale_us / 2000.0 if a.mu_scale_us else 1.0
+    if not (1 <= a.windows_per_episode <= 1000):
+        raise SystemExit(f"--windows-per-episode {a.windows_per_episode}: expected 1..=1000")
+    if not (0.0 <= a.dropout < 1.0):
+        raise SystemExit(f"--dropout {a.dropout}: expected 0 <= p < 1")
+    if not (0.01 <= a.sigma_floor_us <= 200.0):
+        raise SystemExit(f"--sigma-floor-us {a.sigma_floor_us}: expected 0.01..=200")
+    floor = a.sigma_floor_us / 2000.0
+    if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
+        raise SystemExit("--motion-input and --pose-gain need --pose-input")
+    if not (0.0 < a.pose_gain <= 100.0):
+        raise SystemExit(f"--pose-gain {a.pose_gain}: expected more than 0, at most 100")
+    cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
+                 pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
+                 motion_input=a.motion_input, dropout=a.dropout)
+    a.pr, a.cfg, a.mu_scale, a.floor = pr, cfg, mu_scale, floor
+    return a

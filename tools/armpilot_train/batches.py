@@ -1,0 +1,90 @@
+"""Controller batches: a sequence's features (one step per joint, in the manifest's block
+order), padded batches with their loss masks, and widening a controller for a pose block."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.model import Config  # noqa: E402
+
+
+def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Config,
+                task_vector: bool = True, poses: torch.Tensor | None = None) -> torch.Tensor:
+    """One sequence's controller inputs: per tick, one step per joint, in the order of
+    ``cfg.feature_blocks``: [latent | task one-hot | pose (cfg.pose_input: the tick's
+    commanded joints, repeated for its steps) | previous joint value (teacher forced) |
+    joint one-hot]."""
+    t, j = targets.shape
+    flat = targets.reshape(-1)
+    prev = torch.cat([flat.new_zeros(1), flat[:-1]])
+    lat = latents.repeat_interleave(j, dim=0)
+    onehot_task = torch.zeros(t * j, cfg.num_tasks)
+    if task_vector:
+        onehot_task[:, task] = 1.0
+    onehot_joint = torch.eye(j).repeat(t, 1)
+    blocks = [lat, onehot_task]
+    if cfg.pose_input:
+        if poses is None:
+            raise ValueError("cfg.pose_input needs the sequence's poses")
+        blocks.append(poses.repeat_interleave(j, dim=0))
+    return torch.cat(blocks + [prev.unsqueeze(1), onehot_joint], dim=1)
+
+
+def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
+    """Padded batch (x, y, mask) of sequences (mask 0 on padding and on ticks whose target
+    is a pushed command, ``Sequence.valid``); ``pose_noise`` (model units) is Gaussian
+    noise added to the pose block (training only: the arm is never exactly where it was
+    commanded, and a policy must not learn to copy its input)."""
+    feats = []
+    for s in seqs:
+        poses = torch.from_numpy(s.poses)
+        if pose_noise > 0:
+            poses = poses + pose_noise * torch.randn(poses.shape, generator=gen)
+        feats.append(features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
+                                 torch.from_numpy(s.targets), cfg, task_vector, poses))
+    targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
+    steps = max(f.shape[0] for f in feats)
+    b = len(seqs)
+    x = torch.zeros(b, steps, feats[0].shape[1])
+    y = torch.zeros(b, steps)
+    m = torch.zeros(b, steps)
+    for k, (f, t, s) in enumerate(zip(feats, targ, seqs)):
+        x[k, : f.shape[0]] = f
+        y[k, : t.shape[0]] = t
+        # A tick whose target was a pushed command (DART) is an input only.
+        m[k, : t.shape[0]] = torch.from_numpy(s.valid.astype(np.float32)).repeat_interleave(s.targets.shape[1])
+    return x, y, m
+
+
+def widen_for_pose(model: dict, opt_state: dict, net, cfg: Config):
+    """A controller state (and its RMSprop state) without a pose block, made to take one:
+    every LSTM layer's input weights get ``num_joints`` zero columns where the pose block
+    sits (after latent and task), so the widened network computes exactly what the old one
+    did; the new columns' RMSprop averages start at their row's mean (not zero: a zero
+    average would make the first steps on them huge)."""
+    at = cfg.latent_size + cfg.num_tasks
+    nj = cfg.num_joints
+
+    def widen(w: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+        return torch.cat([w[:, :at], fill.expand(w.shape[0], nj), w[:, at:]], dim=1)
+
+    model = dict(model)
+    wide = set()
+    for k in range(cfg.lstm_layers):
+        key = f"controller.cells.{k}.linear.weight"
+        model[key] = widen(model[key], model[key].new_zeros(1, 1))
+        wide.add(f"cells.{k}.linear.weight")
+    names = [n for n, _ in net.controller.named_parameters()]
+    state = {}
+    for i, st in opt_state["state"].items():
+        st = dict(st)
+        if names[int(i)] in wide and "square_avg" in st:
+            sq = st["square_avg"]
+            st["square_avg"] = widen(sq, sq.mean(dim=1, keepdim=True))
+        state[i] = st
+    return model, {"state": state, "param_groups": opt_state["param_groups"]}
