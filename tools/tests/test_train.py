@@ -248,6 +248,26 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
     assert r.returncode == 0, r.stderr
     manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
     assert "trained on 3 episodes of demos" in manifest
+    # the run exported as it stands (export_run): the same controller, another bias
+    from armpilot_train import export_run
+    again = str(tmp_path / "again")
+    export_run.main([out, again, "--bias", "3", "--armpilot", BIN])
+    again_manifest = open(os.path.join(again, "manifest.toml")).read()
+    assert "default_bias = 3.0" in again_manifest and "at controller epoch 2" in again_manifest
+    for f in ("encoder.onnx", "controller.onnx"):
+        assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
+
+
+def test_export_run_refuses_what_is_not_a_run(tmp_path):
+    from armpilot_train import export_run
+    with pytest.raises(SystemExit) as e:
+        export_run.main([str(tmp_path), str(tmp_path / "b")])
+    assert "state.pt: no such file" in str(e.value)
+    torch.save({"model": {}}, tmp_path / "state.pt")
+    with pytest.raises(SystemExit) as e:
+        export_run.main([str(tmp_path), str(tmp_path / "b")])
+    assert "not a trainer state" in str(e.value)
+    assert not (tmp_path / "b").exists()
 
 
 def test_the_pose_block_is_the_tick_command_repeated_and_only_it_gets_noise():

@@ -1,0 +1,67 @@
+"""Export a training run as it stands (its ``state.pt``, mid-run or finished) into a bundle.
+
+    python -m armpilot_train.export_run RUN OUT [--bias B] [--name NAME] [--armpilot BIN]
+
+What the trainer's export stage does at the end of a run, at any epoch: the means' scale
+folded into the head (``--mu-scale-us``), the bundle written by tools/armpilot_export
+(golden vectors), ``armpilot check`` run on it when the binary is given or found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_export.export import checkpoint_config, export_bundle  # noqa: E402
+from armpilot_export.model import ArmPilotNet  # noqa: E402
+
+from .nets import fold_mu_scale  # noqa: E402
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="python -m armpilot_train.export_run", description=__doc__.split("\n")[0])
+    p.add_argument("run", help="run directory (its state.pt)")
+    p.add_argument("out", help="bundle directory to write (replaced)")
+    p.add_argument("--bias", type=float, default=1.0, help="the bundle's default_bias b, 0..=10")
+    p.add_argument("--name", default="armpilot-trained")
+    p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
+    a = p.parse_args(argv)
+    state = os.path.join(a.run, "state.pt")
+    if not os.path.exists(state):
+        raise SystemExit(f"{state}: no such file (expected a run directory written by python -m armpilot_train)")
+    if not 0.0 <= a.bias <= 10.0:
+        raise SystemExit(f"--bias {a.bias}: expected 0..=10")
+    s = torch.load(state, map_location="cpu", weights_only=False)
+    if "config" not in s or "model" not in s or "run" not in s:
+        raise SystemExit(f"{state}: not a trainer state (expected keys config, model, run)")
+    final = os.path.join(a.run, "exported.pt")
+    torch.save({"model": s["model"], "config": s["config"]}, final)
+    net = ArmPilotNet(checkpoint_config(final))
+    net.load_state_dict(s["model"])
+    fold_mu_scale(net.controller, s["run"].get("mu_scale", 1.0))
+    torch.save({"model": net.state_dict(), "config": s["config"]}, final)
+    if os.path.exists(a.out):
+        shutil.rmtree(a.out)
+    run = s["run"]
+    desc = f"{os.path.basename(os.path.normpath(a.run))} at controller epoch {run.get('epoch')} (stage {run.get('stage')})"
+    export_bundle(a.out, seed=0, checkpoint=final, name=a.name, version="0.9.0", description=desc,
+                  verbose=False, bias=a.bias)
+    print(f"{a.out}: {desc}, bias {a.bias}")
+    binary = a.armpilot or next((b for b in ("target/release/armpilot", "target/debug/armpilot",
+                                             "../target/release/armpilot", "../target/debug/armpilot")
+                                 if os.path.exists(b)), None)
+    if binary:
+        r = subprocess.run([binary, "check", a.out], capture_output=True, text=True)
+        sys.stdout.write(r.stdout[-400:])
+        if r.returncode != 0:
+            raise SystemExit(f"armpilot check {a.out} failed:\n{r.stderr}")
+
+
+if __name__ == "__main__":
+    main()
