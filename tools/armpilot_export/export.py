@@ -97,6 +97,11 @@ def checkpoint_config(path: str | None) -> Config:
     c = sd.get("config") if isinstance(sd, dict) else None
     if not isinstance(c, dict):
         return Config()
+    return config_of(c)
+
+
+def config_of(c: dict) -> Config:
+    """A Config from the dict a trainer saved (``asdict``; lists back to tuples)."""
     return Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in c.items()})
 
 

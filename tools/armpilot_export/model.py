@@ -280,9 +280,6 @@ class Controller(nn.Module):
             parts.append((pose - before) * cfg.motion_gain)
         return torch.cat(parts + [tail], dim=-1)
 
-    def zero_motion(self, batch: int = 1) -> torch.Tensor:
-        return torch.zeros(batch, self.cfg.motion_state_size)
-
     def pose_offset(self, features: torch.Tensor) -> torch.Tensor:
         """With ``pose_residual``: the pose of the joint being predicted (the pose block
         times the joint one-hot, summed), shape (..., 1); else 0."""
@@ -299,7 +296,7 @@ class Controller(nn.Module):
 
     def zero_state(self, batch: int = 1) -> list[torch.Tensor]:
         out = [torch.zeros(batch, self.cfg.lstm_cells) for _ in range(2 * len(self.cells))]
-        return out + ([self.zero_motion(batch)] if self.cfg.motion_input else [])
+        return out + ([torch.zeros(batch, self.cfg.motion_state_size)] if self.cfg.motion_input else [])
 
 
 # --------------------------------------------------------------------------- whole net

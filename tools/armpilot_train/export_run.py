@@ -18,10 +18,25 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_export.export import checkpoint_config, export_bundle  # noqa: E402
+from armpilot_export.export import config_of, export_bundle  # noqa: E402
 from armpilot_export.model import ArmPilotNet  # noqa: E402
 
 from .nets import fold_mu_scale  # noqa: E402
+
+
+def armpilot_check(bundle: str, binary: str | None = None) -> None:
+    """``armpilot check BUNDLE`` with ``binary`` (or target/{release,debug}/armpilot from
+    here or tools/); a failed check is an error, a missing binary a hint."""
+    binary = binary or next((b for b in ("target/release/armpilot", "target/debug/armpilot",
+                                         "../target/release/armpilot", "../target/debug/armpilot")
+                             if os.path.exists(b)), None)
+    if not binary:
+        print(f"armpilot binary not found: run `cargo run -- check {bundle}`", flush=True)
+        return
+    r = subprocess.run([binary, "check", bundle], capture_output=True, text=True)
+    sys.stdout.write(r.stdout)
+    if r.returncode != 0:
+        raise SystemExit(f"armpilot check {bundle} failed:\n{r.stderr}")
 
 
 def main(argv=None) -> None:
@@ -40,11 +55,10 @@ def main(argv=None) -> None:
     s = torch.load(state, map_location="cpu", weights_only=False)
     if "config" not in s or "model" not in s or "run" not in s:
         raise SystemExit(f"{state}: not a trainer state (expected keys config, model, run)")
-    final = os.path.join(a.run, "exported.pt")
-    torch.save({"model": s["model"], "config": s["config"]}, final)
-    net = ArmPilotNet(checkpoint_config(final))
+    net = ArmPilotNet(config_of(s["config"]))
     net.load_state_dict(s["model"])
-    fold_mu_scale(net.controller, s["run"].get("mu_scale", 1.0))
+    fold_mu_scale(net.controller, s["run"].get("mu_scale", 1.0))  # the plain controller computes the same
+    final = os.path.join(a.run, "exported.pt")
     torch.save({"model": net.state_dict(), "config": s["config"]}, final)
     if os.path.exists(a.out):
         shutil.rmtree(a.out)
@@ -53,15 +67,7 @@ def main(argv=None) -> None:
     export_bundle(a.out, seed=0, checkpoint=final, name=a.name, version="0.9.0", description=desc,
                   verbose=False, bias=a.bias)
     print(f"{a.out}: {desc}, bias {a.bias}")
-    binary = a.armpilot or next((b for b in ("target/release/armpilot", "target/debug/armpilot",
-                                             "../target/release/armpilot", "../target/debug/armpilot")
-                                 if os.path.exists(b)), None)
-    if binary:
-        r = subprocess.run([binary, "check", a.out], capture_output=True, text=True)
-        sys.stdout.write(r.stdout[-400:])
-        if r.returncode != 0:
-            raise SystemExit(f"armpilot check {a.out} failed:\n{r.stderr}")
-
+    armpilot_check(a.out, a.armpilot)
 
 if __name__ == "__main__":
     main()

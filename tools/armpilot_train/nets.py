@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from typing import List, Tuple
+from typing import List
 
 import torch
 from torch import nn

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_export.model import ArmPilotNet, Config  # noqa: E402
+from armpilot_export.export import config_of  # noqa: E402
+from armpilot_export.model import ArmPilotNet  # noqa: E402
 from armpilot_train import data  # noqa: E402
 from armpilot_train.nets import SeqController  # noqa: E402
 from armpilot_train.train import batch_of  # noqa: E402
@@ -26,7 +27,7 @@ if len(sys.argv) < 4:
 torch.set_num_threads(1)
 mode = os.environ.get("MODE", "mode")
 s = torch.load(sys.argv[1], weights_only=False)
-cfg = Config(**{k: tuple(v) if isinstance(v, list) else v for k, v in s["config"].items()})
+cfg = config_of(s["config"])
 net = ArmPilotNet(cfg)
 net.load_state_dict(s["model"])
 net.eval()

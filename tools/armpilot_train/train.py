@@ -38,7 +38,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import asdict
@@ -52,8 +51,9 @@ from armpilot_export.export import export_bundle  # noqa: E402
 from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
-from .args import CTL_DEFAULTS, PRESETS, STAGES, parse  # noqa: E402,F401  (PRESETS: tests)
-from .batches import batch_of, features_of, widen_for_pose  # noqa: E402,F401  (tests import them here)
+from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
+from .export_run import armpilot_check  # noqa: E402
+from .batches import batch_of, widen_for_pose  # noqa: E402
 from .nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
 
 
@@ -393,13 +393,5 @@ def main(argv=None) -> None:
     with open(os.path.join(a.out, "history.json"), "w") as f:
         json.dump(st, f, indent=1)
     log(f"stage seconds: {json.dumps({k: round(v) for k, v in st['seconds'].items()})}")
-    binary = a.armpilot or next((b for b in ("target/release/armpilot", "target/debug/armpilot")
-                                  if os.path.exists(b)), None)
-    if binary:
-        r = subprocess.run([binary, "check", bundle], capture_output=True, text=True)
-        sys.stdout.write(r.stdout)
-        if r.returncode != 0:
-            raise SystemExit(f"armpilot check {bundle} failed:\n{r.stderr}")
-    else:
-        log("armpilot binary not found: run `cargo run -- check " + bundle + "`")
+    armpilot_check(bundle, a.armpilot)
     log(f"bundle: {bundle}")

@@ -19,7 +19,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
 from armpilot_train import data  # noqa: E402
 from armpilot_train.nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
-from armpilot_train.train import PRESETS, batch_of, main  # noqa: E402
+from armpilot_train.args import PRESETS  # noqa: E402
+from armpilot_train.train import batch_of, main  # noqa: E402
 
 BIN = os.environ.get("ARMPILOT_BIN")
 TINY = Config(conv_channels=tuple(PRESETS["tiny"]["conv"]))
