@@ -148,6 +148,14 @@ fn pty_run_falls_back_to_previous_when_current_cannot_start_and_status_check_say
         );
         emu.lock().unwrap().stats().moves >= 1
     });
+    // The status file is rewritten when the service state settles, which may come just
+    // after the first move: wait for it to name the loaded bundle.
+    wait_for("the status to name the loaded bundle", 30, || {
+        armpilot::store::ServiceStatus::read(&root)
+            .ok()
+            .flatten()
+            .is_some_and(|st| st.loaded.is_some())
+    });
     let st = armpilot::store::ServiceStatus::read(&root)
         .unwrap()
         .unwrap();
