@@ -91,6 +91,13 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--dropout", type=float, default=0.5,
                    help="dropout on the MDN head's input while training (the paper's 0.5); may change "
                         "on --resume (it is not part of the exported network)")
+    p.add_argument("--future-ticks", default="", metavar="K1,K2",
+                   help="a training-only loss on where the arm will be K ticks "
+                        "ahead (e.g. 4,8: one and two seconds at 4 Hz), read from the LSTM's state "
+                        "(the objects decide it, not the last motion); not exported. Empty: none")
+    p.add_argument("--future-weight", type=float, default=0.5,
+                   help="with --future-ticks: its weight beside the MDN loss (its error is in "
+                        "units of 40 us)")
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it")
@@ -127,6 +134,14 @@ def parse(argv=None) -> argparse.Namespace:
     if not (0.01 <= a.sigma_floor_us <= 200.0):
         raise SystemExit(f"--sigma-floor-us {a.sigma_floor_us}: expected 0.01..=200")
     floor = a.sigma_floor_us / 2000.0
+    try:
+        a.horizons = tuple(int(k) for k in a.future_ticks.split(",") if k.strip())
+    except ValueError:
+        raise SystemExit(f"--future-ticks {a.future_ticks!r}: expected ticks like 4,8") from None
+    if any(not (1 <= k <= 1000) for k in a.horizons) or len(set(a.horizons)) != len(a.horizons):
+        raise SystemExit(f"--future-ticks {a.future_ticks!r}: expected distinct ticks 1..=1000")
+    if not (0.0 < a.future_weight <= 100.0):
+        raise SystemExit(f"--future-weight {a.future_weight}: expected more than 0, at most 100")
     if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
         raise SystemExit("--motion-input and --pose-gain need --pose-input")
     if not (0.0 < a.pose_gain <= 100.0):

@@ -61,6 +61,17 @@ def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
     return x, y, m
 
 
+def futures_batch(seqs, steps: int) -> torch.Tensor:
+    """The sequences' ``futures`` as a padded (B, steps, H*J) batch aligned with
+    :func:`batch_of`'s steps: each tick's row repeated for its joints' steps."""
+    j = seqs[0].targets.shape[1]
+    out = torch.zeros(len(seqs), steps, seqs[0].futures.shape[1])
+    for k, s in enumerate(seqs):
+        f = torch.from_numpy(s.futures).repeat_interleave(j, dim=0)
+        out[k, : f.shape[0]] = f
+    return out
+
+
 def widen_for_pose(model: dict, opt_state: dict, net, cfg: Config):
     """A controller state (and its RMSprop state) without a pose block, made to take one:
     every LSTM layer's input weights get ``num_joints`` zero columns where the pose block

@@ -35,6 +35,7 @@ class Sequence:
     targets: np.ndarray   # (T, J) model values y of the next tick
     poses: np.ndarray     # (T, J) model values y commanded at the picture's time (the "pose" block)
     valid: np.ndarray     # (T,) bool: the target is a demonstrator's command (not a pushed one)
+    futures: np.ndarray | None = None  # (T, H*J): pose `horizon` ticks later minus the pose, per horizon
 
 
 @dataclass
@@ -66,8 +67,19 @@ def cut(s: Sequence, window: int, rng=None) -> Sequence:
     if rng is not None and rng.random() < 0.5:
         start = int(rng.integers(0, n - window + 1))
     end = start + window
+    fut = None if s.futures is None else s.futures[start:end]
     return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end],
-                    s.valid[start:end])
+                    s.valid[start:end], fut)
+
+
+def futures_of(poses: np.ndarray, horizons) -> np.ndarray | None:
+    """Per tick, the pose ``k`` ticks later minus the tick's pose, for each ``k`` in
+    ``horizons`` (the last pose past the end: the arm stays where it finished): (T, H*J)."""
+    if not horizons:
+        return None
+    n = len(poses)
+    return np.concatenate([poses[np.minimum(np.arange(n) + k, n - 1)] - poses for k in horizons],
+                          axis=1).astype(np.float32)
 
 
 def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:
@@ -78,7 +90,7 @@ def tick_indices(t_s: np.ndarray, rate: float, offset_s: float) -> np.ndarray:
     return idx
 
 
-def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
+def sequences_of(ep, pos: int, task: int, rate: float, offsets: int, horizons=()) -> list:
     out = []
     for o in range(offsets):
         idx = tick_indices(ep.t_s, rate, o / (rate * offsets))
@@ -86,16 +98,18 @@ def sequences_of(ep, pos: int, task: int, rate: float, offsets: int) -> list:
             continue
         nxt = np.concatenate([idx[1:], idx[-1:]])
         valid = (ep.flags[nxt] & PERTURBED) == 0
-        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32), ep.y[idx].astype(np.float32),
-                            valid))
+        poses = ep.y[idx].astype(np.float32)
+        out.append(Sequence(pos, task, idx, ep.y[nxt].astype(np.float32), poses, valid,
+                            futures_of(poses, horizons)))
     return out
 
 
 def load(path, rate: float, offsets: int, val_fraction: float, seed: int,
-         only_task: int | None = None, successes_only: bool = True) -> Split:
+         only_task: int | None = None, successes_only: bool = True, horizons=()) -> Split:
     """Every (successful) episode of the dataset at ``path`` (or of each dataset in a
     list of paths, which must agree on fps, image and tasks); 1 - val_fraction of the
-    episodes of each task train, the rest validate (split by episode, seeded)."""
+    episodes of each task train, the rest validate (split by episode, seeded).
+    ``horizons`` (ticks): each sequence also carries :func:`futures_of` its poses."""
     paths = [path] if isinstance(path, str) else list(path)
     sets = [Dataset(p) for p in paths]
     for p, d in zip(paths[1:], sets[1:]):
@@ -120,7 +134,7 @@ def load(path, rate: float, offsets: int, val_fraction: float, seed: int,
         for rank, i in enumerate(order):
             pos = len(episodes)
             episodes.append(eps[i])
-            seqs = sequences_of(eps[i], pos, task, rate, offsets)
+            seqs = sequences_of(eps[i], pos, task, rate, offsets, horizons)
             if not seqs:
                 continue
             if rank < n_val:

@@ -97,6 +97,11 @@ class SeqController(nn.Module):
         self.mu_scale = mu_scale
 
     def forward(self, features: torch.Tensor):
+        return self.head_of(self.hidden(features), features)
+
+    def hidden(self, features: torch.Tensor) -> torch.Tensor:
+        """The LSTM layers' outputs at every step, concatenated: (B, S, L*n), what the MDN
+        head (and a training-only :class:`FutureHead`) reads."""
         ctl = self.ctl
         cells = list(ctl.cells)
         ws = [c.linear.weight for c in cells]
@@ -104,12 +109,41 @@ class SeqController(nn.Module):
         gate_b = [torch.stack([g.bias for g in c.ln_gates]) for c in cells]
         cell_w = [c.ln_cell.weight for c in cells]
         cell_b = [c.ln_cell.bias for c in cells]
-        h = _sequence(ctl.sequence_input(features), ws, gate_w, gate_b, cell_w, cell_b,
-                      ctl.cfg.lstm_cells, ctl.cfg.lstm_input_size)
+        return _sequence(ctl.sequence_input(features), ws, gate_w, gate_b, cell_w, cell_b,
+                         ctl.cfg.lstm_cells, ctl.cfg.lstm_input_size)
+
+    def head_of(self, h: torch.Tensor, features: torch.Tensor):
+        """mu, sigma_raw, alpha_logits from :meth:`hidden`'s output."""
+        ctl = self.ctl
         y = ctl.head(ctl.dropout(h))
         m = ctl.cfg.components
         return (self.mu_scale * y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m],
                 y[..., 2 * m:])
+
+
+class FutureHead(nn.Module):
+    """Training only, never exported: where each joint will be ``horizons`` ticks ahead,
+    as offsets from the tick's pose in units of ``unit`` model units, read linearly from
+    the LSTM's layer outputs at every step. The next tick's motion is mostly where the arm
+    is and how it last moved (docs/results.md); where it will be in a second or two is
+    where the objects are, so this loss rewards reading them from the picture's latent
+    into the state the MDN head reads too."""
+
+    def __init__(self, hidden: int, joints: int, horizons, unit: float = 0.02):
+        super().__init__()
+        self.horizons, self.joints, self.unit = tuple(horizons), joints, unit
+        self.lin = nn.Linear(hidden, joints * len(self.horizons))
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        return self.lin(h)
+
+    def loss(self, h: torch.Tensor, target: torch.Tensor, mask: torch.Tensor):
+        """Mean abs error in units of ``unit`` over the steps where ``mask`` is 1 (target:
+        (B, S, H*J) in model units), and the same in microseconds (pulse = 2000 y)."""
+        err = (self(h) - target / self.unit).abs().mean(-1)
+        n = mask.sum().clamp(min=1.0)
+        loss = (err * mask).sum() / n
+        return loss, 2000.0 * self.unit * loss.detach()
 
 
 def fold_mu_scale(ctl: Controller, scale: float) -> None:

@@ -26,6 +26,8 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    component's and the mixture mean's errors (µs) per epoch on the first window of the
    held-out episodes. ``--sigma-floor-us`` bounds the mixture's sigma in the loss, so that
    the ticks where a joint holds exactly still cannot buy an unbounded likelihood.
+   ``--future-ticks``: a training-only head (``nets.FutureHead``, not exported) on the
+   LSTM's state predicts the pose those ticks ahead, its L1 loss added to the MDN's.
 4. ``joint`` (``--joint-epochs``): encoder and controller fine-tuned together through
    the pictures, with the VAE-GAN losses kept on (the paper trains everything jointly;
    on a CPU this stage is short or skipped, see the presets).
@@ -44,7 +46,6 @@ from dataclasses import asdict
 
 import numpy as np
 import torch
-from PIL import Image
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.export import export_bundle  # noqa: E402
@@ -53,59 +54,9 @@ from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E40
 from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
-from .batches import batch_of, widen_for_pose  # noqa: E402
-from .nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
-
-
-def log(msg: str) -> None:
-    print(time.strftime("%H:%M:%S"), msg, flush=True)
-
-
-class Progress:
-    def __init__(self, what: str, total: int):
-        self.what, self.total, self.t0, self.last = what, total, time.time(), 0.0
-        self.tty = sys.stderr.isatty()
-
-    def show(self, done: int, info: str) -> None:
-        now = time.time()
-        if done < self.total and now - self.last < (0.5 if self.tty else 30):
-            return
-        self.last = now
-        el = now - self.t0
-        eta = el / max(done, 1) * (self.total - done)
-        line = f"{self.what} {done}/{self.total} {info} {el:.0f}s ETA {eta:.0f}s"
-        if self.tty:
-            sys.stderr.write("\r" + line + "\x1b[K" + ("\n" if done >= self.total else ""))
-        else:
-            sys.stderr.write(line + "\n")
-        sys.stderr.flush()
-
-
-class Frames:
-    """Decodes an episode's pictures on demand (and caches the decoded ones)."""
-
-    def __init__(self, split: data.Split):
-        self.split = split
-        self.index = [(e, i) for e, ep in enumerate(split.episodes) for i in range(len(ep))]
-
-    def images(self, pairs) -> torch.Tensor:
-        arr = np.stack([self.split.episodes[e].image(i) for e, i in pairs])
-        return torch.from_numpy(data.normalise(arr))
-
-
-def save_grid(path: str, real: torch.Tensor, recon: torch.Tensor, n: int = 8) -> None:
-    """Inputs on the top row, reconstructions below (the paper's figure)."""
-    n = min(n, real.shape[0])
-    rows = [torch.cat(list(real[:n]), dim=2), torch.cat(list(recon[:n]), dim=2)]
-    grid = torch.cat(rows, dim=1)
-    img = ((grid.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
-    Image.fromarray(img).save(path)
-
-
-def save(path: str, state: dict) -> None:
-    tmp = path + ".tmp"
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+from .batches import batch_of, futures_batch, widen_for_pose  # noqa: E402
+from .nets import Discriminator, FutureHead, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
+from .util import Frames, Progress, log, save, save_grid  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -127,6 +78,10 @@ def main(argv=None) -> None:
         opt_c = torch.optim.Adam(net.controller.parameters(), lr=pr["lr"])
     else:
         opt_c = torch.optim.RMSprop(net.controller.parameters(), lr=pr["lr"], alpha=0.999)
+    fut = opt_a = None
+    if a.horizons:  # training only: not part of the exported network
+        fut = FutureHead(cfg.lstm_layers * cfg.lstm_cells, cfg.num_joints, a.horizons).to(dev)
+        opt_a = torch.optim.Adam(fut.parameters(), lr=pr["lr"])
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
@@ -149,6 +104,13 @@ def main(argv=None) -> None:
         if st.get("optimizer", "rmsprop") != a.optimizer:
             raise SystemExit(f"--resume: {ckpt} trained the controller with --optimizer "
                              f"{st.get('optimizer', 'rmsprop')}, not {a.optimizer}")
+        if st["epoch"] > 0 and tuple(st.get("future_ticks", ())) != a.horizons:
+            raise SystemExit(f"--resume: {ckpt} trained the controller with --future-ticks "
+                             f"{','.join(map(str, st.get('future_ticks', ()))) or '(none)'}, not "
+                             f"{a.future_ticks or '(none)'}")
+        if fut is not None and "aux" in s:
+            fut.load_state_dict(s["aux"])
+            opt_a.load_state_dict(s["opt_a"])
         torch.set_rng_state(s["torch_rng"])
         log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
     elif a.resume:
@@ -198,14 +160,16 @@ def main(argv=None) -> None:
     st["optimizer"] = a.optimizer
     st["mu_scale"] = mu_scale
     st["sigma_floor"] = floor
+    st["future_ticks"] = list(a.horizons)
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
                     "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_c": opt_c.state_dict(),
-                    "run": st, "torch_rng": torch.get_rng_state(), "config": asdict(cfg)})
+                    "run": st, "torch_rng": torch.get_rng_state(), "config": asdict(cfg),
+                    **({"aux": fut.state_dict(), "opt_a": opt_a.state_dict()} if fut else {})})
 
     only = a.single_task - 1 if a.single_task else None
-    split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only)
+    split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
@@ -307,24 +271,29 @@ def main(argv=None) -> None:
     def evaluate(seqs):
         """Validation NLL, and the mean abs errors of the heaviest component's mu and of the
         mixture's mean in microseconds (pulse = 2000 y; teacher forced): figures a roboticist
-        can read."""
+        can read; with --future-ticks also the future head's error (us)."""
         if not seqs:
-            return float("nan"), float("nan"), float("nan")
+            return float("nan"), float("nan"), float("nan"), float("nan")
         net.controller.eval()
-        tot, err, err_mean, n = 0.0, 0.0, 0.0, 0
+        tot, err, err_mean, err_fut, n = 0.0, 0.0, 0.0, 0.0, 0
         with torch.no_grad():
             for i in range(0, len(seqs), pr["ctl_batch"]):
-                x, y, m = batch_of([data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]],
-                                   latents, cfg, task_vector)
-                mu, sr, al = seq(x.to(dev))
+                cut = [data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]]
+                x, y, m = batch_of(cut, latents, cfg, task_vector)
+                x = x.to(dev)
+                h = seq.hidden(x)
+                mu, sr, al = seq.head_of(h, x)
                 y, m = y.to(dev), m.to(dev)
+                if fut is not None:
+                    err_fut += fut.loss(h, futures_batch(cut, x.shape[1]).to(dev), m)[1].item() * m.sum().item()
                 tot += mdn_nll(mu, sr, al, y, m, floor).item() * m.sum().item()
                 best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
                 err += ((best - y).abs() * m).sum().item()
                 mean = (torch.softmax(al, -1) * mu).sum(-1)
                 err_mean += ((mean - y).abs() * m).sum().item()
                 n += m.sum().item()
-        return tot / max(n, 1), 2000.0 * err / max(n, 1), 2000.0 * err_mean / max(n, 1)
+        return (tot / max(n, 1), 2000.0 * err / max(n, 1), 2000.0 * err_mean / max(n, 1),
+                err_fut / max(n, 1) if fut is not None else float("nan"))
 
     def copy_baseline(seqs):
         """The mode error's yardstick: predict each command as the tick's pose (stand
@@ -339,6 +308,10 @@ def main(argv=None) -> None:
     if st["stage"] == "controller":
         log(f"validation: standing still (each command = the tick's pose) errs "
             f"{copy_baseline(split.val):.1f} us a joint")
+        if fut is not None:
+            still = np.mean([np.abs(data.cut(q, pr["window"]).futures).mean() for q in split.val])
+            log(f"validation: the future head's yardstick (the arm stays where it is) errs "
+                f"{2000.0 * still:.1f} us a joint and horizon ({a.future_ticks} ticks)")
         t0 = time.time() - st["seconds"].get("controller", 0.0)
         bs = pr["ctl_batch"]
         while st["epoch"] < pr["ctl_epochs"]:
@@ -351,21 +324,32 @@ def main(argv=None) -> None:
             for k, i in enumerate(range(0, len(order), bs)):
                 x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
                                    a.pose_noise_us / 2000.0, gen)
-                mu, sr, al = seq(x.to(dev))
-                loss = mdn_nll(mu, sr, al, y.to(dev), m.to(dev), floor)
+                x, m = x.to(dev), m.to(dev)
+                h = seq.hidden(x)
+                mu, sr, al = seq.head_of(h, x)
+                loss = mdn_nll(mu, sr, al, y.to(dev), m, floor)
+                total = loss
+                if fut is not None:
+                    batch = [seqs[j] for j in order[i:i + bs]]
+                    aux, _ = fut.loss(h, futures_batch(batch, x.shape[1]).to(dev), m)
+                    total = loss + a.future_weight * aux
+                    opt_a.zero_grad()
                 opt_c.zero_grad()
-                loss.backward()
+                total.backward()
                 torch.nn.utils.clip_grad_norm_(net.controller.parameters(), 1.0)
                 opt_c.step()
+                if fut is not None:
+                    opt_a.step()
                 run = loss.item() if k == 0 else 0.95 * run + 0.05 * loss.item()
                 bar.show(min(i + bs, len(order)), f"nll {run:.3f}")
             st["epoch"] += 1
-            val, val_us, val_mean_us = evaluate(split.val)
+            val, val_us, val_mean_us, val_fut_us = evaluate(split.val)
             st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run,
                                   "val_nll": val, "val_mode_error_us": val_us,
-                                  "val_mean_error_us": val_mean_us})
+                                  "val_mean_error_us": val_mean_us, "val_future_error_us": val_fut_us})
             log(f"controller epoch {st['epoch']}: train nll {run:.3f}, validation nll {val:.3f}, "
-                f"mode error {val_us:.0f} us, mixture mean's error {val_mean_us:.0f} us")
+                f"mode error {val_us:.0f} us, mixture mean's error {val_mean_us:.0f} us"
+                + (f", future error {val_fut_us:.0f} us" if fut is not None else ""))
             st["seconds"]["controller"] = time.time() - t0
             checkpoint()
         stage_done("controller")

@@ -18,7 +18,8 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
 from armpilot_train import data  # noqa: E402
-from armpilot_train.nets import Discriminator, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
+from armpilot_train.nets import Discriminator, FutureHead, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
+from armpilot_train.batches import futures_batch  # noqa: E402
 from armpilot_train.args import PRESETS  # noqa: E402
 from armpilot_train.train import batch_of, main  # noqa: E402
 
@@ -128,6 +129,10 @@ def test_an_epoch_draws_windows_per_episode():
     (["--sigma-floor-us", "0"], "--sigma-floor-us 0.0"),
     (["--windows-per-episode", "0"], "--windows-per-episode 0"),
     (["--dropout", "1"], "--dropout 1.0"),
+    (["--future-ticks", "4,x"], "expected ticks like 4,8"),
+    (["--future-ticks", "4,4"], "expected distinct ticks"),
+    (["--future-ticks", "0"], "expected distinct ticks 1..=1000"),
+    (["--future-ticks", "4", "--future-weight", "0"], "--future-weight 0.0"),
 ])
 def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad, why):
     out = tmp_path / "run"
@@ -135,6 +140,39 @@ def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad
         main(["--data", str(tmp_path / "no-such-dataset"), "--out", str(out), "--preset", "tiny"] + bad)
     assert why in str(e.value)
     assert not out.exists()
+
+
+def test_futures_are_later_poses_minus_the_pose_and_stay_put_past_the_end():
+    poses = np.arange(5, dtype=np.float32)[:, None] * np.float32([[1.0, 10.0]])  # (T 5, J 2)
+    f = data.futures_of(poses, (1, 3))
+    assert f.shape == (5, 4)
+    # tick 1: one tick later (pose 2 - pose 1), three ticks later (pose 4 - pose 1)
+    assert f[1].tolist() == [1.0, 10.0, 3.0, 30.0]
+    # tick 3: the last pose past the end (pose 4 - pose 3; three later is also pose 4)
+    assert f[3].tolist() == [1.0, 10.0, 1.0, 10.0]
+    assert f[4].tolist() == [0.0, 0.0, 0.0, 0.0]
+    assert data.futures_of(poses, ()) is None
+    s = data.Sequence(0, 0, np.arange(5), poses, poses, np.ones(5, bool), f)
+    w = data.cut(s, 2)
+    assert w.futures.tolist() == f[:2].tolist()
+    # batched: each tick's row for its joints' steps, zero padding after
+    b = futures_batch([w], 6)
+    assert b.shape == (1, 6, 4)
+    assert b[0, 0].tolist() == b[0, 1].tolist() == f[0].tolist()
+    assert b[0, 2].tolist() == b[0, 3].tolist() == f[1].tolist()
+    assert b[0, 4:].abs().sum().item() == 0.0
+
+
+def test_the_future_loss_is_in_microseconds_and_masked():
+    head = FutureHead(3, 2, (4,), unit=0.02)
+    with torch.no_grad():
+        head.lin.weight.zero_()
+        head.lin.bias.zero_()
+    h = torch.zeros(1, 2, 3)
+    target = torch.tensor([[[0.01, 0.03], [5.0, 5.0]]])  # 20 us and 60 us; the 2nd step masked
+    loss, us = head.loss(h, target, torch.tensor([[1.0, 0.0]]))
+    assert us.item() == pytest.approx(40.0)  # the mean of 20 and 60 us
+    assert loss.item() == pytest.approx(1.0)  # in units of 40 us: 40 us is one
 
 
 def test_a_scaled_residual_head_folds_into_the_exported_controller():
@@ -229,6 +267,22 @@ def test_each_loss_decreases_over_a_few_steps(dataset):
         return loss.item()
 
     _losses_fall(c_step)
+    # the future loss falls too, and it trains the LSTM (not only its own head)
+    split = data.load(dataset, 4.0, 2, 0.0, 0, horizons=(2, 4))
+    batch = [c[0] for c in split.train]
+    fb = futures_batch(batch, xs.shape[1])
+    head = FutureHead(TINY.lstm_layers * TINY.lstm_cells, TINY.num_joints, (2, 4))
+    opt_f = torch.optim.Adam(list(net.controller.parameters()) + list(head.parameters()), 1e-3)
+
+    def f_step():
+        loss, _ = head.loss(seq.hidden(xs), fb, ms)
+        opt_f.zero_grad()
+        loss.backward()
+        assert net.controller.cells[0].linear.weight.grad.abs().sum() > 0
+        opt_f.step()
+        return loss.item()
+
+    _losses_fall(f_step)
 
 
 def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
@@ -257,6 +311,24 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
     assert "default_bias = 3.0" in again_manifest and "at controller epoch 2" in again_manifest
     for f in ("encoder.onnx", "controller.onnx"):
         assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
+
+
+def test_a_run_with_a_future_loss_trains_it_and_resumes_only_with_the_same_ticks(dataset, tmp_path):
+    out = str(tmp_path / "run")
+    args = ["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--pose-input",
+            "--pose-residual", "--stop-after", "controller"]
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--future-ticks", "2,4", "--val", "0.34"])
+    assert e.value.code == 0
+    s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert s["run"]["future_ticks"] == [2, 4] and "aux" in s and "opt_a" in s
+    errs = [h["val_future_error_us"] for h in s["run"]["history"] if h["stage"] == "controller"]
+    assert len(errs) == 2 and all(math.isfinite(e) and e > 0 for e in errs)
+    assert s["aux"]["lin.weight"].shape == (2 * TINY.num_joints, TINY.lstm_layers * TINY.lstm_cells)
+    assert all(v["step"] > 0 for v in s["opt_a"]["state"].values())  # it was optimised
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--future-ticks", "2", "--val", "0.34", "--resume", "--ctl-epochs", "3"])
+    assert "--future-ticks 2,4, not 2" in str(e.value)
 
 
 def test_export_run_refuses_what_is_not_a_run(tmp_path):

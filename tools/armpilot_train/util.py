@@ -1,0 +1,65 @@
+"""The trainer's small helpers: the log line, a progress bar, pictures decoded on demand,
+the reconstruction grid, an atomic checkpoint write."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+from PIL import Image
+
+from . import data
+
+
+def log(msg: str) -> None:
+    print(time.strftime("%H:%M:%S"), msg, flush=True)
+
+
+class Progress:
+    def __init__(self, what: str, total: int):
+        self.what, self.total, self.t0, self.last = what, total, time.time(), 0.0
+        self.tty = sys.stderr.isatty()
+
+    def show(self, done: int, info: str) -> None:
+        now = time.time()
+        if done < self.total and now - self.last < (0.5 if self.tty else 30):
+            return
+        self.last = now
+        el = now - self.t0
+        eta = el / max(done, 1) * (self.total - done)
+        line = f"{self.what} {done}/{self.total} {info} {el:.0f}s ETA {eta:.0f}s"
+        if self.tty:
+            sys.stderr.write("\r" + line + "\x1b[K" + ("\n" if done >= self.total else ""))
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+class Frames:
+    """Decodes an episode's pictures on demand (and caches the decoded ones)."""
+
+    def __init__(self, split: data.Split):
+        self.split = split
+        self.index = [(e, i) for e, ep in enumerate(split.episodes) for i in range(len(ep))]
+
+    def images(self, pairs) -> torch.Tensor:
+        arr = np.stack([self.split.episodes[e].image(i) for e, i in pairs])
+        return torch.from_numpy(data.normalise(arr))
+
+
+def save_grid(path: str, real: torch.Tensor, recon: torch.Tensor, n: int = 8) -> None:
+    """Inputs on the top row, reconstructions below (the paper's figure)."""
+    n = min(n, real.shape[0])
+    rows = [torch.cat(list(real[:n]), dim=2), torch.cat(list(recon[:n]), dim=2)]
+    grid = torch.cat(rows, dim=1)
+    img = ((grid.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
+    Image.fromarray(img).save(path)
+
+
+def save(path: str, state: dict) -> None:
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
