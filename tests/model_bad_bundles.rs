@@ -289,6 +289,22 @@ fn a_task_count_that_does_not_fit_the_controller_is_named_by_field() {
 }
 
 #[test]
+fn not_autoregressive_with_a_prev_joint_block_is_named_by_field() {
+    let (_t, dir) = copy_default();
+    edit_manifest(&dir, |s| {
+        s.replace(
+            "features_input = \"features\"",
+            "features_input = \"features\"\nautoregressive = false",
+        )
+    });
+    let (_, msg) = open_err(&dir);
+    assert!(
+        msg.contains("controller.autoregressive") && msg.contains("prev_joint"),
+        "{msg}"
+    );
+}
+
+#[test]
 fn duplicate_or_empty_task_names_are_refused() {
     for (edit, expect) in [
         ("\"push_plate\", \"pick_place\"", "listed twice"),

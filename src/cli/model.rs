@@ -79,11 +79,16 @@ pub fn check(args: CheckArgs) -> Result<()> {
         load
     );
     println!(
-        "  {} tasks, {} joints, latent {}, {} features, {} mixture components, sigma {:?}, b = {}",
+        "  {} tasks, {} joints, latent {}, {} features, {}, {} mixture components, sigma {:?}, b = {}",
         m.tasks.len(),
         m.joints.len(),
         m.encoder.latent_size,
         m.feature_len(),
+        if m.controller.autoregressive {
+            "autoregressive"
+        } else {
+            "not autoregressive (one LSTM step a tick)"
+        },
         m.mdn.components,
         m.mdn.sigma_activation,
         m.mdn.default_bias

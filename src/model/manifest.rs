@@ -100,6 +100,10 @@ pub struct ImageSpec {
     pub crop: [f32; 4],
 }
 
+fn autoregressive_default() -> bool {
+    true
+}
+
 fn full_crop() -> [f32; 4] {
     [0.0, 0.0, 1.0, 1.0]
 }
@@ -175,6 +179,14 @@ pub struct ControllerSpec {
     pub features_input: String,
     /// Feature blocks, concatenated in this order.
     pub features: Vec<FeatureBlock>,
+    /// Whether joint j's step sees joint j−1's sampled value (the paper's autoregressive
+    /// head; default `true`). `false`: the paper's "no autoregressive" ablation, every joint
+    /// predicted from one LSTM step per tick. Such a bundle keeps the per-joint call, so the
+    /// runtime runs both alike: its graph steps the LSTM at the tick's first joint, holds
+    /// the state for the others and picks joint j's mixture by the joint one-hot; its
+    /// features have no `prev_joint` block and need `joint_index`.
+    #[serde(default = "autoregressive_default")]
+    pub autoregressive: bool,
     /// Recurrent state tensors, in input/output order.
     pub state: Vec<StateSpec>,
     /// Name of the output with the component means.

@@ -262,7 +262,8 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
         joint = np.zeros((1, nj), np.float32)
         joint[0, j] = 1.0
         blocks = [latent, task] + ([rollout_pose(cfg, tick)] if cfg.pose_input else [])
-        feats = np.concatenate(blocks + [np.float32([[prev]]), joint], axis=1).astype(np.float32)
+        prev_block = [np.float32([[prev]])] if cfg.autoregressive else []
+        feats = np.concatenate(blocks + prev_block + [joint], axis=1).astype(np.float32)
         outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, state)}})
         for o, r in zip(outs, torch_step(feats, state)):
             errs["rollout"] = max(errs["rollout"], max_err(o, r))
@@ -301,7 +302,8 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceS
     # manifest swapping `pose` and `prev_joint` (zero in a first step) fails `check`
     pose = np.linspace(-0.4, 0.6, nj, dtype=np.float32)[None] if cfg.pose_input else None
     blocks = [mean, task] + ([pose] if cfg.pose_input else [])
-    feats = np.concatenate(blocks + [np.float32([[0.0]]), joint], axis=1).astype(np.float32)
+    prev_block = [np.float32([[0.0]])] if cfg.autoregressive else []
+    feats = np.concatenate(blocks + prev_block + [joint], axis=1).astype(np.float32)
     zero = zero_states(cfg)
     outs = ctl.run(out_names, {"features": feats, **{i: s for (i, _), s in zip(sn, zero)}})
     gold.add("raw.0.mean", mean)
@@ -358,6 +360,8 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     L.append(f'file = "{CONTROLLER_FILE}"')
     L.append('features_input = "features"')
     L.append("features = [" + ", ".join(f'"{b}"' for b in cfg.feature_blocks) + "]")
+    if not cfg.autoregressive:
+        L.append("autoregressive = false  # every joint from one LSTM step a tick (no prev_joint)")
     L.append('mu = "mu"')
     L.append('sigma = "sigma_raw"')
     L.append('alpha = "alpha_logits"')

@@ -57,22 +57,37 @@ class Config:
     # tick after a reset. The bundle's features are unchanged.
     motion_input: bool = False
     motion_gain: float = 50.0
+    # The paper's autoregressive head: joint j's step sees joint j-1's sampled value (the
+    # prev_joint block). False: the paper's "no autoregressive" ablation, every joint
+    # predicted from one LSTM step per tick. The bundle keeps the per-joint call (the
+    # runtime runs both the same way): the graph advances the LSTM at the tick's first
+    # joint, holds its state for the others and picks joint j's mixture by the joint
+    # one-hot; there is no prev_joint block.
+    autoregressive: bool = True
 
     @property
     def feature_blocks(self) -> list:
         """The manifest's ``controller.features``, in order."""
-        return ["latent", "task"] + (["pose"] if self.pose_input else []) + ["prev_joint", "joint_index"]
+        return (["latent", "task"] + (["pose"] if self.pose_input else [])
+                + (["prev_joint"] if self.autoregressive else []) + ["joint_index"])
 
     @property
     def feature_size(self) -> int:
         # latent, task one-hot, [pose], previously sampled joint value, joint-index one-hot
         return (self.latent_size + self.num_tasks + (self.num_joints if self.pose_input else 0)
-                + 1 + self.num_joints)
+                + (1 if self.autoregressive else 0) + self.num_joints)
 
     @property
     def lstm_input_size(self) -> int:
-        """What the first LSTM layer sees: the features, plus the motion block."""
-        return self.feature_size + (self.num_joints if self.motion_input else 0)
+        """What the first LSTM layer sees: the features (without the joint one-hot when
+        not autoregressive: one step a tick), plus the motion block."""
+        return (self.feature_size - (0 if self.autoregressive else self.num_joints)
+                + (self.num_joints if self.motion_input else 0))
+
+    @property
+    def head_mixtures(self) -> int:
+        """Mixtures the head predicts per LSTM step: 1, or every joint's (not autoregressive)."""
+        return 1 if self.autoregressive else self.num_joints
 
     @property
     def motion_state_size(self) -> int:
@@ -209,9 +224,11 @@ class Controller(nn.Module):
             LayerNormLSTMCell(f if k == 0 else f + n, n) for k in range(cfg.lstm_layers)
         )
         self.dropout = nn.Dropout(cfg.dropout)
-        self.head = nn.Linear(cfg.lstm_layers * n, 3 * cfg.components)
+        self.head = nn.Linear(cfg.lstm_layers * n, 3 * cfg.components * cfg.head_mixtures)
 
     def forward(self, features: torch.Tensor, *state: torch.Tensor):
+        if not self.cfg.autoregressive:
+            return self._forward_per_tick(features, *state)
         layers = len(self.cells)
         assert len(state) == 2 * layers + (1 if self.cfg.motion_input else 0)
         outs, new_state = [], []
@@ -228,6 +245,36 @@ class Controller(nn.Module):
         m = self.cfg.components
         mu = y[:, :m]
         if self.cfg.pose_residual:  # (no Add of zeros in the graph without it)
+            mu = mu + self.pose_offset(features)
+        return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
+
+    def _forward_per_tick(self, features: torch.Tensor, *state: torch.Tensor):
+        """Not autoregressive, called once per joint as the runtime does: at the tick's
+        first joint (one-hot 0) the LSTM steps; at the others its state is held (Mul/Add by
+        the one-hot: the contract's ops) and the head's mixture of joint j is picked by the
+        joint one-hot (a MatMul)."""
+        cfg = self.cfg
+        layers, nj, m = len(self.cells), cfg.num_joints, cfg.components
+        onehot = features[:, cfg.feature_size - nj:]
+        first = onehot[:, :1]
+        rest = first * -1.0 + 1.0
+        inp, motion = self.step_input(features, state[2 * layers] if cfg.motion_input else None)
+        inp = inp[:, :cfg.lstm_input_size]  # without the joint one-hot
+        outs, new_state = [], []
+        x = inp
+        for k, cell in enumerate(self.cells):
+            h, c = cell(x, state[2 * k], state[2 * k + 1])
+            h = first * h + rest * state[2 * k]
+            c = first * c + rest * state[2 * k + 1]
+            outs.append(h)
+            new_state += [h, c]
+            x = torch.cat([inp, h], dim=1)
+        if motion is not None:
+            new_state.append(motion)
+        y = self.head(self.dropout(torch.cat(outs, dim=1)))          # (1, J * 3M)
+        y = torch.matmul(onehot.reshape(-1, 1, nj), y.reshape(-1, nj, 3 * m)).reshape(-1, 3 * m)
+        mu = y[:, :m]
+        if cfg.pose_residual:
             mu = mu + self.pose_offset(features)
         return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
 
@@ -275,8 +322,8 @@ class Controller(nn.Module):
         head, pose, tail = self._pose_parts(features)
         parts = [head, self._conditioned(pose)]
         if cfg.motion_input:
-            nj = cfg.num_joints
-            before = torch.cat([pose[:, :nj], pose[:, :-nj]], dim=1)
+            per_tick = cfg.num_joints if cfg.autoregressive else 1  # steps a tick
+            before = torch.cat([pose[:, :per_tick], pose[:, :-per_tick]], dim=1)
             parts.append((pose - before) * cfg.motion_gain)
         return torch.cat(parts + [tail], dim=-1)
 
@@ -359,13 +406,15 @@ def init_seeded(net: ArmPilotNet, seed: int) -> ArmPilotNet:
     head = net.controller.head
     uniform_(head.weight, -0.01, 0.01)
     with torch.no_grad():
-        if cfg.pose_residual:  # offsets from the pose: within about 20 us of "stay"
-            head.bias[:m].copy_((torch.rand(m, generator=g) - 0.5) * 0.01)
-            head.weight[:m].mul_(0.1)
-        else:
-            head.bias[:m].copy_(torch.rand(m, generator=g) * 0.10 + 0.70)
-        head.bias[m : 2 * m].fill_(math.log(0.02))
-        head.bias[2 * m :].copy_(torch.randn(m, generator=g) * 0.5)
+        for j in range(cfg.head_mixtures):  # each mixture's [mu | sigma_raw | alpha] rows
+            b, w = head.bias[3 * m * j:3 * m * (j + 1)], head.weight[3 * m * j:3 * m * (j + 1)]
+            if cfg.pose_residual:  # offsets from the pose: within about 20 us of "stay"
+                b[:m].copy_((torch.rand(m, generator=g) - 0.5) * 0.01)
+                w[:m].mul_(0.1)
+            else:
+                b[:m].copy_(torch.rand(m, generator=g) * 0.10 + 0.70)
+            b[m : 2 * m].fill_(math.log(0.02))
+            b[2 * m :].copy_(torch.randn(m, generator=g) * 0.5)
 
     # BatchNorm running statistics: random images in [-1, 1], train mode, no grad, as an
     # exact average over the batches (momentum None) rather than a decayed one.

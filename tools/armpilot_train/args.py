@@ -31,7 +31,7 @@ PRESETS = {
 
 # The controller's config fields, with what a checkpoint written before them means.
 CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
-                "motion_input": False, "motion_gain": 50.0}
+                "motion_input": False, "motion_gain": 50.0, "autoregressive": True}
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -62,6 +62,10 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--optimizer", choices=["rmsprop", "adam"], default="rmsprop",
                    help="the controller's optimiser: the paper's RMSProp (decay 0.999), or Adam "
                         "(fewer steps to the same loss on a CPU budget)")
+    p.add_argument("--no-autoregressive", action="store_true",
+                   help="the paper's ablation: every joint predicted from one LSTM step per tick (no "
+                        "prev_joint block); the bundle keeps the per-joint call, its manifest says "
+                        "autoregressive = false")
     p.add_argument("--single-task", type=int, metavar="K", help="train on task K (1-based) only, no task vector")
     p.add_argument("--pose-input", action="store_true",
                    help="give the controller the arm's commanded pose each tick (a \"pose\" feature "
@@ -148,6 +152,7 @@ def parse(argv=None) -> argparse.Namespace:
         raise SystemExit(f"--pose-gain {a.pose_gain}: expected more than 0, at most 100")
     cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
                  pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
-                 motion_input=a.motion_input, dropout=a.dropout)
+                 motion_input=a.motion_input, dropout=a.dropout,
+                 autoregressive=not a.no_autoregressive)
     a.pr, a.cfg, a.mu_scale, a.floor = pr, cfg, mu_scale, floor
     return a

@@ -18,20 +18,24 @@ def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Co
     """One sequence's controller inputs: per tick, one step per joint, in the order of
     ``cfg.feature_blocks``: [latent | task one-hot | pose (cfg.pose_input: the tick's
     commanded joints, repeated for its steps) | previous joint value (teacher forced) |
-    joint one-hot]."""
+    joint one-hot]. Not ``cfg.autoregressive``: one step per tick, [latent | task one-hot |
+    pose] (the LSTM's input; the exported graph's joint one-hot only picks the mixture)."""
     t, j = targets.shape
-    flat = targets.reshape(-1)
-    prev = torch.cat([flat.new_zeros(1), flat[:-1]])
-    lat = latents.repeat_interleave(j, dim=0)
-    onehot_task = torch.zeros(t * j, cfg.num_tasks)
+    rows = t * j if cfg.autoregressive else t
+    lat = latents.repeat_interleave(j, dim=0) if cfg.autoregressive else latents
+    onehot_task = torch.zeros(rows, cfg.num_tasks)
     if task_vector:
         onehot_task[:, task] = 1.0
-    onehot_joint = torch.eye(j).repeat(t, 1)
     blocks = [lat, onehot_task]
     if cfg.pose_input:
         if poses is None:
             raise ValueError("cfg.pose_input needs the sequence's poses")
-        blocks.append(poses.repeat_interleave(j, dim=0))
+        blocks.append(poses.repeat_interleave(j, dim=0) if cfg.autoregressive else poses)
+    if not cfg.autoregressive:
+        return torch.cat(blocks, dim=1)
+    flat = targets.reshape(-1)
+    prev = torch.cat([flat.new_zeros(1), flat[:-1]])
+    onehot_joint = torch.eye(j).repeat(t, 1)
     return torch.cat(blocks + [prev.unsqueeze(1), onehot_joint], dim=1)
 
 
@@ -48,10 +52,10 @@ def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
         feats.append(features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
                                  torch.from_numpy(s.targets), cfg, task_vector, poses))
     targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
-    steps = max(f.shape[0] for f in feats)
     b = len(seqs)
-    x = torch.zeros(b, steps, feats[0].shape[1])
-    y = torch.zeros(b, steps)
+    x = torch.zeros(b, max(f.shape[0] for f in feats), feats[0].shape[1])
+    steps = max(t.shape[0] for t in targ)  # joint steps (a tick's J rows share one x row
+    y = torch.zeros(b, steps)              # when not autoregressive)
     m = torch.zeros(b, steps)
     for k, (f, t, s) in enumerate(zip(feats, targ, seqs)):
         x[k, : f.shape[0]] = f

@@ -113,12 +113,28 @@ class SeqController(nn.Module):
                          ctl.cfg.lstm_cells, ctl.cfg.lstm_input_size)
 
     def head_of(self, h: torch.Tensor, features: torch.Tensor):
-        """mu, sigma_raw, alpha_logits from :meth:`hidden`'s output."""
-        ctl = self.ctl
+        """mu, sigma_raw, alpha_logits from :meth:`hidden`'s output, one mixture per joint
+        step (B, T*J, M) whether or not the controller is autoregressive (then the head
+        predicts a tick's J mixtures from its one step)."""
+        ctl, cfg = self.ctl, self.ctl.cfg
         y = ctl.head(ctl.dropout(h))
-        m = ctl.cfg.components
-        return (self.mu_scale * y[..., :m] + ctl.pose_offset(features), y[..., m:2 * m],
-                y[..., 2 * m:])
+        m = cfg.components
+        if cfg.autoregressive:
+            offset = ctl.pose_offset(features)
+        else:
+            b, t, nj = y.shape[0], y.shape[1], cfg.num_joints
+            y = y.reshape(b, t * nj, 3 * m)
+            offset = y.new_zeros(b, t * nj, 1)
+            if cfg.pose_residual:  # the tick's pose block, joint by joint
+                at = cfg.latent_size + cfg.num_tasks
+                offset = features[..., at:at + nj].reshape(b, t * nj, 1)
+        return (self.mu_scale * y[..., :m] + offset, y[..., m:2 * m], y[..., 2 * m:])
+
+    def per_step(self, h: torch.Tensor) -> torch.Tensor:
+        """:meth:`hidden`'s output at every joint step (B, T*J, L*n): as it is, or each
+        tick's repeated for its joints when not autoregressive."""
+        cfg = self.ctl.cfg
+        return h if cfg.autoregressive else h.repeat_interleave(cfg.num_joints, dim=1)
 
 
 class FutureHead(nn.Module):
@@ -151,8 +167,9 @@ def fold_mu_scale(ctl: Controller, scale: float) -> None:
     plain controller then computes what ``SeqController(ctl, s)`` did."""
     m = ctl.cfg.components
     with torch.no_grad():
-        ctl.head.weight[:m] *= scale
-        ctl.head.bias[:m] *= scale
+        for j in range(ctl.cfg.head_mixtures):  # each mixture's mean rows
+            ctl.head.weight[3 * m * j:3 * m * j + m] *= scale
+            ctl.head.bias[3 * m * j:3 * m * j + m] *= scale
 
 
 def mdn_nll(mu, sigma_raw, alpha_logits, target, mask, sigma_floor: float = 1e-4):

@@ -285,7 +285,7 @@ def main(argv=None) -> None:
                 mu, sr, al = seq.head_of(h, x)
                 y, m = y.to(dev), m.to(dev)
                 if fut is not None:
-                    err_fut += fut.loss(h, futures_batch(cut, x.shape[1]).to(dev), m)[1].item() * m.sum().item()
+                    err_fut += fut.loss(seq.per_step(h), futures_batch(cut, m.shape[1]).to(dev), m)[1].item() * m.sum().item()
                 tot += mdn_nll(mu, sr, al, y, m, floor).item() * m.sum().item()
                 best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
                 err += ((best - y).abs() * m).sum().item()
@@ -331,7 +331,7 @@ def main(argv=None) -> None:
                 total = loss
                 if fut is not None:
                     batch = [seqs[j] for j in order[i:i + bs]]
-                    aux, _ = fut.loss(h, futures_batch(batch, x.shape[1]).to(dev), m)
+                    aux, _ = fut.loss(seq.per_step(h), futures_batch(batch, m.shape[1]).to(dev), m)
                     total = loss + a.future_weight * aux
                     opt_a.zero_grad()
                 opt_c.zero_grad()

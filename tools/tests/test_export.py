@@ -28,7 +28,8 @@ SCHEMA = {
     "model": ({"name", "version"}, {"description"}),
     "image": ({"width", "height", "channel_order", "layout", "mean", "std"}, {"crop"}),
     "encoder": ({"file", "input", "output", "latent_size"}, set()),
-    "controller": ({"file", "features_input", "features", "state", "mu", "sigma", "alpha"}, set()),
+    "controller": ({"file", "features_input", "features", "state", "mu", "sigma", "alpha"},
+                   {"autoregressive"}),
     "controller.state": ({"input", "output", "size"}, set()),
     "mdn": ({"components", "sigma_activation", "default_bias"}, set()),
     "control": ({"rate_hz"}, set()),
@@ -154,8 +155,10 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
         if cfg.pose_input:  # a plausible pose, the same for the tick's six steps
             assert np.all((0.5 < f[0, L + 5:p]) & (f[0, L + 5:p] < 1.0))
             np.testing.assert_array_equal(f[0, L + 5:p], G[f"rollout.{tick * 6}.features"][0, L + 5:p])
-        assert f[0, p] == np.float32(prev)
-        np.testing.assert_array_equal(f[0, p + 1:], np.eye(6, dtype=np.float32)[j])
+        if cfg.autoregressive:
+            assert f[0, p] == np.float32(prev)
+            p += 1
+        np.testing.assert_array_equal(f[0, p:], np.eye(6, dtype=np.float32)[j])
         res = cs.run(outs, {"features": f, **{s["input"]: x for s, x in zip(st, state)}})
         for name, v in zip(outs[:3], res[:3]):
             np.testing.assert_allclose(v, G[f"rollout.{t}.{name}"], atol=tol, rtol=0)
@@ -240,6 +243,53 @@ def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
     assert r.returncode == 1, r.stdout + r.stderr
     assert "warm-up" in r.stderr and "sampled value is inf" in r.stderr, r.stderr
     assert not (store / "current").exists()
+
+
+def test_export_not_autoregressive(tmp_path):
+    """The paper's "no autoregressive" ablation keeps the per-joint call: no prev_joint
+    block, `autoregressive = false` in the manifest, the LSTM state advanced at joint 0 and
+    held at the tick's other joints, each joint's mixture its own; the golden vectors replay
+    and `armpilot check` (with ARMPILOT_BIN) accepts the bundle."""
+    import os
+    import subprocess
+    from dataclasses import asdict
+
+    cfg = Config(latent_size=32, lstm_cells=32, components=5, conv_channels=(4, 8, 8, 16), pose_input=True,
+                 pose_residual=True, motion_input=True, pose_center=0.75, pose_gain=10.0,
+                 autoregressive=False)
+    net = init_seeded(ArmPilotNet(cfg), 1)
+    ckpt = tmp_path / "noar.pt"
+    torch.save({"model": net.state_dict(), "config": asdict(cfg)}, ckpt)
+    out = tmp_path / "bundle"
+    export_bundle(str(out), seed=1, checkpoint=str(ckpt), name="noar", verbose=False)
+    m = check_bundle(out, cfg)
+    assert m["controller"]["features"] == ["latent", "task", "pose", "joint_index"]
+    assert tomllib.loads((out / "manifest.toml").read_text())["controller"]["autoregressive"] is False
+    # one tick through the exported graph: the state moves at joint 0 only, mixtures differ
+    ctl = ort.InferenceSession(str(out / "controller.onnx"), providers=["CPUExecutionProvider"])
+    names = [o.name for o in ctl.get_outputs()]
+    state = {i.name: np.zeros(i.shape, np.float32) for i in ctl.get_inputs() if i.name != "features"}
+    base = np.random.default_rng(0).standard_normal((1, cfg.feature_size - cfg.num_joints)).astype(np.float32)
+    mus, states = [], []
+    for j in range(cfg.num_joints):
+        feats = np.concatenate([base, np.eye(cfg.num_joints, dtype=np.float32)[j:j + 1]], axis=1)
+        outs = dict(zip(names, ctl.run(names, {"features": feats, **state})))
+        state = {k: outs[k + "_out"] for k in state}
+        mus.append(outs["mu"])
+        states.append(state["h0"].copy())
+    assert np.abs(states[0]).sum() > 0
+    assert all(np.array_equal(states[0], s) for s in states[1:])
+    assert all(not np.allclose(mus[0], mu) for mu in mus[1:])
+    binary = os.environ.get("ARMPILOT_BIN")
+    if binary:
+        r = subprocess.run([binary, "check", str(out)], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+        # a prev_joint block contradicts autoregressive = false: refused, naming the field
+        man = out / "manifest.toml"
+        text = man.read_text()
+        man.write_text(text.replace('"pose", "joint_index"]', '"pose", "prev_joint", "joint_index"]'))
+        r = subprocess.run([binary, "check", str(out)], capture_output=True, text=True)
+        assert r.returncode != 0 and "controller.autoregressive" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 @pytest.mark.parametrize("residual,motion", [(False, False), (True, False), (True, True)],

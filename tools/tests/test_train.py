@@ -53,6 +53,28 @@ def test_the_sequence_controller_is_the_step_controller(cfg):
                 assert torch.allclose(got[b, t], want[0], atol=1e-5)
 
 
+def test_the_sequence_controller_is_the_step_controller_not_autoregressive():
+    """Not autoregressive: the sequence form runs one LSTM step a tick on [latent | task |
+    pose]; the exported step, called per joint with the joint one-hot appended, gives every
+    joint's mixture of that tick (the state moving at joint 0 only)."""
+    cfg = Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True, motion_input=True,
+                 pose_center=0.75, pose_gain=10.0, autoregressive=False)
+    torch.manual_seed(0)
+    net = init_seeded(ArmPilotNet(cfg), 3).eval()
+    nj, ticks = cfg.num_joints, 4
+    tick_feats = torch.randn(1, ticks, cfg.feature_size - nj) * 0.5
+    mu, sr, al = SeqController(net.controller)(tick_feats)
+    assert mu.shape == (1, ticks * nj, cfg.components)
+    state = net.controller.zero_state(1)
+    for t in range(ticks):
+        for j in range(nj):
+            f = torch.cat([tick_feats[:, t], torch.eye(nj)[j:j + 1]], dim=1)
+            out = net.controller(f, *state)
+            state = list(out[3:])
+            for got, want in zip((mu, sr, al), out[:3]):
+                assert torch.allclose(got[0, t * nj + j], want[0], atol=1e-5)
+
+
 def tick_features(cfg, ticks, gen):
     """Features laid out as the runtime feeds them: per tick one step per joint, the pose
     the same for the tick's steps, the joint one-hot cycling."""
@@ -329,6 +351,21 @@ def test_a_run_with_a_future_loss_trains_it_and_resumes_only_with_the_same_ticks
     with pytest.raises(SystemExit) as e:
         main(args + ["--future-ticks", "2", "--val", "0.34", "--resume", "--ctl-epochs", "3"])
     assert "--future-ticks 2,4, not 2" in str(e.value)
+
+
+def test_a_run_not_autoregressive_trains_and_exports_a_bundle_that_checks(dataset, tmp_path):
+    out = str(tmp_path / "run")
+    main(["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--armpilot", BIN,
+          "--no-autoregressive", "--pose-input", "--pose-residual", "--motion-input", "--pose-gain", "10",
+          "--future-ticks", "2", "--val", "0.34"])
+    hist = json.load(open(os.path.join(out, "history.json")))
+    ctl = [h for h in hist["history"] if h["stage"] == "controller"]
+    assert len(ctl) == 2 and all(math.isfinite(h["val_nll"]) for h in ctl)
+    manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert "autoregressive = false" in manifest
+    assert 'features = ["latent", "task", "pose", "joint_index"]' in manifest
+    r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0 and "not autoregressive" in r.stdout, r.stdout + r.stderr
 
 
 def test_export_run_refuses_what_is_not_a_run(tmp_path):

@@ -113,6 +113,15 @@ impl Manifest {
             "controller.features",
             "a list containing \"latent\" (the controller must see the camera)",
         )?;
+        if !c.autoregressive {
+            check(
+                !c.features.contains(&FeatureBlock::PrevJoint)
+                    && c.features.contains(&FeatureBlock::JointIndex),
+                "controller.autoregressive",
+                "false only with features that have no \"prev_joint\" block (no joint sees \
+                 another's sample) and a \"joint_index\" block (it picks each joint's mixture)",
+            )?;
+        }
         for (i, s) in c.state.iter().enumerate() {
             check(
                 (1..=4096).contains(&s.size),
