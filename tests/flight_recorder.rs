@@ -244,7 +244,7 @@ fn changed_bundle(tmp: &Path) -> PathBuf {
     let bias = g
         .initializer
         .iter_mut()
-        .find(|t| t.name == "head.bias")
+        .find(|t| t.name.ends_with("head.bias"))
         .unwrap();
     // Every mixture mean (the first 50 of the head's 150 outputs) moves by 0.01.
     if bias.raw_data.is_empty() {

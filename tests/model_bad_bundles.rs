@@ -10,13 +10,7 @@ fn copy_default() -> (tempfile::TempDir, PathBuf) {
     common::copy_bundle("models/default")
 }
 
-fn edit_manifest(dir: &Path, f: impl FnOnce(String) -> String) {
-    let p = dir.join("manifest.toml");
-    let s = std::fs::read_to_string(&p).unwrap();
-    let t = f(s.clone());
-    assert_ne!(s, t, "the edit must change the manifest");
-    std::fs::write(p, t).unwrap();
-}
+use common::edit_manifest;
 
 /// Re-hash `file` into the manifest, so a test gets past the hash check on purpose.
 fn rehash(dir: &Path, file: &str) {
@@ -159,7 +153,7 @@ fn unknown_manifest_key() {
 fn wrong_format_version() {
     let (_t, dir) = copy_default();
     edit_manifest(&dir, |s| {
-        s.replace("format_version = 2", "format_version = 3")
+        s.replace("format_version = 3", "format_version = 4")
     });
     let (e, msg) = open_err(&dir);
     assert!(

@@ -56,6 +56,7 @@ fn install_activates_and_second_install_keeps_previous() {
     assert_eq!(
         files,
         [
+            "context.onnx",
             "controller.onnx",
             "encoder.onnx",
             "golden.bin",

@@ -175,7 +175,7 @@ fn manifest_errors_name_the_field() {
         |tmp, store, o| {
             let b = variant(tmp, "bad", "0.2.0");
             edit_manifest(&b, |t| {
-                t.replace("format_version = 2", "format_version = 3")
+                t.replace("format_version = 3", "format_version = 4")
             });
             dir(store, o, &b)
         },
@@ -230,7 +230,8 @@ fn truncated_tar_at_an_entry_boundary() {
             bytes.truncate(bytes.len() - 1024); // drop the end-of-archive blocks too
             tar(store, o, bytes)
         },
-        &["controller.onnx", "missing", "truncated"],
+        // The first listed file (in [files] order) that did not arrive is named.
+        &["context.onnx", "missing", "truncated"],
     );
 }
 

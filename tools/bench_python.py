@@ -81,9 +81,13 @@ def main() -> None:
     enc = ort.InferenceSession(str(a.bundle / m["encoder"]["file"]), so, providers=["CPUExecutionProvider"])
     ctl = ort.InferenceSession(str(a.bundle / m["controller"]["file"]), so, providers=["CPUExecutionProvider"])
     c = m["controller"]
+    # format 3: the tick's share of the steps (the latent's part of the LSTM's input
+    # products) is a graph of its own, run once a tick on the features with the per-step
+    # blocks zeroed; each step takes its output
+    cx = c.get("context")
+    ctx_sess = cx and ort.InferenceSession(str(a.bundle / cx["file"]), so, providers=["CPUExecutionProvider"])
     states = c["state"]
     tasks, joints = len(m["tasks"]), len(m["joints"])
-    latent_n = m["encoder"]["latent_size"]
     bias = m["mdn"]["default_bias"]
     mean = np.asarray(im["mean"], np.float32)
     std = np.asarray(im["std"], np.float32)
@@ -114,13 +118,18 @@ def main() -> None:
         state = {s["input"]: np.zeros((1, s["size"]), np.float32) for s in states}
         prev, ys_ = 0.0, []
         pose = np.float32([[0.75] * joints])  # the arm's last command, model units (a "pose" block)
+        blocks = {"latent": lat, "task": np.eye(tasks, dtype=np.float32)[:1], "pose": pose,
+                  "prev_joint": np.zeros((1, 1), np.float32), "joint_index": np.zeros((1, joints), np.float32)}
+        if cx:
+            f = np.concatenate([blocks[b] for b in c["features"]], axis=1)
+            state[cx["output"]] = ctx_sess.run([cx["output"]], {c["features_input"]: f})[0]
         for j in range(joints):
-            blocks = {"latent": lat, "task": np.eye(tasks, dtype=np.float32)[:1], "pose": pose,
-                      "prev_joint": np.float32([[prev]]), "joint_index": np.eye(joints, dtype=np.float32)[j:j + 1]}
+            blocks["prev_joint"] = np.float32([[prev]])
+            blocks["joint_index"] = np.eye(joints, dtype=np.float32)[j:j + 1]
             f = np.concatenate([blocks[b] for b in c["features"]], axis=1)
             outs = ctl.run(out_names, {c["features_input"]: f, **state})
             mu, sr, al = outs[0][0], outs[1][0], outs[2][0]
-            state = {s["input"]: o for s, o in zip(states, outs[3:])}
+            state.update({s["input"]: o for s, o in zip(states, outs[3:])})
             # the paper's bias b: sharper mixing weights, narrower components
             w = np.exp((al - al.max()) * (1 + bias))
             w /= w.sum()

@@ -94,6 +94,13 @@ pub fn check(args: CheckArgs) -> Result<()> {
         m.mdn.default_bias
     );
     println!("  sha256 of {} files verified", m.files.len());
+    match &m.controller.context {
+        Some(x) => println!(
+            "  format {}: context graph {} ({} values, once a tick), then one step per joint",
+            m.format_version, x.file, x.size
+        ),
+        None => println!("  format {}: one step graph per joint", m.format_version),
+    }
     let report = armpilot::model::golden::replay(&mut b)?;
     // Format 2: the raw frame through our preprocessing and feature assembly.
     let bias = b.manifest().mdn.default_bias;
@@ -204,12 +211,18 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let mut params = MdnParams::new(b.controller.components());
     for _ in 0..5 {
         b.encoder.encode(&image, &mut latent)?;
+        b.controller.begin_tick(&features)?;
         b.controller.step(&features, &mut params)?;
     }
     if args.profile {
         return profile(&mut b, n);
     }
     let (e50, e99) = time(n, || Ok(b.encoder.encode(&image, &mut latent)?))?;
+    let context = if b.controller.has_context() {
+        Some(time(n, || Ok(b.controller.begin_tick(&features)?))?)
+    } else {
+        None
+    };
     let (s50, s99) = time(n, || Ok(b.controller.step(&features, &mut params)?))?;
     let bias = b.manifest().mdn.default_bias;
     let mut policy = Policy::new(b, bias, 0);
@@ -227,6 +240,13 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(e50),
         ms(e99)
     );
+    if let Some((c50, c99)) = context {
+        println!(
+            "controller context median {:>8.3} ms   p99 {:>8.3} ms   (format 3: once a tick)",
+            ms(c50),
+            ms(c99)
+        );
+    }
     println!(
         "controller step    median {:>8.3} ms   p99 {:>8.3} ms",
         ms(s50),
@@ -256,6 +276,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             "threads": threads,
             "encoder_ms": fig(e50, e99),
             "controller_step_ms": fig(s50, s99),
+            "controller_context_ms": context.map(|(a, b)| fig(a, b)),
             "policy_tick_ms": fig(t50, t99),
             "full_tick_ms": fig(f50, f99),
             "full_tick_frame": format!("{}x{} yuyv", board.camera.width, board.camera.height),
@@ -307,6 +328,9 @@ fn profile(b: &mut Bundle, n: usize) -> Result<()> {
         }
     };
     show("encoder", b.encoder.profile(n)?);
+    if let Some(rows) = b.controller.profile_context(n) {
+        show("controller context (once a tick)", rows?);
+    }
     show("controller step", b.controller.profile(n)?);
     Ok(())
 }

@@ -275,7 +275,7 @@ mod tests {
     #[test]
     fn the_default_bundle_fits_the_default_budget() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-        for f in ["encoder.onnx", "controller.onnx"] {
+        for f in ["encoder.onnx", "controller.onnx", "context.onnx"] {
             let p = dir.join(f);
             let m = tract_onnx::onnx().proto_model_for_path(&p).unwrap();
             check_proto(f, &m, DEFAULT_MAX_TENSOR_BYTES).unwrap();

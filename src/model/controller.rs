@@ -2,12 +2,22 @@
 //!
 //! The recurrent state (h, c of every layer) lives here as tract values and is carried
 //! from one step to the next without copying; [`Controller::reset`] zeroes it (task change).
+//!
+//! A format-3 bundle also has a context graph (`[controller.context]`): the per-tick share
+//! of the steps (the latent's part of the LSTM's input products), which
+//! [`Controller::begin_tick`] computes once a tick from the features with the per-step
+//! blocks zeroed, and which every step of the tick then takes as an input. Without one,
+//! `begin_tick` does nothing.
 
 use super::BundleError;
-use super::manifest::{MAX_COMPONENTS, Manifest};
+use super::manifest::{FeatureBlock, MAX_COMPONENTS, Manifest};
 use super::net::{Net, Port, as_f32};
+use std::ops::Range;
 use std::path::Path;
 use tract_onnx::prelude::TValue;
+
+/// Per-node wall times of a profiled run: `(node, op, total)`, largest first.
+pub type NodeTimes = Vec<(String, String, std::time::Duration)>;
 
 /// The raw mixture parameters of one step (before softmax/exp and the bias).
 #[derive(Debug, Clone)]
@@ -50,10 +60,24 @@ impl MdnParams {
 #[derive(Debug)]
 pub struct Controller {
     net: Net,
+    context: Option<Context>,
     features: usize,
     components: usize,
-    state: Vec<TValue>,
+    /// What a step takes after its features: the context (format 3), then the state.
+    fed: Vec<TValue>,
+    /// Index in `fed` of the first state tensor (1 with a context, else 0).
+    first_state: usize,
     zero_state: Vec<TValue>,
+}
+
+/// The format-3 context graph and what it needs each tick.
+#[derive(Debug)]
+struct Context {
+    net: Net,
+    /// Feature ranges zeroed in its input: the blocks that change between steps.
+    per_step: Vec<Range<usize>>,
+    /// Whether `fed[0]` holds a context computed since the last reset.
+    ready: bool,
 }
 
 impl Controller {
@@ -81,6 +105,12 @@ impl Controller {
                 m.joints.len()
             )),
         ];
+        if let Some(x) = &c.context {
+            inputs.push(
+                Port::new(&x.output, &[1, x.size])
+                    .explained(format!("controller.context.size = {}", x.size)),
+            );
+        }
         inputs.extend(c.state.iter().map(|s| Port::new(&s.input, &[1, s.size])));
         let mut outputs = vec![
             Port::new(&c.mu, &[1, k]),
@@ -100,17 +130,88 @@ impl Controller {
             .iter()
             .map(|s| net.zeros(&[1, s.size]))
             .collect::<Result<Vec<_>, _>>()?;
+        let mut fed = zero_state.clone();
+        let context = match &c.context {
+            None => None,
+            Some(x) => {
+                let input = Port::new(&c.features_input, &[1, features]);
+                let output = Port::new(&x.output, &[1, x.size]);
+                let cnet = Net::load(
+                    &dir.join(&x.file),
+                    "controller context",
+                    &[input],
+                    &[output],
+                    max_tensor_bytes,
+                )?;
+                fed.insert(0, cnet.zeros(&[1, x.size])?);
+                let mut per_step = Vec::new();
+                let mut at = 0;
+                for b in &c.features {
+                    let n = m.block_len(*b);
+                    if matches!(b, FeatureBlock::PrevJoint | FeatureBlock::JointIndex) {
+                        per_step.push(at..at + n);
+                    }
+                    at += n;
+                }
+                Some(Context {
+                    net: cnet,
+                    per_step,
+                    ready: false,
+                })
+            }
+        };
         Ok(Controller {
             net,
+            first_state: usize::from(context.is_some()),
+            context,
             features,
             components: k,
-            state: zero_state.clone(),
+            fed,
             zero_state,
         })
     }
 
+    /// Whether the bundle has a context graph (format 3), run by [`Controller::begin_tick`].
+    pub fn has_context(&self) -> bool {
+        self.context.is_some()
+    }
+
+    /// Start a tick: with a context graph, compute the tick's context from `features` (the
+    /// tick's latent, task and pose; the per-step blocks are zeroed here). Call it after
+    /// writing those blocks and before the tick's first [`Controller::step`]; a no-op for
+    /// bundles without one.
+    pub fn begin_tick(&mut self, features: &[f32]) -> Result<(), BundleError> {
+        let Some(cx) = self.context.as_mut() else {
+            return Ok(());
+        };
+        if features.len() != self.features {
+            return Err(BundleError::Run {
+                file: cx.net.file().to_string(),
+                what: format!(
+                    "context: {} features expected, got {}",
+                    self.features,
+                    features.len()
+                ),
+            });
+        }
+        let per_step = &cx.per_step;
+        cx.net.write_input(0, |buf| {
+            buf.copy_from_slice(features);
+            for r in per_step {
+                buf[r.clone()].fill(0.0);
+            }
+        })?;
+        let mut res = cx.net.run(1, &[])?;
+        std::mem::swap(&mut self.fed[0], &mut res[0]);
+        cx.ready = true;
+        Ok(())
+    }
+
     /// Run under `t` (see [`super::Bundle::set_threads`]).
     pub(crate) fn set_threads(&mut self, t: super::net::Threads) {
+        if let Some(cx) = self.context.as_mut() {
+            cx.net.set_threads(t.clone());
+        }
         self.net.set_threads(t);
     }
 
@@ -125,12 +226,15 @@ impl Controller {
 
     /// Zero the recurrent state (a new task, or a new episode).
     pub fn reset(&mut self) {
-        self.state.clone_from_slice(&self.zero_state);
+        self.fed[self.first_state..].clone_from_slice(&self.zero_state);
+        if let Some(cx) = self.context.as_mut() {
+            cx.ready = false;
+        }
     }
 
     /// Replace the state (golden-vector replay). `values[i]` is state input i.
     pub fn set_state(&mut self, values: &[&[f32]]) -> Result<(), BundleError> {
-        for (slot, v) in self.state.iter_mut().zip(values) {
+        for (slot, v) in self.fed[self.first_state..].iter_mut().zip(values) {
             let shape = [1, v.len()];
             let t = tract_onnx::prelude::Tensor::from_shape(&shape, v).map_err(|e| {
                 BundleError::Run {
@@ -145,17 +249,21 @@ impl Controller {
 
     /// The current state, state input i at index i.
     pub fn state(&self, i: usize) -> Result<&[f32], BundleError> {
-        as_f32(self.net.file(), &self.state[i])
+        as_f32(self.net.file(), &self.fed[self.first_state + i])
     }
 
     /// Per-node wall time of `runs` steps from the current state with the last written
     /// features (`armpilot bench --profile`): `(node, op, total)`, largest first.
-    pub fn profile(
-        &mut self,
-        runs: usize,
-    ) -> Result<Vec<(String, String, std::time::Duration)>, BundleError> {
-        let fed = self.state.clone();
+    pub fn profile(&mut self, runs: usize) -> Result<NodeTimes, BundleError> {
+        let fed = self.fed.clone();
         self.net.profile(1, &fed, runs)
+    }
+
+    /// The same for the context graph (format 3), with its last written input; `None`
+    /// without one.
+    pub fn profile_context(&mut self, runs: usize) -> Option<Result<NodeTimes, BundleError>> {
+        let cx = self.context.as_mut()?;
+        Some(cx.net.profile(1, &[], runs))
     }
 
     /// One step: `features` in, mixture parameters out, state carried.
@@ -170,16 +278,24 @@ impl Controller {
                 ),
             });
         }
+        if self.context.as_ref().is_some_and(|cx| !cx.ready) {
+            return Err(BundleError::Run {
+                file: self.net.file().to_string(),
+                what: "step before begin_tick: a format-3 controller needs the tick's context \
+                       first"
+                    .into(),
+            });
+        }
         self.net
             .write_input(0, |buf| buf.copy_from_slice(features))?;
-        let mut res = self.net.run(1, &self.state)?;
+        let mut res = self.net.run(1, &self.fed)?;
         let file = self.net.file();
         let k = self.components;
         out.len = k;
         out.mu[..k].copy_from_slice(as_f32(file, &res[0])?);
         out.sigma_raw[..k].copy_from_slice(as_f32(file, &res[1])?);
         out.alpha_logits[..k].copy_from_slice(as_f32(file, &res[2])?);
-        for (i, slot) in self.state.iter_mut().enumerate() {
+        for (i, slot) in self.fed[self.first_state..].iter_mut().enumerate() {
             // Moving the value out of tract's output vector: a refcount move, no copy.
             std::mem::swap(slot, &mut res[3 + i]);
         }

@@ -198,9 +198,10 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
             .map(|s| g.get(&format!("{p}.{}", s.input)))
             .collect::<Result<_, _>>()?;
         bundle.controller.set_state(&states)?;
-        bundle
-            .controller
-            .step(g.get(&format!("{p}.features"))?, &mut out)?;
+        let features = g.get(&format!("{p}.features"))?;
+        // Format 3: each case's own context (from its features, per-step blocks zeroed).
+        bundle.controller.begin_tick(features)?;
+        bundle.controller.step(features, &mut out)?;
         compare(&mut report, "step", &out, &p)?;
         for (i, s) in c.state.iter().enumerate() {
             let err = g.diff(&format!("{p}.{}", s.output), bundle.controller.state(i)?)?;
@@ -212,9 +213,11 @@ pub fn replay(bundle: &mut Bundle) -> Result<GoldenReport, BundleError> {
     let mut t = 0;
     while g.has(&format!("rollout.{t}.features")) {
         let p = format!("rollout.{t}");
-        bundle
-            .controller
-            .step(g.get(&format!("{p}.features"))?, &mut out)?;
+        let features = g.get(&format!("{p}.features"))?;
+        // A context for every step: the same as once a tick, since it reads only the
+        // blocks that hold still within a tick (and proves that it does).
+        bundle.controller.begin_tick(features)?;
+        bundle.controller.step(features, &mut out)?;
         compare(&mut report, "rollout", &out, &p)?;
         t += 1;
     }

@@ -8,8 +8,9 @@ pub use crate::field::FieldError;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
-/// Format version this runtime reads.
-pub const FORMAT_VERSION: u32 = 2;
+/// Newest format version this runtime reads (format 3: the optional
+/// `[controller.context]` graph, run once a tick).
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest bundle format this runtime still reads (format 1: no raw-image golden case).
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 /// Upper bounds of the fixed-size buffers in the policy (checked at load).
@@ -167,8 +168,9 @@ pub struct StateSpec {
     pub size: usize,
 }
 
-/// One controller step. Inputs, in this order: `features_input` `[1, F]`, then each
-/// `state[i].input` `[1, size]`. Outputs, in this order: `mu`, `sigma`, `alpha` (each
+/// One controller step. Inputs, in this order: `features_input` `[1, F]`, (format 3, with
+/// a [`ContextSpec`]) `context.output` `[1, context.size]`, then each `state[i].input`
+/// `[1, size]`. Outputs, in this order: `mu`, `sigma`, `alpha` (each
 /// `[1, mdn.components]`), then each `state[i].output`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -195,6 +197,26 @@ pub struct ControllerSpec {
     pub sigma: String,
     /// Name of the output with the component weight logits.
     pub alpha: String,
+    /// `[controller.context]` (format 3): the graph run once a tick before the joints' steps.
+    #[serde(default)]
+    pub context: Option<ContextSpec>,
+}
+
+/// `[controller.context]` (format 3): the per-tick share of the controller, computed once
+/// a tick instead of in each of its steps (the latent's part of the LSTM's input products).
+/// Its graph takes the controller's `features_input` `[1, F]` — the tick's features with the
+/// blocks that change between steps (`prev_joint`, `joint_index`) zeroed, so it cannot
+/// depend on them — and returns `output` `[1, size]`, which every step of the tick then
+/// takes as its input of the same name.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContextSpec {
+    /// ONNX file name inside the bundle.
+    pub file: String,
+    /// Name of the context graph's output and of the step graph's input that takes it.
+    pub output: String,
+    /// Its length: shape `[1, size]` (1..=65536).
+    pub size: usize,
 }
 
 /// How the raw `sigma` output becomes a standard deviation.

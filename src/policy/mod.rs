@@ -208,6 +208,8 @@ impl Policy {
             return Err(PolicyError::Idle);
         }
         let joints = self.joints;
+        // Format 3: the tick's share of the steps, once (a no-op for older bundles).
+        self.bundle.controller.begin_tick(&self.features)?;
         for (j, slot) in out.iter_mut().enumerate().take(joints) {
             self.step(j)?;
             let joint = joint_name(j);
@@ -259,6 +261,7 @@ impl Policy {
             self.set_pose(p);
         }
         self.encode(image)?;
+        self.bundle.controller.begin_tick(&self.features)?;
         self.step(0)?;
         self.bundle.controller.reset();
         self.clear();

@@ -92,3 +92,12 @@ pub fn copy_bundle(rel: &str) -> (tempfile::TempDir, std::path::PathBuf) {
     }
     (tmp, dir)
 }
+
+/// Edit a bundle's `manifest.toml` as text; the edit must change it.
+pub fn edit_manifest(dir: &std::path::Path, f: impl FnOnce(String) -> String) {
+    let p = dir.join("manifest.toml");
+    let s = std::fs::read_to_string(&p).unwrap();
+    let t = f(s.clone());
+    assert_ne!(s, t, "the edit must change the manifest");
+    std::fs::write(p, t).unwrap();
+}

@@ -8,11 +8,12 @@ use sha2::{Digest, Sha256};
 use std::fs;
 use std::path::{Path, PathBuf};
 
-pub const FILES: [&str; 5] = [
+pub const FILES: [&str; 6] = [
     "golden_raw.png",
     "manifest.toml",
     "encoder.onnx",
     "controller.onnx",
+    "context.onnx",
     "golden.bin",
 ];
 

@@ -21,6 +21,7 @@ import onnxruntime as ort
 from PIL import Image
 import torch
 
+from .hoist import CONTEXT_FILE, CONTEXT_NAME, ContextGraph, HoistedStep, OrtController, cfg_mask, context_size
 from .model import JOINTS, TASKS, ArmPilotNet, Config, EncoderMean, init_seeded
 
 OPSET = 17
@@ -40,7 +41,7 @@ CONTROLLER_FILE = "controller.onnx"
 GOLDEN_FILE = "golden.bin"
 RAW_IMAGE_FILE = "golden_raw.png"  # format 2: an 8-bit frame checked through our preprocessing
 RAW_SCALE = 2  # the raw frame is RAW_SCALE x the network input: an exact box average
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # 3: the context graph (hoist.py); 2: one step graph, still written on request
 MANIFEST_FILE = "manifest.toml"
 
 
@@ -205,7 +206,7 @@ def rollout_pose(cfg: Config, tick: int) -> np.ndarray:
     return (0.75 + 0.1 * np.sin(0.7 * j + 0.9 * tick)).astype(np.float32)[None]
 
 
-def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: ort.InferenceSession, seed: int):
+def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: OrtController, seed: int):
     cfg = net.cfg
     rng = np.random.default_rng(seed + 1000)
     gold = Golden()
@@ -329,11 +330,11 @@ def toml_floats(xs) -> str:
     return "[" + ", ".join(repr(float(x)) for x in xs) + "]"
 
 
-def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
+def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden, version: int = FORMAT_VERSION) -> str:
     L = []
     L.append("# armpilot model bundle, written by tools/armpilot_export (do not edit by hand:")
     L.append("# the sha256 entries in [files] cover every other file of the bundle).")
-    L.append(f"format_version = {FORMAT_VERSION}")
+    L.append(f"format_version = {version}")
     L.append("tasks = [" + ", ".join(toml_str(t) for t in TASKS) + "]")
     L.append("")
     L.append("[model]")
@@ -369,6 +370,12 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden) -> str:
     for i, o, n in state_specs(cfg):
         L.append(f'  {{ input = "{i}", output = "{o}", size = {n} }},')
     L.append("]")
+    if version >= 3:
+        L.append("")
+        L.append("[controller.context]  # run once a tick: the latent's share of the LSTM's input products")
+        L.append(f'file = "{CONTEXT_FILE}"')
+        L.append(f'output = "{CONTEXT_NAME}"  # also the step graph\'s input, after features')
+        L.append(f"size = {context_size(cfg)}")
     L.append("")
     L.append("[mdn]")
     L.append(f"components = {cfg.components}")
@@ -413,12 +420,16 @@ def export_bundle(
     description: str | None = None,
     verbose: bool = True,
     bias: float = 1.0,
+    format_version: int = FORMAT_VERSION,
 ) -> dict:
-    """Write encoder.onnx, controller.onnx, golden.bin and manifest.toml into `out`.
-    ``bias`` is the manifest's ``[mdn] default_bias`` (the paper's b the runtime samples with).
+    """Write encoder.onnx, controller.onnx, (format 3) context.onnx, golden.bin and
+    manifest.toml into `out`. ``bias`` is the manifest's ``[mdn] default_bias`` (the paper's
+    b the runtime samples with); ``format_version`` 2 writes the one-graph controller.
     Returns the max torch-vs-onnxruntime errors and the smallest top-2 alpha-logit gap."""
     if not 0.0 <= bias <= 10.0:
         raise SystemExit(f"bias {bias}: expected 0..=10 (the runtime's range for b)")
+    if format_version not in (2, 3):
+        raise SystemExit(f"format_version {format_version}: expected 2 or 3")
     torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -436,30 +447,35 @@ def export_bundle(
     sn = state_names(cfg)
     feats = torch.zeros(1, cfg.feature_size)
     state = tuple(torch.from_numpy(z) for z in zero_states(cfg))
-    export_onnx(
-        net.controller,
-        (feats, *state),
-        out / CONTROLLER_FILE,
-        ["features"] + [i for i, _ in sn],
-        ["mu", "sigma_raw", "alpha_logits"] + [o for _, o in sn],
-    )
+    outputs = ["mu", "sigma_raw", "alpha_logits"] + [o for _, o in sn]
+    if format_version >= 3:
+        export_onnx(ContextGraph(net.controller).eval(), (feats,), out / CONTEXT_FILE, ["features"], [CONTEXT_NAME])
+        ctx = torch.zeros(1, context_size(cfg))
+        export_onnx(HoistedStep(net.controller).eval(), (feats, ctx, *state), out / CONTROLLER_FILE,
+                    ["features", CONTEXT_NAME] + [i for i, _ in sn], outputs)
+        ctl = OrtController(ort_session(out / CONTROLLER_FILE), ort_session(out / CONTEXT_FILE), cfg_mask(cfg))
+    else:
+        (out / CONTEXT_FILE).unlink(missing_ok=True)
+        export_onnx(net.controller, (feats, *state), out / CONTROLLER_FILE,
+                    ["features"] + [i for i, _ in sn], outputs)
+        ctl = OrtController(ort_session(out / CONTROLLER_FILE))
 
-    gold, errs, min_gap, raw = make_golden(
-        net, ort_session(out / ENCODER_FILE), ort_session(out / CONTROLLER_FILE), seed
-    )
+    gold, errs, min_gap, raw = make_golden(net, ort_session(out / ENCODER_FILE), ctl, seed)
     (out / GOLDEN_FILE).write_bytes(gold.bytes())
     Image.fromarray(raw).save(out / RAW_IMAGE_FILE, optimize=True)
 
-    files = {f: sha256(out / f) for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, RAW_IMAGE_FILE)}
+    listed = (ENCODER_FILE, CONTROLLER_FILE) + ((CONTEXT_FILE,) if format_version >= 3 else ()) + \
+        (GOLDEN_FILE, RAW_IMAGE_FILE)
+    files = {f: sha256(out / f) for f in listed}
     info = {"name": name, "version": version, "description": description, "bias": bias}
-    (out / MANIFEST_FILE).write_text(manifest_text(cfg, info, files, gold))
+    (out / MANIFEST_FILE).write_text(manifest_text(cfg, info, files, gold, format_version))
 
     if verbose:
         print("max |torch - onnxruntime|:")
         for k, v in errs.items():
             print(f"  {k:12s} {v:.3e}")
         print(f"smallest top-2 alpha_logits gap in the rollout: {min_gap:.3e}")
-        for f in (ENCODER_FILE, CONTROLLER_FILE, GOLDEN_FILE, RAW_IMAGE_FILE, MANIFEST_FILE):
+        for f in listed + (MANIFEST_FILE,):
             print(f"  {out / f}: {(out / f).stat().st_size} bytes")
     worst = max(errs["encoder"], errs["step"], errs["rollout"])
     if worst >= PARITY_LIMIT:
@@ -484,8 +500,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--model-version", default="0.1.0", help="[model].version")
     p.add_argument("--description", help="[model].description")
     p.add_argument("--bias", type=float, default=1.0, help="[mdn].default_bias: the paper's b, 0..=10")
+    p.add_argument("--format-version", type=int, default=FORMAT_VERSION, choices=(2, 3),
+                   help="3: the latent's share of the LSTM hoisted into context.onnx, run once a "
+                        "tick; 2: one step graph (for runtimes before format 3)")
     a = p.parse_args(argv)
-    export_bundle(a.out, a.seed, a.checkpoint, a.name, a.model_version, a.description, bias=a.bias)
+    export_bundle(a.out, a.seed, a.checkpoint, a.name, a.model_version, a.description, bias=a.bias,
+                  format_version=a.format_version)
 
 
 if __name__ == "__main__":

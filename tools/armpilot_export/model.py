@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 TASKS = ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
 JOINTS = ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
@@ -195,12 +196,22 @@ class LayerNormLSTMCell(nn.Module):
         self.ln_gates = nn.ModuleList(nn.LayerNorm(hidden_size) for _ in range(4))
         self.ln_cell = nn.LayerNorm(hidden_size)
 
-    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor):
-        pre = self.linear(torch.cat([x, h], dim=1))
+    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor,
+                hoisted: torch.Tensor | None = None, skip: int = 0):
+        """``hoisted``: the product of the first ``skip`` input columns (the latent, the
+        same for a tick's six steps) computed once a tick by the context graph; the step
+        multiplies only the other columns."""
+        if hoisted is None:
+            pre = self.linear(torch.cat([x, h], dim=1))
+        else:
+            pre = F.linear(torch.cat([x[:, skip:], h], dim=1), self.linear.weight[:, skip:]) + hoisted
         n = self.hidden_size
-        i, f, g, o = (ln(pre[:, k * n : (k + 1) * n]) for k, ln in enumerate(self.ln_gates))
-        c_new = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h_new = torch.sigmoid(o) * torch.tanh(self.ln_cell(c_new))
+        gain = torch.stack([ln.weight for ln in self.ln_gates])
+        shift = torch.stack([ln.bias for ln in self.ln_gates])
+        z = (F.layer_norm(pre.reshape(-1, 4, n), (n,), eps=self.ln_gates[0].eps) * gain + shift).reshape(-1, 4 * n)
+        s = torch.sigmoid(z)
+        c_new = s[:, n:2 * n] * c + s[:, :n] * torch.tanh(z[:, 2 * n:3 * n])
+        h_new = s[:, 3 * n:] * torch.tanh(self.ln_cell(c_new))
         return h_new, c_new
 
 
@@ -227,15 +238,35 @@ class Controller(nn.Module):
         self.head = nn.Linear(cfg.lstm_layers * n, 3 * cfg.components * cfg.head_mixtures)
 
     def forward(self, features: torch.Tensor, *state: torch.Tensor):
+        return self.step(features, state, None)
+
+    def context(self, features: torch.Tensor) -> torch.Tensor:
+        """The per-tick share of every layer's input product: the latent block (the
+        features' first ``latent_size`` values) times its columns of each layer's gate
+        weights, (1, layers * 4 * cells). Computed once a tick (the bundle's context graph);
+        ``step(features, state, context)`` then multiplies only the other columns."""
+        lat = self.cfg.latent_size
+        w = torch.cat([cell.linear.weight[:, :lat] for cell in self.cells], dim=0)
+        return F.linear(features[:, :lat], w)
+
+    def _hoisted(self, context: torch.Tensor | None, k: int) -> torch.Tensor | None:
+        if context is None:
+            return None
+        n = 4 * self.cfg.lstm_cells
+        return context[:, k * n:(k + 1) * n]
+
+    def step(self, features: torch.Tensor, state, context: torch.Tensor | None):
+        """One step; with ``context`` (see ``context``) the latent's share is not redone."""
         if not self.cfg.autoregressive:
-            return self._forward_per_tick(features, *state)
+            return self._forward_per_tick(features, state, context)
+        lat = self.cfg.latent_size
         layers = len(self.cells)
         assert len(state) == 2 * layers + (1 if self.cfg.motion_input else 0)
         outs, new_state = [], []
         inp, motion = self.step_input(features, state[2 * layers] if self.cfg.motion_input else None)
         x = inp
         for k, cell in enumerate(self.cells):
-            h, c = cell(x, state[2 * k], state[2 * k + 1])
+            h, c = cell(x, state[2 * k], state[2 * k + 1], self._hoisted(context, k), lat)
             outs.append(h)
             new_state += [h, c]
             x = torch.cat([inp, h], dim=1)
@@ -248,7 +279,7 @@ class Controller(nn.Module):
             mu = mu + self.pose_offset(features)
         return (mu, y[:, m : 2 * m], y[:, 2 * m :], *new_state)
 
-    def _forward_per_tick(self, features: torch.Tensor, *state: torch.Tensor):
+    def _forward_per_tick(self, features: torch.Tensor, state, context: torch.Tensor | None):
         """Not autoregressive, called once per joint as the runtime does: at the tick's
         first joint (one-hot 0) the LSTM steps; at the others its state is held (Mul/Add by
         the one-hot: the contract's ops) and the head's mixture of joint j is picked by the
@@ -263,7 +294,8 @@ class Controller(nn.Module):
         outs, new_state = [], []
         x = inp
         for k, cell in enumerate(self.cells):
-            h, c = cell(x, state[2 * k], state[2 * k + 1])
+            h, c = cell(x, state[2 * k], state[2 * k + 1], self._hoisted(context, k),
+                        cfg.latent_size)
             h = first * h + rest * state[2 * k]
             c = first * c + rest * state[2 * k + 1]
             outs.append(h)

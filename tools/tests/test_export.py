@@ -17,6 +17,7 @@ TOOLS = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(TOOLS))
 
 from armpilot_export.export import export_bundle  # noqa: E402
+from armpilot_export.hoist import open_controller  # noqa: E402
 from armpilot_export.model import ArmPilotNet, Config, init_seeded  # noqa: E402
 
 DEFAULT_BUNDLE = TOOLS.parent / "models" / "default"
@@ -29,7 +30,8 @@ SCHEMA = {
     "image": ({"width", "height", "channel_order", "layout", "mean", "std"}, {"crop"}),
     "encoder": ({"file", "input", "output", "latent_size"}, set()),
     "controller": ({"file", "features_input", "features", "state", "mu", "sigma", "alpha"},
-                   {"autoregressive"}),
+                   {"autoregressive", "context"}),
+    "controller.context": ({"file", "output", "size"}, set()),
     "controller.state": ({"input", "output", "size"}, set()),
     "mdn": ({"components", "sigma_activation", "default_bias"}, set()),
     "control": ({"rate_hz"}, set()),
@@ -71,7 +73,7 @@ def io_shapes(values) -> list[tuple[str, list[int]]]:
     return [(v.name, [d.dim_value for d in v.type.tensor_type.shape.dim]) for v in values]
 
 
-def check_bundle(d: Path, cfg: Config = Config()) -> dict:
+def check_bundle(d: Path, cfg: Config = Config(), version: int = 3) -> dict:
     m = tomllib.loads((d / "manifest.toml").read_text())
     check_keys(m, "")
     for t in ["model", "image", "encoder", "controller", "mdn", "control", "golden"]:
@@ -83,7 +85,10 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     for t in m["golden"]["tensors"]:
         check_keys(t, "golden.tensors")
 
-    assert m["format_version"] == 2
+    assert m["format_version"] == version
+    assert ("context" in m["controller"]) == (version >= 3)
+    if version >= 3:
+        check_keys(m["controller"]["context"], "controller.context")
     assert m["golden"]["raw_image"] in m["files"]
     assert m["tasks"] == ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
     assert [j["name"] for j in m["joints"]] == ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
@@ -102,7 +107,9 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     st = m["controller"]["state"]
     enc = onnx.load(str(d / m["encoder"]["file"]))
     ctl = onnx.load(str(d / m["controller"]["file"]))
-    for g in (enc, ctl):
+    cx = m["controller"].get("context")
+    ctx = onnx.load(str(d / cx["file"])) if cx else None
+    for g in (enc, ctl) + ((ctx,) if ctx else ()):
         onnx.checker.check_model(g)
         assert all(t.data_location != onnx.TensorProto.EXTERNAL for t in g.graph.initializer)
         assert {n.op_type for n in g.graph.node} <= ALLOWED_OPS
@@ -112,7 +119,14 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     assert io_shapes(enc.graph.output) == [("mean", [1, L])]
     sizes = [N] * (2 * cfg.lstm_layers) + ([2 * cfg.num_joints + 1] if cfg.motion_input else [])
     assert [s["size"] for s in st] == sizes
-    assert io_shapes(ctl.graph.input) == [("features", [1, F])] + [(s["input"], [1, n]) for s, n in zip(st, sizes)]
+    C = cfg.lstm_layers * 4 * N  # the context: the latent's share of every layer's gates
+    hoisted = [("context", [1, C])] if cx else []
+    if cx:
+        assert cx["size"] == C
+        assert io_shapes(ctx.graph.input) == [("features", [1, F])]
+        assert io_shapes(ctx.graph.output) == [("context", [1, C])]
+    assert io_shapes(ctl.graph.input) == [("features", [1, F])] + hoisted + \
+        [(s["input"], [1, n]) for s, n in zip(st, sizes)]
     assert io_shapes(ctl.graph.output) == [(n, [1, M]) for n in ("mu", "sigma_raw", "alpha_logits")] + [
         (s["output"], [1, n]) for s, n in zip(st, sizes)
     ]
@@ -134,7 +148,7 @@ def check_bundle(d: Path, cfg: Config = Config()) -> dict:
     # replay through onnxruntime
     tol = m["golden"]["tolerance"]
     es = ort.InferenceSession(str(d / "encoder.onnx"), providers=["CPUExecutionProvider"])
-    cs = ort.InferenceSession(str(d / "controller.onnx"), providers=["CPUExecutionProvider"])
+    cs = open_controller(d)  # the context first (format 3), as the runtime runs it
     outs = ["mu", "sigma_raw", "alpha_logits"] + [s["output"] for s in st]
     for k in range(2):
         (mean,) = es.run(None, {"image": G[f"encoder.{k}.input"]})
@@ -185,6 +199,30 @@ def test_export_seeded(tmp_path):
             assert 0.5 < mu.min() and mu.max() < 1.0
 
 
+def test_format_2_is_still_written_and_computes_what_format_3_does(tmp_path):
+    """``format_version=2``: one step graph, no context (for runtimes before format 3); the
+    same network, so its golden vectors match format 3's to float rounding, and both pass
+    `armpilot check` (with ARMPILOT_BIN)."""
+    import os
+    import subprocess
+
+    v3, v2 = tmp_path / "v3", tmp_path / "v2"
+    export_bundle(v3, seed=0, verbose=False)
+    export_bundle(v2, seed=0, verbose=False, format_version=2)
+    check_bundle(v2, version=2)
+    assert not (v2 / "context.onnx").exists()
+    assert (v2 / "encoder.onnx").read_bytes() == (v3 / "encoder.onnx").read_bytes()
+    g2, g3 = (np.fromfile(d / "golden.bin", dtype="<f4") for d in (v2, v3))
+    t2, t3 = (tomllib.loads((d / "manifest.toml").read_text())["golden"]["tensors"] for d in (v2, v3))
+    assert t2 == t3
+    np.testing.assert_allclose(g2, g3, atol=2e-6, rtol=0)
+    binary = os.environ.get("ARMPILOT_BIN")
+    if binary:
+        for d in (v2, v3):
+            r = subprocess.run([binary, "check", str(d)], capture_output=True, text=True)
+            assert r.returncode == 0, r.stdout + r.stderr
+
+
 def test_export_checkpoint(tmp_path):
     net = init_seeded(ArmPilotNet(Config()), seed=7)
     ckpt = tmp_path / "net.pt"
@@ -198,7 +236,7 @@ def test_export_checkpoint(tmp_path):
         export_bundle(tmp_path / "b11", seed=0, checkpoint=str(ckpt), verbose=False, bias=11.0)
     assert not (tmp_path / "b11").exists(), "refused before anything is written"
     # the exported controller computes the checkpoint's network, not the seed-0 one
-    cs = ort.InferenceSession(str(out / "controller.onnx"), providers=["CPUExecutionProvider"])
+    cs = open_controller(out)
     feats = np.random.default_rng(3).standard_normal((1, 268)).astype(np.float32)
     state = [np.zeros((1, 100), np.float32)] * 6
     names = [s["input"] for s in m["controller"]["state"]]
@@ -266,9 +304,10 @@ def test_export_not_autoregressive(tmp_path):
     assert m["controller"]["features"] == ["latent", "task", "pose", "joint_index"]
     assert tomllib.loads((out / "manifest.toml").read_text())["controller"]["autoregressive"] is False
     # one tick through the exported graph: the state moves at joint 0 only, mixtures differ
-    ctl = ort.InferenceSession(str(out / "controller.onnx"), providers=["CPUExecutionProvider"])
-    names = [o.name for o in ctl.get_outputs()]
-    state = {i.name: np.zeros(i.shape, np.float32) for i in ctl.get_inputs() if i.name != "features"}
+    ctl = open_controller(out)
+    names = [o.name for o in ctl.step.get_outputs()]
+    state = {i.name: np.zeros(i.shape, np.float32) for i in ctl.step.get_inputs()
+             if i.name not in ("features", "context")}
     base = np.random.default_rng(0).standard_normal((1, cfg.feature_size - cfg.num_joints)).astype(np.float32)
     mus, states = [], []
     for j in range(cfg.num_joints):

@@ -331,7 +331,7 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
     export_run.main([out, again, "--bias", "3", "--armpilot", BIN])
     again_manifest = open(os.path.join(again, "manifest.toml")).read()
     assert "default_bias = 3.0" in again_manifest and "at controller epoch 2" in again_manifest
-    for f in ("encoder.onnx", "controller.onnx"):
+    for f in ("encoder.onnx", "controller.onnx", "context.onnx"):
         assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
 
 
@@ -474,3 +474,4 @@ def test_pose_residual_means_are_offsets_from_the_joints_pose():
     assert (a - 0.8).abs().max() < 0.02
     # moving the pose moves the means by as much (plus what the LSTM makes of the input)
     assert ((b - a) - 0.1).abs().max() < 0.02
+

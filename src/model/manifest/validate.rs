@@ -146,7 +146,40 @@ impl Manifest {
             "control.rate_hz",
             "a rate in (0, 100] Hz",
         )?;
-        for f in [&self.encoder.file, &self.controller.file] {
+        if let Some(x) = &c.context {
+            check(
+                self.format_version >= 3,
+                "controller.context",
+                "format_version 3 or later (a runtime reading format 2 would ignore the context \
+                 graph and run the step without it)",
+            )?;
+            check(
+                (1..=65536).contains(&x.size),
+                "controller.context.size",
+                "1..=65536",
+            )?;
+            let taken = [&c.features_input, &c.mu, &c.sigma, &c.alpha];
+            check(
+                !x.output.is_empty()
+                    && !taken.contains(&&x.output)
+                    && !c
+                        .state
+                        .iter()
+                        .any(|s| s.input == x.output || s.output == x.output),
+                "controller.context.output",
+                "a non-empty name that is no other input or output of the controller",
+            )?;
+            check(
+                x.file != c.file && x.file != self.encoder.file,
+                "controller.context.file",
+                "a file of its own (not the encoder's or the step's)",
+            )?;
+        }
+        let context_file = c.context.as_ref().map(|x| &x.file);
+        for f in [&self.encoder.file, &self.controller.file]
+            .into_iter()
+            .chain(context_file)
+        {
             check(
                 self.files.contains_key(f),
                 "files",
