@@ -56,7 +56,7 @@ from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, widen_for_pose  # noqa: E402
 from .nets import Discriminator, FutureHead, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
-from .util import Frames, Progress, log, save, save_grid  # noqa: E402
+from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -259,10 +259,13 @@ def main(argv=None) -> None:
                     out.append(net.encoder(x)[0].cpu())
                 lat.append(torch.cat(out))
                 bar.show(e + 1, "")
-        save(lat_path, {"latents": lat})
+        save(lat_path, {"latents": lat, "episodes": [episode_key(ep) for ep in split.episodes]})
         st["seconds"]["latents"] = time.time() - t0
         stage_done("latents")
-    latents = torch.load(lat_path, weights_only=False)["latents"] if os.path.exists(lat_path) else None
+    latents = None
+    if os.path.exists(lat_path):
+        latents = aligned_latents(torch.load(lat_path, weights_only=False), split, lambda: data.load(
+            a.data, a.rate, a.offsets, a.val, a.seed, horizons=a.horizons).episodes)
 
     # ---------------------------------------------------------------- 3. controller
     seq = SeqController(net.controller, mu_scale)

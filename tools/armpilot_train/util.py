@@ -63,3 +63,26 @@ def save(path: str, state: dict) -> None:
     tmp = path + ".tmp"
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+def episode_key(ep) -> str:
+    """An episode's identity across loads: its directory, resolved."""
+    return os.path.realpath(ep.path)
+
+
+def aligned_latents(saved: dict, split, legacy_order) -> list:
+    """The saved latents in ``split.episodes``' order. A latents file lists the episodes it
+    encoded (``episodes``, their keys); an older one is in the order of an unfiltered load
+    of the same datasets and seed (``legacy_order()``: those episodes), which differs from
+    a ``--single-task`` run's."""
+    keys = saved.get("episodes")
+    if keys is None:
+        keys = [episode_key(ep) for ep in legacy_order()]
+    if len(keys) != len(saved["latents"]):
+        raise SystemExit(f"latents: {len(saved['latents'])} episodes encoded, {len(keys)} listed")
+    by_key = dict(zip(keys, saved["latents"]))
+    missing = [episode_key(ep) for ep in split.episodes if episode_key(ep) not in by_key]
+    if missing:
+        raise SystemExit(f"latents: {len(missing)} of this run's episodes were not encoded "
+                         f"(e.g. {missing[0]}): --latents-from a run on other datasets?")
+    return [by_key[episode_key(ep)] for ep in split.episodes]

@@ -475,3 +475,24 @@ def test_pose_residual_means_are_offsets_from_the_joints_pose():
     # moving the pose moves the means by as much (plus what the LSTM makes of the input)
     assert ((b - a) - 0.1).abs().max() < 0.02
 
+
+def test_latents_follow_their_episodes_into_a_single_task_run(tmp_path):
+    """--latents-from a run on all tasks into a --single-task run (whose split lists other
+    episodes, in another order): each episode gets its own latents, by key, or by the
+    unfiltered load's order for a latents file that lists none."""
+    from types import SimpleNamespace
+
+    from armpilot_train.util import aligned_latents, episode_key
+
+    eps = [SimpleNamespace(path=str(tmp_path / f"episodes/{i:06d}")) for i in range(4)]
+    lat = [torch.full((2, 3), float(i)) for i in range(4)]
+    split = SimpleNamespace(episodes=[eps[2], eps[0]])
+    listed = {"latents": lat, "episodes": [episode_key(e) for e in eps]}
+    for saved, order in ((listed, None), ({"latents": lat}, lambda: eps)):
+        got = aligned_latents(saved, split, order)
+        assert [float(g[0, 0]) for g in got] == [2.0, 0.0]
+    other = SimpleNamespace(episodes=[SimpleNamespace(path=str(tmp_path / "elsewhere"))])
+    with pytest.raises(SystemExit, match="not encoded"):
+        aligned_latents(listed, other, None)
+    with pytest.raises(SystemExit, match="4 episodes encoded, 3 listed"):
+        aligned_latents({"latents": lat}, split, lambda: eps[:3])
