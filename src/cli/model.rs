@@ -230,6 +230,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let mut out = [0.0f32; MAX_JOINTS];
     policy.tick(&image, &mut out)?;
     let (t50, t99) = time(n, || Ok(policy.tick(&image, &mut out)?))?;
+    // The six steps and samples alone, the encoder not run in between (its weights and
+    // activations then do not push the controller's out of the cache): against the
+    // policy tick minus the encoder, what that eviction costs.
+    let (d50, d99) = time(n, || Ok(policy.decide(&mut out)?))?;
     let before = AllocCounts::now();
     for _ in 0..n {
         policy.tick(&image, &mut out)?;
@@ -258,6 +262,12 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         ms(t50),
         ms(t99)
     );
+    println!(
+        "  its {} steps + samples alone median {:>5.3} ms   p99 {:>8.3} ms",
+        policy.joints(),
+        ms(d50),
+        ms(d99)
+    );
     // The whole tick the robot runs (frame hand-over to SSC-32U bytes).
     let (f50, f99, stages) = super::benchtick::full_tick(&board, &dir, n)?;
     println!(
@@ -278,6 +288,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             "controller_step_ms": fig(s50, s99),
             "controller_context_ms": context.map(|(a, b)| fig(a, b)),
             "policy_tick_ms": fig(t50, t99),
+            "policy_decide_ms": fig(d50, d99),
             "full_tick_ms": fig(f50, f99),
             "full_tick_frame": format!("{}x{} yuyv", board.camera.width, board.camera.height),
             "stages": stages,
