@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.export import config_of, export_bundle  # noqa: E402
 from armpilot_export.model import ArmPilotNet  # noqa: E402
 
-from .nets import fold_mu_scale  # noqa: E402
+from .nets import drop_task_vector, fold_mu_scale  # noqa: E402
 
 
 def armpilot_check(bundle: str, binary: str | None = None) -> None:
@@ -58,6 +58,8 @@ def main(argv=None) -> None:
     net = ArmPilotNet(config_of(s["config"]))
     net.load_state_dict(s["model"])
     fold_mu_scale(net.controller, s["run"].get("mu_scale", 1.0))  # the plain controller computes the same
+    if s["run"].get("single_task"):
+        drop_task_vector(net.controller)  # trained with the task block all zeros
     final = os.path.join(a.run, "exported.pt")
     torch.save({"model": net.state_dict(), "config": s["config"]}, final)
     if os.path.exists(a.out):

@@ -191,3 +191,13 @@ def kl_loss(mean, logvar, image_size: int):
     image_size^2 * 3 * 60 (roboinstruct-2's scaling)."""
     kl = -0.5 * torch.sum(1 + logvar - mean.pow(2) - logvar.exp(), dim=1).mean()
     return kl / (image_size * image_size * 3 * 60)
+
+
+def drop_task_vector(ctl: Controller) -> None:
+    """Zero every LSTM layer's weights on the task block, in place: a ``--single-task``
+    controller was trained with that block all zeros, so its (seeded, never trained)
+    weights there must not act when the runtime writes the task's one-hot."""
+    lat, tasks = ctl.cfg.latent_size, ctl.cfg.num_tasks
+    with torch.no_grad():
+        for cell in ctl.cells:
+            cell.linear.weight[:, lat:lat + tasks] = 0.0

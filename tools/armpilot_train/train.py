@@ -55,7 +55,8 @@ from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, widen_for_pose  # noqa: E402
-from .nets import Discriminator, FutureHead, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
+from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
+                   kl_loss, mdn_nll)
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
@@ -161,6 +162,7 @@ def main(argv=None) -> None:
     st["mu_scale"] = mu_scale
     st["sigma_floor"] = floor
     st["future_ticks"] = list(a.horizons)
+    st["single_task"] = a.single_task
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
@@ -366,6 +368,8 @@ def main(argv=None) -> None:
     # ---------------------------------------------------------------- 5. export
     final = os.path.join(a.out, "final.pt")
     fold_mu_scale(net.controller, mu_scale)  # the plain controller computes the same
+    if a.single_task:
+        drop_task_vector(net.controller)  # trained without it: the runtime's one-hot must not act
     save(final, {"model": net.state_dict(), "config": asdict(cfg)})
     bundle = os.path.join(a.out, "bundle")
     if os.path.exists(bundle):

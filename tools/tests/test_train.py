@@ -496,3 +496,21 @@ def test_latents_follow_their_episodes_into_a_single_task_run(tmp_path):
         aligned_latents(listed, other, None)
     with pytest.raises(SystemExit, match="4 episodes encoded, 3 listed"):
         aligned_latents({"latents": lat}, split, lambda: eps[:3])
+
+
+def test_a_single_task_controller_ignores_the_task_block_it_never_saw():
+    """--single-task trains with the task block all zeros; the exported controller gets
+    its weights there zeroed, so the runtime's one-hot changes nothing."""
+    from armpilot_train.nets import drop_task_vector
+
+    net = init_seeded(ArmPilotNet(TINY), 3).eval()
+    ctl, cfg = net.controller, TINY
+    f = torch.randn(1, cfg.feature_size, generator=torch.Generator().manual_seed(1))
+    f[:, cfg.latent_size:cfg.latent_size + cfg.num_tasks] = 0.0
+    g = f.clone()
+    g[:, cfg.latent_size + 2] = 1.0
+    with torch.no_grad():
+        assert not torch.equal(ctl(f, *ctl.zero_state())[0], ctl(g, *ctl.zero_state())[0])
+        drop_task_vector(ctl)
+        for a, b in zip(ctl(f, *ctl.zero_state()), ctl(g, *ctl.zero_state())):
+            assert torch.equal(a, b)
