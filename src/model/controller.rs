@@ -10,7 +10,7 @@
 //! `begin_tick` does nothing.
 
 use super::BundleError;
-use super::manifest::{FeatureBlock, MAX_COMPONENTS, Manifest};
+use super::manifest::{MAX_COMPONENTS, Manifest};
 use super::net::{Net, Port, as_f32};
 use std::ops::Range;
 use std::path::Path;
@@ -65,8 +65,6 @@ pub struct Controller {
     components: usize,
     /// What a step takes after its features: the context (format 3), then the state.
     fed: Vec<TValue>,
-    /// Index in `fed` of the first state tensor (1 with a context, else 0).
-    first_state: usize,
     zero_state: Vec<TValue>,
 }
 
@@ -144,25 +142,18 @@ impl Controller {
                     max_tensor_bytes,
                 )?;
                 fed.insert(0, cnet.zeros(&[1, x.size])?);
-                let mut per_step = Vec::new();
-                let mut at = 0;
-                for b in &c.features {
-                    let n = m.block_len(*b);
-                    if matches!(b, FeatureBlock::PrevJoint | FeatureBlock::JointIndex) {
-                        per_step.push(at..at + n);
-                    }
-                    at += n;
-                }
                 Some(Context {
                     net: cnet,
-                    per_step,
+                    per_step: m
+                        .block_ranges()
+                        .filter_map(|(b, r)| b.per_step().then_some(r))
+                        .collect(),
                     ready: false,
                 })
             }
         };
         Ok(Controller {
             net,
-            first_state: usize::from(context.is_some()),
             context,
             features,
             components: k,
@@ -176,24 +167,21 @@ impl Controller {
         self.context.is_some()
     }
 
+    /// Index in `fed` of the first state tensor: after the context, if any.
+    fn first_state(&self) -> usize {
+        usize::from(self.context.is_some())
+    }
+
     /// Start a tick: with a context graph, compute the tick's context from `features` (the
     /// tick's latent, task and pose; the per-step blocks are zeroed here). Call it after
     /// writing those blocks and before the tick's first [`Controller::step`]; a no-op for
     /// bundles without one.
     pub fn begin_tick(&mut self, features: &[f32]) -> Result<(), BundleError> {
+        let want = self.features;
         let Some(cx) = self.context.as_mut() else {
             return Ok(());
         };
-        if features.len() != self.features {
-            return Err(BundleError::Run {
-                file: cx.net.file().to_string(),
-                what: format!(
-                    "context: {} features expected, got {}",
-                    self.features,
-                    features.len()
-                ),
-            });
-        }
+        check_len(&cx.net, "context", want, features)?;
         let per_step = &cx.per_step;
         cx.net.write_input(0, |buf| {
             buf.copy_from_slice(features);
@@ -226,7 +214,8 @@ impl Controller {
 
     /// Zero the recurrent state (a new task, or a new episode).
     pub fn reset(&mut self) {
-        self.fed[self.first_state..].clone_from_slice(&self.zero_state);
+        let first = self.first_state();
+        self.fed[first..].clone_from_slice(&self.zero_state);
         if let Some(cx) = self.context.as_mut() {
             cx.ready = false;
         }
@@ -234,7 +223,8 @@ impl Controller {
 
     /// Replace the state (golden-vector replay). `values[i]` is state input i.
     pub fn set_state(&mut self, values: &[&[f32]]) -> Result<(), BundleError> {
-        for (slot, v) in self.fed[self.first_state..].iter_mut().zip(values) {
+        let first = self.first_state();
+        for (slot, v) in self.fed[first..].iter_mut().zip(values) {
             let shape = [1, v.len()];
             let t = tract_onnx::prelude::Tensor::from_shape(&shape, v).map_err(|e| {
                 BundleError::Run {
@@ -249,7 +239,7 @@ impl Controller {
 
     /// The current state, state input i at index i.
     pub fn state(&self, i: usize) -> Result<&[f32], BundleError> {
-        as_f32(self.net.file(), &self.fed[self.first_state + i])
+        as_f32(self.net.file(), &self.fed[self.first_state() + i])
     }
 
     /// Per-node wall time of `runs` steps from the current state with the last written
@@ -268,16 +258,7 @@ impl Controller {
 
     /// One step: `features` in, mixture parameters out, state carried.
     pub fn step(&mut self, features: &[f32], out: &mut MdnParams) -> Result<(), BundleError> {
-        if features.len() != self.features {
-            return Err(BundleError::Run {
-                file: self.net.file().to_string(),
-                what: format!(
-                    "step: {} features expected, got {}",
-                    self.features,
-                    features.len()
-                ),
-            });
-        }
+        check_len(&self.net, "step", self.features, features)?;
         if self.context.as_ref().is_some_and(|cx| !cx.ready) {
             return Err(BundleError::Run {
                 file: self.net.file().to_string(),
@@ -295,10 +276,22 @@ impl Controller {
         out.mu[..k].copy_from_slice(as_f32(file, &res[0])?);
         out.sigma_raw[..k].copy_from_slice(as_f32(file, &res[1])?);
         out.alpha_logits[..k].copy_from_slice(as_f32(file, &res[2])?);
-        for (i, slot) in self.fed[self.first_state..].iter_mut().enumerate() {
+        let first = self.first_state();
+        for (i, slot) in self.fed[first..].iter_mut().enumerate() {
             // Moving the value out of tract's output vector: a refcount move, no copy.
             std::mem::swap(slot, &mut res[3 + i]);
         }
         Ok(())
     }
+}
+
+/// `features` must be `want` long for `net`'s `what` run.
+fn check_len(net: &Net, what: &str, want: usize, features: &[f32]) -> Result<(), BundleError> {
+    if features.len() == want {
+        return Ok(());
+    }
+    Err(BundleError::Run {
+        file: net.file().to_string(),
+        what: format!("{what}: {want} features expected, got {}", features.len()),
+    })
 }

@@ -154,6 +154,12 @@ impl FeatureBlock {
             FeatureBlock::JointIndex => "joint_index",
         }
     }
+
+    /// Whether it changes between a tick's steps (`prev_joint`, `joint_index`); the other
+    /// blocks hold for the whole tick (what a format-3 context graph may read).
+    pub fn per_step(self) -> bool {
+        matches!(self, FeatureBlock::PrevJoint | FeatureBlock::JointIndex)
+    }
 }
 
 /// One recurrent state tensor of the controller, carried from step to step.
@@ -329,6 +335,18 @@ impl Manifest {
             .iter()
             .map(|b| self.block_len(*b))
             .sum()
+    }
+
+    /// Each feature block with its range in the feature vector, in order.
+    pub fn block_ranges(
+        &self,
+    ) -> impl Iterator<Item = (FeatureBlock, std::ops::Range<usize>)> + '_ {
+        let mut at = 0;
+        self.controller.features.iter().map(move |&b| {
+            let r = at..at + self.block_len(b);
+            at = r.end;
+            (b, r)
+        })
     }
 
     /// Values in one feature block.

@@ -84,22 +84,19 @@ impl Policy {
     pub fn new(bundle: Bundle, bias: f32, seed: u64) -> Policy {
         let m = bundle.manifest();
         let mut layout = Layout::default();
-        let mut at = 0;
-        for b in &m.controller.features {
-            let (slot, len) = match b {
-                FeatureBlock::Latent => (&mut layout.latent, m.encoder.latent_size),
-                FeatureBlock::Task => (&mut layout.task, m.tasks.len()),
-                FeatureBlock::Pose => (&mut layout.pose, m.joints.len()),
-                FeatureBlock::PrevJoint => (&mut layout.prev, 1),
-                FeatureBlock::JointIndex => (&mut layout.joint, m.joints.len()),
-            };
-            *slot = Some(at);
-            at += len;
+        for (b, r) in m.block_ranges() {
+            *match b {
+                FeatureBlock::Latent => &mut layout.latent,
+                FeatureBlock::Task => &mut layout.task,
+                FeatureBlock::Pose => &mut layout.pose,
+                FeatureBlock::PrevJoint => &mut layout.prev,
+                FeatureBlock::JointIndex => &mut layout.joint,
+            } = Some(r.start);
         }
         Policy {
             layout,
             latent: vec![0.0; m.encoder.latent_size],
-            features: vec![0.0; at],
+            features: vec![0.0; m.feature_len()],
             params: MdnParams::new(m.mdn.components),
             mixture: Mixture::default(),
             activation: m.mdn.sigma_activation,
