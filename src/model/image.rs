@@ -185,6 +185,7 @@ pub struct Preprocessor {
     rgb: Vec<u8>,
     /// YUYV: the byte columns of a row the crop reads, and their vertical sums.
     yuyv_range: (usize, usize),
+    yuyv_taps: yuyv::ColumnTaps,
     cols: Vec<u32>,
 }
 
@@ -244,6 +245,7 @@ impl Preprocessor {
         );
         let yuyv_range = yuyv::byte_range(&xt);
         Ok(Preprocessor {
+            yuyv_taps: yuyv::ColumnTaps::new(&xt, yuyv_range.0),
             yuyv_range,
             cols: vec![0; yuyv_range.1 - yuyv_range.0],
             out_w,
@@ -346,7 +348,7 @@ impl Preprocessor {
                 yuyv::Yuyv {
                     bytes,
                     src_w: self.src_w,
-                    xt: &self.xt,
+                    taps: &self.yuyv_taps,
                     yt: &self.yt,
                     range: self.yuyv_range,
                     cols: &mut self.cols,
