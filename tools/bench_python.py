@@ -101,6 +101,15 @@ def main() -> None:
     rows = box[1] + np.arange(im["height"]) * (box[3] - box[1]) // im["height"]
     cols = box[0] + np.arange(im["width"]) * (box[2] - box[0]) // im["width"]
 
+    # features_input: one name (the blocks concatenated) or one name per block
+    per_block = isinstance(c["features_input"], list)
+    ctx_inputs = {i.name for i in ctx_sess.get_inputs()} if cx else set()
+
+    def feeds(blocks):
+        if per_block:
+            return {n: blocks[b] for n, b in zip(c["features_input"], c["features"])}
+        return {c["features_input"]: np.concatenate([blocks[b] for b in c["features"]], axis=1)}
+
     def tick():
         t = [time.perf_counter()]
         if a.resize == "box":
@@ -121,13 +130,14 @@ def main() -> None:
         blocks = {"latent": lat, "task": np.eye(tasks, dtype=np.float32)[:1], "pose": pose,
                   "prev_joint": np.zeros((1, 1), np.float32), "joint_index": np.zeros((1, joints), np.float32)}
         if cx:
-            f = np.concatenate([blocks[b] for b in c["features"]], axis=1)
-            state[cx["output"]] = ctx_sess.run([cx["output"]], {c["features_input"]: f})[0]
+            feed = feeds(blocks)
+            if per_block:  # the context graph takes the tick-constant blocks only
+                feed = {n: v for n, v in feed.items() if n in ctx_inputs}
+            state[cx["output"]] = ctx_sess.run([cx["output"]], feed)[0]
         for j in range(joints):
             blocks["prev_joint"] = np.float32([[prev]])
             blocks["joint_index"] = np.eye(joints, dtype=np.float32)[j:j + 1]
-            f = np.concatenate([blocks[b] for b in c["features"]], axis=1)
-            outs = ctl.run(out_names, {c["features_input"]: f, **state})
+            outs = ctl.run(out_names, {**feeds(blocks), **state})
             mu, sr, al = outs[0][0], outs[1][0], outs[2][0]
             state.update({s["input"]: o for s, o in zip(states, outs[3:])})
             # the paper's bias b: sharper mixing weights, narrower components

@@ -101,6 +101,14 @@ pub fn check(args: CheckArgs) -> Result<()> {
         ),
         None => println!("  format {}: one step graph per joint", m.format_version),
     }
+    if let armpilot::model::manifest::FeaturesInput::PerBlock(_) = &m.controller.features_input {
+        let inputs: Vec<String> = m
+            .feature_inputs()
+            .iter()
+            .map(|(n, r)| format!("{n} [1, {}]", r.len()))
+            .collect();
+        println!("  features: one input per block: {}", inputs.join(", "));
+    }
     let report = armpilot::model::golden::replay(&mut b)?;
     // Format 2: the raw frame through our preprocessing and feature assembly.
     let bias = b.manifest().mdn.default_bias;

@@ -8,9 +8,14 @@
 //! [`Controller::begin_tick`] computes once a tick from the features with the per-step
 //! blocks zeroed, and which every step of the tick then takes as an input. Without one,
 //! `begin_tick` does nothing.
+//!
+//! The features reach the graphs as the manifest's `controller.features_input` says: one
+//! tensor of the whole vector, or one tensor per block (then the context graph takes only
+//! the tick-constant blocks' tensors). Callers always hand over the whole feature vector;
+//! each input gets its range of it ([`Feed`]).
 
 use super::BundleError;
-use super::manifest::{MAX_COMPONENTS, Manifest};
+use super::manifest::{FeatureBlock, FeaturesInput, MAX_COMPONENTS, Manifest};
 use super::net::{Net, Port, as_f32};
 use std::ops::Range;
 use std::path::Path;
@@ -62,6 +67,8 @@ pub struct Controller {
     net: Net,
     context: Option<Context>,
     features: usize,
+    /// The step graph's feature inputs, in input order.
+    feeds: Vec<Feed>,
     components: usize,
     /// What a step takes after its features: the context (format 3), then the state.
     fed: Vec<TValue>,
@@ -72,10 +79,41 @@ pub struct Controller {
 #[derive(Debug)]
 struct Context {
     net: Net,
-    /// Feature ranges zeroed in its input: the blocks that change between steps.
-    per_step: Vec<Range<usize>>,
+    /// Its feature inputs: the whole vector with the per-step blocks zeroed, or the
+    /// tick-constant blocks' own inputs.
+    feeds: Vec<Feed>,
     /// Whether `fed[0]` holds a context computed since the last reset.
     ready: bool,
+}
+
+/// One feature input of a graph: the range of the feature vector it takes, and ranges
+/// (relative to its start) written as zeros.
+#[derive(Debug, Clone)]
+struct Feed {
+    range: Range<usize>,
+    zero: Vec<Range<usize>>,
+}
+
+impl Feed {
+    fn plain(range: Range<usize>) -> Feed {
+        Feed {
+            range,
+            zero: Vec::new(),
+        }
+    }
+}
+
+/// Write `features` into `net`'s first `feeds.len()` inputs.
+fn write_feeds(net: &mut Net, feeds: &[Feed], features: &[f32]) -> Result<(), BundleError> {
+    for (i, f) in feeds.iter().enumerate() {
+        net.write_input(i, |buf| {
+            buf.copy_from_slice(&features[f.range.clone()]);
+            for z in &f.zero {
+                buf[z.clone()].fill(0.0);
+            }
+        })?;
+    }
+    Ok(())
 }
 
 impl Controller {
@@ -93,16 +131,36 @@ impl Controller {
             .iter()
             .map(|b| format!("{} {}", b.name(), m.block_len(*b)))
             .collect();
-        let mut inputs = vec![
-            Port::new(&c.features_input, &[1, features]).explained(format!(
-                "controller.features = {}: {} values, from encoder.latent_size, the {} tasks \
-             and the {} joints",
-                blocks.join(" + "),
-                features,
-                m.tasks.len(),
-                m.joints.len()
-            )),
-        ];
+        let explain = format!(
+            "controller.features = {}: {} values, from encoder.latent_size, the {} tasks and \
+             the {} joints",
+            blocks.join(" + "),
+            features,
+            m.tasks.len(),
+            m.joints.len()
+        );
+        let feature_inputs = m.feature_inputs();
+        let per_block = matches!(c.features_input, FeaturesInput::PerBlock(_));
+        let port = |i: usize, (name, r): &(&str, Range<usize>)| {
+            let why = match per_block {
+                true => format!(
+                    "controller.features_input[{i}] takes the {} block, {} values; {explain}",
+                    c.features[i].name(),
+                    r.len()
+                ),
+                false => explain.clone(),
+            };
+            Port::new(name, &[1, r.len()]).explained(why)
+        };
+        let mut inputs: Vec<Port> = feature_inputs
+            .iter()
+            .enumerate()
+            .map(|(i, f)| port(i, f))
+            .collect();
+        let feeds: Vec<Feed> = feature_inputs
+            .iter()
+            .map(|(_, r)| Feed::plain(r.clone()))
+            .collect();
         if let Some(x) = &c.context {
             inputs.push(
                 Port::new(&x.output, &[1, x.size])
@@ -132,22 +190,37 @@ impl Controller {
         let context = match &c.context {
             None => None,
             Some(x) => {
-                let input = Port::new(&c.features_input, &[1, features]);
+                let per_step = |b: FeatureBlock| b.per_step();
+                let (ports, cfeeds): (Vec<Port>, Vec<Feed>) = match &c.features_input {
+                    FeaturesInput::One(name) => {
+                        let zero = m
+                            .block_ranges()
+                            .filter_map(|(b, r)| per_step(b).then_some(r))
+                            .collect();
+                        let range = 0..features;
+                        let port =
+                            Port::new(name.as_str(), &[1, features]).explained(explain.clone());
+                        (vec![port], vec![Feed { range, zero }])
+                    }
+                    FeaturesInput::PerBlock(_) => feature_inputs
+                        .iter()
+                        .enumerate()
+                        .filter(|(i, _)| !per_step(c.features[*i]))
+                        .map(|(i, f)| (port(i, f), Feed::plain(f.1.clone())))
+                        .unzip(),
+                };
                 let output = Port::new(&x.output, &[1, x.size]);
                 let cnet = Net::load(
                     &dir.join(&x.file),
                     "controller context",
-                    &[input],
+                    &ports,
                     &[output],
                     max_tensor_bytes,
                 )?;
                 fed.insert(0, cnet.zeros(&[1, x.size])?);
                 Some(Context {
                     net: cnet,
-                    per_step: m
-                        .block_ranges()
-                        .filter_map(|(b, r)| b.per_step().then_some(r))
-                        .collect(),
+                    feeds: cfeeds,
                     ready: false,
                 })
             }
@@ -156,6 +229,7 @@ impl Controller {
             net,
             context,
             features,
+            feeds,
             components: k,
             fed,
             zero_state,
@@ -182,14 +256,8 @@ impl Controller {
             return Ok(());
         };
         check_len(&cx.net, "context", want, features)?;
-        let per_step = &cx.per_step;
-        cx.net.write_input(0, |buf| {
-            buf.copy_from_slice(features);
-            for r in per_step {
-                buf[r.clone()].fill(0.0);
-            }
-        })?;
-        let mut res = cx.net.run(1, &[])?;
+        write_feeds(&mut cx.net, &cx.feeds, features)?;
+        let mut res = cx.net.run(cx.feeds.len(), &[])?;
         std::mem::swap(&mut self.fed[0], &mut res[0]);
         cx.ready = true;
         Ok(())
@@ -246,14 +314,14 @@ impl Controller {
     /// features (`armpilot bench --profile`): `(node, op, total)`, largest first.
     pub fn profile(&mut self, runs: usize) -> Result<NodeTimes, BundleError> {
         let fed = self.fed.clone();
-        self.net.profile(1, &fed, runs)
+        self.net.profile(self.feeds.len(), &fed, runs)
     }
 
     /// The same for the context graph (format 3), with its last written input; `None`
     /// without one.
     pub fn profile_context(&mut self, runs: usize) -> Option<Result<NodeTimes, BundleError>> {
         let cx = self.context.as_mut()?;
-        Some(cx.net.profile(1, &[], runs))
+        Some(cx.net.profile(cx.feeds.len(), &[], runs))
     }
 
     /// One step: `features` in, mixture parameters out, state carried.
@@ -267,9 +335,8 @@ impl Controller {
                     .into(),
             });
         }
-        self.net
-            .write_input(0, |buf| buf.copy_from_slice(features))?;
-        let mut res = self.net.run(1, &self.fed)?;
+        write_feeds(&mut self.net, &self.feeds, features)?;
+        let mut res = self.net.run(self.feeds.len(), &self.fed)?;
         let file = self.net.file();
         let k = self.components;
         out.len = k;

@@ -174,17 +174,18 @@ pub struct StateSpec {
     pub size: usize,
 }
 
-/// One controller step. Inputs, in this order: `features_input` `[1, F]`, (format 3, with
-/// a [`ContextSpec`]) `context.output` `[1, context.size]`, then each `state[i].input`
-/// `[1, size]`. Outputs, in this order: `mu`, `sigma`, `alpha` (each
+/// One controller step. Inputs, in this order: the features — `features_input` `[1, F]`,
+/// or (format 3, [`FeaturesInput::PerBlock`]) one `[1, len]` input per block — then (format
+/// 3, with a [`ContextSpec`]) `context.output` `[1, context.size]`, then each
+/// `state[i].input` `[1, size]`. Outputs, in this order: `mu`, `sigma`, `alpha` (each
 /// `[1, mdn.components]`), then each `state[i].output`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSpec {
     /// ONNX file name inside the bundle.
     pub file: String,
-    /// Name of the feature-vector input.
-    pub features_input: String,
+    /// The feature vector's input: one name, or one per block (see [`FeaturesInput`]).
+    pub features_input: FeaturesInput,
     /// Feature blocks, concatenated in this order.
     pub features: Vec<FeatureBlock>,
     /// Whether joint j's step sees joint j−1's sampled value (the paper's autoregressive
@@ -208,11 +209,39 @@ pub struct ControllerSpec {
     pub context: Option<ContextSpec>,
 }
 
+/// `controller.features_input`: how the step graph takes its features.
+///
+/// `features_input = "features"`: one `[1, F]` tensor, the blocks concatenated in
+/// `features` order (what `tools/armpilot_export` writes). `features_input = ["z", "task",
+/// "prev", "joint"]` (format 3 or later): one tensor per block, named in `features` order,
+/// each `[1, block length]` — the form controllers from other trainers often have, which
+/// then need only a manifest, not a re-export. The runtime assembles the same feature
+/// vector either way and hands each block to its input.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(untagged)]
+pub enum FeaturesInput {
+    /// One input holding every block.
+    One(String),
+    /// One input per block, in `controller.features` order.
+    PerBlock(Vec<String>),
+}
+
+impl FeaturesInput {
+    /// The input names (one, or one per block).
+    pub fn names(&self) -> &[String] {
+        match self {
+            FeaturesInput::One(n) => std::slice::from_ref(n),
+            FeaturesInput::PerBlock(v) => v,
+        }
+    }
+}
+
 /// `[controller.context]` (format 3): the per-tick share of the controller, computed once
 /// a tick instead of in each of its steps (the latent's part of the LSTM's input products).
 /// Its graph takes the controller's `features_input` `[1, F]` — the tick's features with the
 /// blocks that change between steps (`prev_joint`, `joint_index`) zeroed, so it cannot
-/// depend on them — and returns `output` `[1, size]`, which every step of the tick then
+/// depend on them; with per-block inputs, only the inputs of the tick-constant blocks, in
+/// `features` order — and returns `output` `[1, size]`, which every step of the tick then
 /// takes as its input of the same name.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -347,6 +376,19 @@ impl Manifest {
             at = r.end;
             (b, r)
         })
+    }
+
+    /// The step graph's feature inputs: each input's name and the range of the feature
+    /// vector it takes, in input order (one covering all, or one per block).
+    pub fn feature_inputs(&self) -> Vec<(&str, std::ops::Range<usize>)> {
+        match &self.controller.features_input {
+            FeaturesInput::One(n) => vec![(n.as_str(), 0..self.feature_len())],
+            FeaturesInput::PerBlock(names) => names
+                .iter()
+                .zip(self.block_ranges())
+                .map(|(n, (_, r))| (n.as_str(), r))
+                .collect(),
+        }
     }
 
     /// Values in one feature block.

@@ -146,6 +146,34 @@ impl Manifest {
             "control.rate_hz",
             "a rate in (0, 100] Hz",
         )?;
+        let feature_names = c.features_input.names();
+        if let FeaturesInput::PerBlock(names) = &c.features_input {
+            check(
+                self.format_version >= 3,
+                "controller.features_input",
+                "one name (a list of per-block inputs needs format_version 3 or later)",
+            )?;
+            check(
+                names.len() == c.features.len(),
+                "controller.features_input",
+                format!(
+                    "one input name per block of controller.features ({} names for {} blocks)",
+                    names.len(),
+                    c.features.len()
+                ),
+            )?;
+        }
+        for (i, n) in feature_names.iter().enumerate() {
+            let others = [&c.mu, &c.sigma, &c.alpha];
+            check(
+                !n.is_empty()
+                    && !feature_names[..i].contains(n)
+                    && !others.contains(&n)
+                    && !c.state.iter().any(|s| &s.input == n || &s.output == n),
+                "controller.features_input",
+                format!("\"{n}\": a non-empty name used once, no state, mu, sigma or alpha name"),
+            )?;
+        }
         if let Some(x) = &c.context {
             check(
                 self.format_version >= 3,
@@ -158,10 +186,11 @@ impl Manifest {
                 "controller.context.size",
                 "1..=65536",
             )?;
-            let taken = [&c.features_input, &c.mu, &c.sigma, &c.alpha];
+            let taken = [&c.mu, &c.sigma, &c.alpha];
             check(
                 !x.output.is_empty()
                     && !taken.contains(&&x.output)
+                    && !feature_names.contains(&x.output)
                     && !c
                         .state
                         .iter()
