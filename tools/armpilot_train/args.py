@@ -102,6 +102,10 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--future-weight", type=float, default=0.5,
                    help="with --future-ticks: its weight beside the MDN loss (its error is in "
                         "units of 40 us)")
+    p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
+                   help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
+                        "last tick's) / mean: the starts, stops and turns a policy copying its last "
+                        "motion gets wrong (training only; may change on --resume). 0: all alike")
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it")

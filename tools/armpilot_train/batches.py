@@ -65,6 +65,28 @@ def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
     return x, y, m
 
 
+def keyframe_weights(seqs, steps: int, gain: float) -> torch.Tensor:
+    """Per-step loss weights (B, steps) aligned with :func:`batch_of`'s mask: a tick weighs
+    ``1 + gain * c / mean(c)``, where ``c`` is how far its motion (target - pose) departs
+    from the last tick's (pose - previous pose) — the ticks where the demonstrator starts,
+    stops or turns, which a policy copying its last motion gets wrong (the "copycat"
+    shortcut of behaviour cloning from histories; keyframe-focused imitation upweights
+    them). The mean is over the batch's valid ticks; padding and pushed targets weigh 0."""
+    j = seqs[0].targets.shape[1]
+    change = []
+    for s in seqs:
+        last = np.concatenate([np.zeros((1, j)), s.poses[1:] - s.poses[:-1]])
+        change.append(np.abs((s.targets - s.poses) - last).sum(1) * s.valid)
+    mean = np.concatenate([c[s.valid] for c, s in zip(change, seqs)]).mean() if any(
+        s.valid.any() for s in seqs) else 1.0
+    out = torch.zeros(len(seqs), steps)
+    for k, (c, s) in enumerate(zip(change, seqs)):
+        w = (1.0 + gain * c / max(mean, 1e-9)) * s.valid
+        r = torch.from_numpy(w.astype(np.float32)).repeat_interleave(j)
+        out[k, : r.shape[0]] = r
+    return out
+
+
 def futures_batch(seqs, steps: int) -> torch.Tensor:
     """The sequences' ``futures`` as a padded (B, steps, H*J) batch aligned with
     :func:`batch_of`'s steps: each tick's row repeated for its joints' steps."""

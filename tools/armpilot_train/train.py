@@ -54,7 +54,7 @@ from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E40
 from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
-from .batches import batch_of, futures_batch, widen_for_pose  # noqa: E402
+from .batches import batch_of, futures_batch, keyframe_weights, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    kl_loss, mdn_nll)
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
@@ -162,6 +162,7 @@ def main(argv=None) -> None:
     st["mu_scale"] = mu_scale
     st["sigma_floor"] = floor
     st["future_ticks"] = list(a.horizons)
+    st["keyframe_weight"] = a.keyframe_weight
     st["single_task"] = a.single_task
 
     def checkpoint():
@@ -329,6 +330,8 @@ def main(argv=None) -> None:
             for k, i in enumerate(range(0, len(order), bs)):
                 x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
                                    a.pose_noise_us / 2000.0, gen)
+                if a.keyframe_weight > 0:
+                    m = keyframe_weights([seqs[j] for j in order[i:i + bs]], m.shape[1], a.keyframe_weight)
                 x, m = x.to(dev), m.to(dev)
                 h = seq.hidden(x)
                 mu, sr, al = seq.head_of(h, x)

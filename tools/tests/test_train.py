@@ -357,10 +357,11 @@ def test_a_run_not_autoregressive_trains_and_exports_a_bundle_that_checks(datase
     out = str(tmp_path / "run")
     main(["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--armpilot", BIN,
           "--no-autoregressive", "--pose-input", "--pose-residual", "--motion-input", "--pose-gain", "10",
-          "--future-ticks", "2", "--val", "0.34"])
+          "--future-ticks", "2", "--val", "0.34", "--keyframe-weight", "3"])
     hist = json.load(open(os.path.join(out, "history.json")))
     ctl = [h for h in hist["history"] if h["stage"] == "controller"]
     assert len(ctl) == 2 and all(math.isfinite(h["val_nll"]) for h in ctl)
+    assert torch.load(os.path.join(out, "state.pt"), weights_only=False)["run"]["keyframe_weight"] == 3
     manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
     assert "autoregressive = false" in manifest
     assert 'features = ["latent", "task", "pose", "joint_index"]' in manifest
@@ -514,3 +515,22 @@ def test_a_single_task_controller_ignores_the_task_block_it_never_saw():
         drop_task_vector(ctl)
         for a, b in zip(ctl(f, *ctl.zero_state()), ctl(g, *ctl.zero_state())):
             assert torch.equal(a, b)
+
+
+def test_keyframe_weights_favour_the_ticks_where_the_motion_changes():
+    from armpilot_train.batches import keyframe_weights
+    j = 6
+    # a joint that holds still, then moves at a steady speed, then stops: the changes are
+    # at the start (tick 2 -> 3 moves first) and the stop (tick 6 -> 7 holds again)
+    y = np.array([0.5, 0.5, 0.5, 0.51, 0.52, 0.53, 0.54, 0.54, 0.54, 0.54], np.float32)
+    poses = np.repeat(y[:, None], j, 1)
+    targets = np.vstack([poses[1:], poses[-1:]])
+    valid = np.ones(len(y), bool)
+    valid[8] = False  # a pushed target: never a target, whatever its weight would be
+    s = data.Sequence(episode=0, task=0, frames=np.arange(len(y)), targets=targets, poses=poses, valid=valid)
+    w = keyframe_weights([s], len(y) * j + 6, gain=4.0).reshape(-1, j)[:, 0].numpy()
+    assert w[8] == 0 and (w[len(y):] == 0).all()          # pushed, and padding
+    assert w[2] > 1.5 and w[6] > 1.5                       # start and stop weigh more
+    assert np.allclose(w[[0, 1, 3, 4, 5, 7, 9]], 1.0, atol=1e-3)  # steady ticks weigh 1
+    # the mean weight over valid ticks is 1 + gain (the changes normalised by their mean)
+    assert np.isclose(w[:len(y)][valid].mean(), 5.0, atol=1e-3)
