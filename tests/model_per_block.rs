@@ -140,6 +140,9 @@ fn a_per_block_controller_replays_and_steps_as_the_one_tensor_form() {
         for (x, y) in a.alpha_logits().iter().zip(b.alpha_logits()) {
             assert!((x - y).abs() < 1e-6, "alpha {x} vs {y}");
         }
+        for (x, y) in a.sigma_raw().iter().zip(b.sigma_raw()) {
+            assert!((x - y).abs() < 1e-6, "sigma {x} vs {y}");
+        }
     }
     // And through the CLI, as a user adding such a bundle would check it.
     let out = common::armpilot().arg("check").arg(&dir).output().unwrap();
@@ -167,21 +170,58 @@ fn names_in_the_wrong_order_are_refused_naming_the_input_and_its_shape() {
 }
 
 #[test]
+fn a_context_graph_that_takes_the_per_step_blocks_is_refused_naming_what_it_should_take() {
+    let (_t, dir) = common::copy_bundle("models/default");
+    split_features(&dir, "controller.onnx", &[0, 1, 2, 3], 0);
+    split_features(&dir, "context.onnx", &[0, 1, 2, 3], 0);
+    edit_manifest(&dir, |s| {
+        s.replace(
+            "features_input = \"features\"",
+            &format!("features_input = {IN_ORDER}"),
+        )
+    });
+    let msg = Bundle::open(&dir)
+        .expect_err("the context takes 4")
+        .to_string();
+    assert!(
+        msg.contains("context.onnx") && msg.contains("2 inputs (z, task_onehot, in this order)"),
+        "{msg}"
+    );
+}
+
+#[test]
 fn the_name_list_is_checked_by_field() {
     let field = |e: &BundleError| match e {
         BundleError::Field { source, .. } => Some(source.field.clone()),
         _ => None,
     };
-    for (names, version, why) in [
-        (r#"["z", "task_onehot", "prev"]"#, 3, "3 names for 4 blocks"),
-        (r#"["z", "z", "prev", "joint_onehot"]"#, 3, "used once"),
-        (r#"["z", "task_onehot", "prev", "h0"]"#, 3, "no state"),
+    let whole = "controller.features_input";
+    for (names, version, at, why) in [
+        (
+            r#"["z", "task_onehot", "prev"]"#,
+            3,
+            whole,
+            "3 names for 4 blocks",
+        ),
+        (
+            r#"["z", "z", "prev", "joint_onehot"]"#,
+            3,
+            "controller.features_input[1]",
+            "used once",
+        ),
+        (
+            r#"["z", "task_onehot", "prev", "h0"]"#,
+            3,
+            "controller.features_input[3]",
+            "no state",
+        ),
         (
             r#"["z", "task_onehot", "", "joint_onehot"]"#,
             3,
+            "controller.features_input[2]",
             "non-empty",
         ),
-        (IN_ORDER, 2, "format_version 3"),
+        (IN_ORDER, 2, whole, "format_version 3"),
     ] {
         let (_t, dir) = per_block(names);
         if version != 3 {
@@ -190,11 +230,7 @@ fn the_name_list_is_checked_by_field() {
             });
         }
         let e = Bundle::open(&dir).expect_err(names);
-        assert_eq!(
-            field(&e).as_deref(),
-            Some("controller.features_input"),
-            "{names}: {e}"
-        );
+        assert_eq!(field(&e).as_deref(), Some(at), "{names}: {e}");
         assert!(e.to_string().contains(why), "{names}: {e}");
     }
 }

@@ -177,10 +177,15 @@ impl Net {
         drop(proto);
         let got_in = model.inputs.len();
         if got_in != inputs.len() {
+            let names: Vec<&str> = inputs.iter().map(|p| p.name.as_str()).collect();
             return Err(contract(
                 &file,
                 format!("{field} inputs"),
-                format!("{} inputs", inputs.len()),
+                format!(
+                    "{} inputs ({}, in this order)",
+                    inputs.len(),
+                    names.join(", ")
+                ),
                 got_in.to_string(),
             ));
         }
@@ -199,7 +204,10 @@ impl Net {
                 return Err(contract(
                     &file,
                     format!("{field} input {i}"),
-                    format!("name {:?}", p.name),
+                    match &p.hint {
+                        Some(h) => format!("name {:?} ({h})", p.name),
+                        None => format!("name {:?}", p.name),
+                    },
                     format!("{name:?}"),
                 ));
             }

@@ -95,10 +95,14 @@ def cfg_mask(cfg: Config) -> np.ndarray:
 
 
 def open_controller(bundle: str | Path) -> OrtController:
-    """A bundle's controller (format 2 or 3) on onnxruntime, one thread, from its manifest."""
+    """A bundle's controller (format 2 or 3) on onnxruntime, one thread, from its manifest
+    (one features input, as this exporter writes it)."""
     bundle = Path(bundle)
     m = tomllib.loads((bundle / "manifest.toml").read_text())
     c = m["controller"]
+    if not isinstance(c["features_input"], str):
+        raise ValueError(f"{bundle / 'manifest.toml'}: controller.features_input is a list of "
+                         "per-block inputs; open_controller takes the one-tensor form this exporter writes")
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
 

@@ -3,7 +3,7 @@
 //!
 //! BT.601 is linear in Y, U and V, so the average of the converted pixels is the
 //! conversion of the averaged Y, U and V, except where a pixel's colour lies outside the
-//! RGB cube and the per-pixel conversion clamps it: measured (`tests.rs`) 0.6 codes at most
+//! RGB cube and the per-pixel conversion clamps it: measured (`image/tests.rs`) 0.6 codes at most
 //! on a natural picture, up to 17 where vivid colours alternate pixel by pixel (a pair's
 //! shared chroma puts one of them outside the cube). So the
 //! frame is averaged byte column by byte column first — each source row of the crop once

@@ -163,14 +163,19 @@ impl Manifest {
                 ),
             )?;
         }
+        let per_block = matches!(c.features_input, FeaturesInput::PerBlock(_));
         for (i, n) in feature_names.iter().enumerate() {
             let others = [&c.mu, &c.sigma, &c.alpha];
+            let field = match per_block {
+                true => format!("controller.features_input[{i}]"),
+                false => "controller.features_input".to_string(),
+            };
             check(
                 !n.is_empty()
                     && !feature_names[..i].contains(n)
                     && !others.contains(&n)
                     && !c.state.iter().any(|s| &s.input == n || &s.output == n),
-                "controller.features_input",
+                &field,
                 format!("\"{n}\": a non-empty name used once, no state, mu, sigma or alpha name"),
             )?;
         }

@@ -43,6 +43,10 @@ fn collect(run: impl FnOnce(&mut dyn FnMut(usize, &[u32]))) -> Vec<u32> {
 
 #[test]
 fn merged_padded_and_avx2_taps_sum_exactly_as_one_tap_per_pixel() {
+    #[cfg(target_arch = "x86_64")]
+    if !std::arch::is_x86_feature_detected!("avx2") {
+        eprintln!("no AVX2 on this CPU: the dispatched path is the plain one here");
+    }
     let mut rng = Rng::new(7);
     // (source, output, crop in pixels): the camera's 5 × 3.75, fractional ratios, an odd
     // crop start (a pair split between two outputs), and upscaling.
