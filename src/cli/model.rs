@@ -232,6 +232,25 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         None
     };
     let (s50, s99) = time(n, || Ok(b.controller.step(&features, &mut params)?))?;
+    // tract's allocations per run of each graph: where the tick's come from.
+    let mut runs = Vec::new();
+    let before = AllocCounts::now();
+    for _ in 0..n {
+        b.encoder.encode(&image, &mut latent)?;
+    }
+    runs.push(("encoder", AllocCounts::now().since(before)));
+    if b.controller.has_context() {
+        let before = AllocCounts::now();
+        for _ in 0..n {
+            b.controller.begin_tick(&features)?;
+        }
+        runs.push(("context", AllocCounts::now().since(before)));
+    }
+    let before = AllocCounts::now();
+    for _ in 0..n {
+        b.controller.step(&features, &mut params)?;
+    }
+    runs.push(("step", AllocCounts::now().since(before)));
     let bias = b.manifest().mdn.default_bias;
     let mut policy = Policy::new(b, bias, 0);
     policy.reset(0).context("task 0")?;
@@ -305,6 +324,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
                 "ours": allocs.ours as f64 / n as f64,
                 "tract": allocs.tract as f64 / n as f64,
                 "tract_kib": allocs.tract_bytes as f64 / n as f64 / 1024.0,
+                "tract_per_run": runs.iter().map(|(g, a)| (g.to_string(), serde_json::json!({
+                    "allocations": a.tract as f64 / n as f64,
+                    "kib": a.tract_bytes as f64 / n as f64 / 1024.0,
+                }))).collect::<serde_json::Map<_, _>>(),
             },
         });
         let text = serde_json::to_string_pretty(&v)?;
@@ -318,6 +341,14 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             allocs.tract as f64 / n as f64,
             allocs.tract_bytes as f64 / n as f64 / 1024.0
         );
+        let each: Vec<String> = runs
+            .iter()
+            .map(|(g, a)| {
+                let (k, kib) = (a.tract as f64 / n as f64, a.tract_bytes as f64 / 1024.0);
+                format!("{g} {k:.0} ({:.0} KiB)", kib / n as f64)
+            })
+            .collect();
+        println!("  tract's per graph run: {}", each.join(", "));
     } else {
         println!("allocations per tick: not counted (built without the cargo feature alloc-count)");
     }
