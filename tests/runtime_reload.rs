@@ -14,6 +14,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// Real time after which a wait is a hang, not a slow machine.
+const HANG: Duration = Duration::from_secs(180);
+
 fn copy_default(to: &Path, version: &str) -> PathBuf {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     std::fs::create_dir_all(to).unwrap();
@@ -29,13 +32,18 @@ fn copy_default(to: &Path, version: &str) -> PathBuf {
     to.to_path_buf()
 }
 
-/// Tick (stepped clock) until `done` or 20 s of real time; every tick must command.
+/// Tick (stepped clock) until `done`; every tick must command. The real-time bound only
+/// stops a hang: under qemu (the aarch64 CI) with the machine busy, preparing the new
+/// bundle on the reload thread took more than 20 s.
 fn tick_until(rt: &mut Runtime, mut done: impl FnMut(&Runtime) -> bool) -> usize {
     let clock = rt.devices().clock.clone();
     let t = Instant::now();
     let mut n = 0;
     while !done(rt) {
-        assert!(t.elapsed() < Duration::from_secs(20), "timed out");
+        assert!(
+            t.elapsed() < HANG,
+            "no reload after {n} ticks and {HANG:?}: hung?"
+        );
         let o = rt.tick().unwrap();
         assert_eq!(
             o,
@@ -60,7 +68,7 @@ fn wait_status(root: &Path, mut ok: impl FnMut(&ServiceStatus) -> bool) -> Servi
             return s;
         }
         assert!(
-            t.elapsed() < Duration::from_secs(10),
+            t.elapsed() < HANG,
             "status never got there: {:?}",
             ServiceStatus::read(root)
         );
