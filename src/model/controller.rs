@@ -15,7 +15,7 @@
 //! each input gets its range of it ([`Feed`]).
 
 use super::BundleError;
-use super::manifest::{FeatureBlock, FeaturesInput, MAX_COMPONENTS, Manifest};
+use super::manifest::{FeaturesInput, MAX_COMPONENTS, Manifest};
 use super::net::{Net, Port, as_f32};
 use std::ops::Range;
 use std::path::Path;
@@ -190,22 +190,22 @@ impl Controller {
         let context = match &c.context {
             None => None,
             Some(x) => {
-                let per_step = |b: FeatureBlock| b.per_step();
                 let (ports, cfeeds): (Vec<Port>, Vec<Feed>) = match &c.features_input {
-                    FeaturesInput::One(name) => {
+                    FeaturesInput::One(_) => {
                         let zero = m
                             .block_ranges()
-                            .filter_map(|(b, r)| per_step(b).then_some(r))
+                            .filter_map(|(b, r)| b.per_step().then_some(r))
                             .collect();
                         let range = 0..features;
-                        let port =
-                            Port::new(name.as_str(), &[1, features]).explained(explain.clone());
-                        (vec![port], vec![Feed { range, zero }])
+                        (
+                            vec![port(0, &feature_inputs[0])],
+                            vec![Feed { range, zero }],
+                        )
                     }
                     FeaturesInput::PerBlock(_) => feature_inputs
                         .iter()
                         .enumerate()
-                        .filter(|(i, _)| !per_step(c.features[*i]))
+                        .filter(|(i, _)| !c.features[*i].per_step())
                         .map(|(i, f)| (port(i, f), Feed::plain(f.1.clone())))
                         .unzip(),
                 };
