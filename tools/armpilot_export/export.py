@@ -323,7 +323,9 @@ def sha256(path: Path) -> str:
 
 
 def toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    """A TOML basic string: backslashes, quotes and control characters escaped."""
+    out = s.replace("\\", "\\\\").replace('"', '\\"')
+    return '"' + "".join(c if c >= " " and c != "\x7f" else f"\\u{ord(c):04x}" for c in out) + '"'
 
 
 def toml_floats(xs) -> str:

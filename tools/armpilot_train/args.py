@@ -77,6 +77,11 @@ def parse(argv=None) -> argparse.Namespace:
                    help="Gaussian noise on the pose block while training (with --pose-input), in "
                         "model units x 2000: us for a joint whose pulse scale is 2000 (the "
                         "gripper's is 1400, so it gets 0.7x)")
+    p.add_argument("--latent-noise", type=float, default=0.0, metavar="F",
+                   help="Gaussian noise on the latent block while training: F x each latent "
+                        "dimension's spread (std over the training pictures), a fresh draw each "
+                        "tick (a policy from a few hundred demonstrations must not key on a "
+                        "picture's exact code). 0: none")
     p.add_argument("--mu-scale-us", type=float, default=0.0,
                    help="with --pose-residual: train the mixture means' offsets in units of this "
                         "many us (e.g. 40; folded into the exported head, the bundle is unchanged). "

@@ -39,18 +39,22 @@ def features_of(latents: torch.Tensor, task: int, targets: torch.Tensor, cfg: Co
     return torch.cat(blocks + [prev.unsqueeze(1), onehot_joint], dim=1)
 
 
-def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
+def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None, latent_noise=None):
     """Padded batch (x, y, mask) of sequences (mask 0 on padding and on ticks whose target
     is a pushed command, ``Sequence.valid``); ``pose_noise`` (model units) is Gaussian
     noise added to the pose block (training only: the arm is never exactly where it was
-    commanded, and a policy must not learn to copy its input)."""
+    commanded, and a policy must not learn to copy its input); ``latent_noise`` (a
+    ``latent_size`` vector of standard deviations) is Gaussian noise on each tick's latent,
+    the same for the tick's joint steps (training only)."""
     feats = []
     for s in seqs:
         poses = torch.from_numpy(s.poses)
         if pose_noise > 0:
             poses = poses + pose_noise * torch.randn(poses.shape, generator=gen)
-        feats.append(features_of(latents[s.episode][torch.from_numpy(s.frames)], s.task,
-                                 torch.from_numpy(s.targets), cfg, task_vector, poses))
+        lat = latents[s.episode][torch.from_numpy(s.frames)]
+        if latent_noise is not None:
+            lat = lat + latent_noise * torch.randn(lat.shape, generator=gen)
+        feats.append(features_of(lat, s.task, torch.from_numpy(s.targets), cfg, task_vector, poses))
     targ = [torch.from_numpy(s.targets).reshape(-1) for s in seqs]
     b = len(seqs)
     x = torch.zeros(b, max(f.shape[0] for f in feats), feats[0].shape[1])
@@ -63,6 +67,17 @@ def batch_of(seqs, latents, cfg, task_vector=True, pose_noise=0.0, gen=None):
         # A tick whose target was a pushed command (DART) is an input only.
         m[k, : t.shape[0]] = torch.from_numpy(s.valid.astype(np.float32)).repeat_interleave(s.targets.shape[1])
     return x, y, m
+
+
+def latent_spread(latents, seqs) -> torch.Tensor:
+    """Each latent dimension's standard deviation over the pictures of ``seqs``' episodes
+    (each episode once: the training split's), the scale of ``--latent-noise``."""
+    n, s1, s2 = 0, 0.0, 0.0
+    for e in sorted({s.episode for s in seqs}):
+        x = latents[e].double()
+        n, s1, s2 = n + x.shape[0], s1 + x.sum(0), s2 + (x * x).sum(0)
+    mean = s1 / n
+    return ((s2 / n - mean * mean).clamp(min=0.0) * n / max(n - 1, 1)).sqrt().float()
 
 
 def keyframe_weights(seqs, steps: int, gain: float) -> torch.Tensor:

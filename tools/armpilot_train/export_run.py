@@ -1,6 +1,7 @@
 """Export a training run as it stands (its ``state.pt``, mid-run or finished) into a bundle.
 
-    python -m armpilot_train.export_run RUN OUT [--bias B] [--name NAME] [--armpilot BIN]
+    python -m armpilot_train.export_run RUN OUT [--bias B] [--name NAME] [--model-version V]
+                                        [--description TEXT] [--armpilot BIN]
 
 What the trainer's export stage does at the end of a run, at any epoch: the means' scale
 folded into the head (``--mu-scale-us``), the bundle written by tools/armpilot_export
@@ -45,6 +46,9 @@ def main(argv=None) -> None:
     p.add_argument("out", help="bundle directory to write (replaced)")
     p.add_argument("--bias", type=float, default=1.0, help="the bundle's default_bias b, 0..=10")
     p.add_argument("--name", default="armpilot-trained")
+    p.add_argument("--model-version", default="0.9.0", help="[model].version")
+    p.add_argument("--description", help="[model].description: what it was trained on and how it "
+                   "did (default: the run's name, epoch and stage)")
     p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
     a = p.parse_args(argv)
     state = os.path.join(a.run, "state.pt")
@@ -65,8 +69,9 @@ def main(argv=None) -> None:
     if os.path.exists(a.out):
         shutil.rmtree(a.out)
     run = s["run"]
-    desc = f"{os.path.basename(os.path.normpath(a.run))} at controller epoch {run.get('epoch')} (stage {run.get('stage')})"
-    export_bundle(a.out, seed=0, checkpoint=final, name=a.name, version="0.9.0", description=desc,
+    desc = a.description or (f"{os.path.basename(os.path.normpath(a.run))} at controller epoch "
+                             f"{run.get('epoch')} (stage {run.get('stage')})")
+    export_bundle(a.out, seed=0, checkpoint=final, name=a.name, version=a.model_version, description=desc,
                   verbose=False, bias=a.bias)
     print(f"{a.out}: {desc}, bias {a.bias}")
     armpilot_check(a.out, a.armpilot)

@@ -54,7 +54,7 @@ from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E40
 from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
-from .batches import batch_of, futures_batch, keyframe_weights, widen_for_pose  # noqa: E402
+from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    kl_loss, mdn_nll)
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
@@ -163,6 +163,7 @@ def main(argv=None) -> None:
     st["sigma_floor"] = floor
     st["future_ticks"] = list(a.horizons)
     st["keyframe_weight"] = a.keyframe_weight
+    st["latent_noise"] = a.latent_noise
     st["single_task"] = a.single_task
 
     def checkpoint():
@@ -320,6 +321,12 @@ def main(argv=None) -> None:
                 f"{2000.0 * still:.1f} us a joint and horizon ({a.future_ticks} ticks)")
         t0 = time.time() - st["seconds"].get("controller", 0.0)
         bs = pr["ctl_batch"]
+        lat_noise = None
+        if a.latent_noise > 0:
+            spread = latent_spread(latents, [c for copies in split.train for c in copies[:1]])
+            lat_noise = a.latent_noise * spread
+            log(f"latent noise: {a.latent_noise} x each dimension's spread (median "
+                f"{spread.median().item():.3f})")
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"], a.windows_per_episode)
@@ -329,7 +336,7 @@ def main(argv=None) -> None:
             run = 0.0
             for k, i in enumerate(range(0, len(order), bs)):
                 x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
-                                   a.pose_noise_us / 2000.0, gen)
+                                   a.pose_noise_us / 2000.0, gen, lat_noise)
                 if a.keyframe_weight > 0:
                     m = keyframe_weights([seqs[j] for j in order[i:i + bs]], m.shape[1], a.keyframe_weight)
                 x, m = x.to(dev), m.to(dev)

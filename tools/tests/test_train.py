@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.model import ArmPilotNet, Config, Encoder, init_seeded  # noqa: E402
 from armpilot_train import data  # noqa: E402
 from armpilot_train.nets import Discriminator, FutureHead, SeqController, fold_mu_scale, kl_loss, mdn_nll  # noqa: E402
-from armpilot_train.batches import futures_batch  # noqa: E402
+from armpilot_train.batches import futures_batch, latent_spread  # noqa: E402
 from armpilot_train.args import PRESETS  # noqa: E402
 from armpilot_train.train import batch_of, main  # noqa: E402
 
@@ -331,6 +331,15 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
     export_run.main([out, again, "--bias", "3", "--armpilot", BIN])
     again_manifest = open(os.path.join(again, "manifest.toml")).read()
     assert "default_bias = 3.0" in again_manifest and "at controller epoch 2" in again_manifest
+    # what the bundle was trained on, in its own words (quotes and a line break survive TOML)
+    said = str(tmp_path / "said")
+    export_run.main([out, said, "--model-version", "1.2.3", "--armpilot", BIN,
+                     "--description", 'trained on "3" sets\nT1 4 %'])
+    r = subprocess.run([BIN, "check", said], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    import tomllib
+    info = tomllib.loads(open(os.path.join(said, "manifest.toml")).read())["model"]
+    assert info["version"] == "1.2.3" and info["description"] == 'trained on "3" sets\nT1 4 %'
     for f in ("encoder.onnx", "controller.onnx", "context.onnx"):
         assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
 
@@ -401,6 +410,31 @@ def test_the_pose_block_is_the_tick_command_repeated_and_only_it_gets_noise():
     # a window of the sequence keeps its poses aligned with its frames
     w = data.cut(s, 2)
     assert len(w.poses) == len(w.frames) == 2
+
+
+def test_latent_noise_moves_only_the_latent_block_and_once_a_tick():
+    cfg = Config(conv_channels=TINY.conv_channels)
+    t, j = 4, cfg.num_joints
+    y = np.full((t, j), 0.75, np.float32)
+    s = data.Sequence(0, 1, np.arange(t), y, y, np.ones(t, bool))
+    # two episodes; the spread is over the pictures of the episodes named, each once
+    lat = [torch.randn(t, cfg.latent_size) * torch.linspace(0.1, 2.0, cfg.latent_size),
+           torch.full((t, cfg.latent_size), 100.0)]
+    spread = latent_spread(lat, [s, s])
+    np.testing.assert_allclose(spread.numpy(), lat[0].std(dim=0).numpy(), rtol=1e-5)
+    x, _, _ = batch_of([s], lat, cfg)
+    noisy, _, _ = batch_of([s], lat, cfg, gen=torch.Generator().manual_seed(0), latent_noise=0.5 * spread)
+    d = (noisy - x)[0]
+    L = cfg.latent_size
+    assert d[:, L:].abs().max() == 0  # task, previous joint, joint one-hot untouched
+    assert d[:, :L].abs().max() > 0.01
+    for k in range(t):  # one draw a tick, shared by its joint steps
+        for q in range(1, j):
+            assert torch.equal(d[k * j, :L], d[k * j + q, :L])
+    assert not torch.equal(d[0, :L], d[j, :L])  # a fresh draw each tick
+    # the draw scales with each dimension's spread
+    per_dim = d[::j, :L].abs().mean(0)
+    assert per_dim[-32:].mean() > 5 * per_dim[:32].mean()
 
 
 def test_pushed_commands_are_inputs_but_never_targets():
