@@ -46,10 +46,12 @@ fn running_ticks_allocate_nothing_of_ours() {
     log::set_logger(sink).unwrap();
     log::set_max_level(log::LevelFilter::Info);
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    // The default bundle, and one whose controller takes the arm's pose each tick.
+    // The seeded bundle, one whose controller takes the arm's pose each tick, and the
+    // shipped trained default (pose and last-motion inputs, a context graph).
     for (dir, pose) in [
-        (root.join("models/default"), false),
+        (root.join("tests/fixtures/seeded"), false),
         (root.join("tests/fixtures/pose-bundle"), true),
+        (root.join("models/default"), true),
     ] {
         ticks_allocate_nothing(sink, &dir, pose);
     }

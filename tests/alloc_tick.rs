@@ -12,7 +12,7 @@ static A: CountingAlloc = CountingAlloc;
 
 #[test]
 fn policy_tick_allocates_only_inside_tract() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     let b = Bundle::open(&dir).unwrap();
     let mut p = Policy::new(b, 1.0, 3);
     p.reset(2).unwrap();

@@ -38,7 +38,7 @@ fn allocs() -> u64 {
 fn spec() -> armpilot::model::manifest::ImageSpec {
     let text = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/models/default/manifest.toml"
+        "/tests/fixtures/seeded/manifest.toml"
     ))
     .unwrap();
     Manifest::parse(&text).unwrap().image

@@ -52,7 +52,7 @@ fn run(argv: &[&str]) -> Result<(), String> {
 }
 
 fn snapshot(config: &Path, out: &Path, extra: &[&str]) -> Result<(), String> {
-    let bundle = root().join("models/default");
+    let bundle = root().join("tests/fixtures/seeded");
     let mut argv = vec![
         "camera",
         "snapshot",

@@ -15,7 +15,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 fn default_bundle() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded")
 }
 
 fn pose_bundle() -> PathBuf {
@@ -228,7 +228,7 @@ fn a_pose_bundle_is_fed_the_last_commanded_pulses_and_replays_bit_for_bit() {
     assert_eq!(r.divergence.map(|d| d.tick), Some(7));
 }
 
-/// The default bundle with the MDN head's mean biases moved by 0.01 (hash updated; its
+/// The seeded bundle with the MDN head's mean biases moved by 0.01 (hash updated; its
 /// golden vectors no longer match, which replay does not check).
 fn changed_bundle(tmp: &Path) -> PathBuf {
     use prost::Message;

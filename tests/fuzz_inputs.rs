@@ -143,7 +143,7 @@ const TOML_DICT: &[&[u8]] = &[
 
 #[test]
 fn fuzz_manifest_parser_and_validation() {
-    let corpus = vec![repo_file("models/default/manifest.toml")];
+    let corpus = vec![repo_file("tests/fixtures/seeded/manifest.toml")];
     fuzz("manifest", 1, corpus, TOML_DICT, 20_000, |b| {
         if let Ok(m) = Manifest::parse(&String::from_utf8_lossy(b)) {
             let _ = m.validate();
@@ -211,10 +211,10 @@ fn fuzz_ssc32_request_parser_and_emulator() {
 
 #[test]
 fn fuzz_golden_index() {
-    // The golden table of the default manifest with mutated offsets/shapes, over a
+    // The golden table of the seeded manifest with mutated offsets/shapes, over a
     // mutated golden file.
-    let manifest = String::from_utf8(repo_file("models/default/manifest.toml")).unwrap();
-    let golden = repo_file("models/default/golden.bin");
+    let manifest = String::from_utf8(repo_file("tests/fixtures/seeded/manifest.toml")).unwrap();
+    let golden = repo_file("tests/fixtures/seeded/golden.bin");
     let dir = tempfile::tempdir().unwrap();
     let table = &manifest[manifest.find("[golden]").unwrap()..];
     let corpus = vec![table.as_bytes().to_vec()];
@@ -263,7 +263,7 @@ fn fuzz_tar_unpacker() {
     opts.max_bytes = 1 << 20;
     // A small tar of the manifest alone (unpacking is what is fuzzed, not the models).
     let mut b = tar::Builder::new(Vec::new());
-    let m = repo_file("models/default/manifest.toml");
+    let m = repo_file("tests/fixtures/seeded/manifest.toml");
     let mut h = tar::Header::new_gnu();
     h.set_size(m.len() as u64);
     h.set_mode(0o644);

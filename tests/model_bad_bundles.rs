@@ -7,7 +7,7 @@ use armpilot::model::{Bundle, BundleError};
 use std::path::{Path, PathBuf};
 
 fn copy_default() -> (tempfile::TempDir, PathBuf) {
-    common::copy_bundle("models/default")
+    common::copy_bundle("tests/fixtures/seeded")
 }
 
 use common::edit_manifest;

@@ -1,6 +1,6 @@
 //! Bundle format 3: the context graph (`[controller.context]`), run once a tick.
 //!
-//! The default bundle is format 3; `tests/fixtures/pose-bundle` is format 2 and still
+//! The seeded bundle (`tests/fixtures/seeded`) is format 3; `tests/fixtures/pose-bundle` is format 2 and still
 //! replays (`tests/pose_golden.rs`). Here: a context in a bundle that does not declare
 //! it, or the step graph without it, is refused by field; the context depends on the
 //! tick-constant blocks only; a step before the tick's context is an error, not a stale
@@ -14,7 +14,7 @@ use std::path::Path;
 use common::edit_manifest;
 
 fn copy_default() -> (tempfile::TempDir, std::path::PathBuf) {
-    common::copy_bundle("models/default")
+    common::copy_bundle("tests/fixtures/seeded")
 }
 
 const CONTEXT_TABLE: &str = "[controller.context]";
@@ -28,8 +28,8 @@ fn field_of(e: &BundleError) -> Option<&str> {
 
 #[test]
 fn the_default_bundle_is_format_3_and_replays_its_golden_vectors() {
-    let mut b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))
-        .expect("the default bundle opens");
+    let mut b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded"))
+        .expect("the seeded bundle opens");
     assert_eq!(b.manifest().format_version, 3);
     assert!(b.controller.has_context());
     let r = b.check_golden().expect("golden vectors replay");
@@ -117,8 +117,8 @@ fn step_after(b: &mut Bundle, context_from: &[f32], step_with: &[f32]) -> MdnPar
 
 #[test]
 fn the_context_reads_only_the_blocks_that_hold_within_a_tick() {
-    let mut b =
-        Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).expect("opens");
+    let mut b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded"))
+        .expect("opens");
     let n = b.controller.feature_len();
     // latent 256, task 5, prev_joint 1, joint one-hot 6
     let mut f: Vec<f32> = (0..n)
@@ -141,8 +141,8 @@ fn the_context_reads_only_the_blocks_that_hold_within_a_tick() {
 
 #[test]
 fn a_step_before_the_ticks_context_is_an_error() {
-    let mut b =
-        Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default")).expect("opens");
+    let mut b = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded"))
+        .expect("opens");
     let f = vec![0.1; b.controller.feature_len()];
     let mut out = MdnParams::new(b.controller.components());
     let e = b.controller.step(&f, &mut out).expect_err("no context yet");

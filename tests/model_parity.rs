@@ -1,4 +1,5 @@
-//! tract vs the onnxruntime golden vectors committed with the default bundle.
+//! tract vs the onnxruntime golden vectors committed with the seeded test bundle
+//! (`tests/fixtures/seeded`) and with the shipped, trained default (`models/default`).
 
 use armpilot::model::Bundle;
 use std::path::Path;
@@ -6,10 +7,29 @@ use std::path::Path;
 fn default_bundle() -> Bundle {
     Bundle::open(
         Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("models/default")
+            .join("tests/fixtures/seeded")
             .as_path(),
     )
-    .expect("default bundle opens")
+    .expect("seeded bundle opens")
+}
+
+#[test]
+fn the_shipped_default_replays_its_golden_vectors_and_says_what_it_learned() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let mut b = Bundle::open(&dir).expect("models/default opens");
+    let report = b
+        .check_golden()
+        .expect("models/default: golden vectors match");
+    assert!(report.rows.iter().any(|r| r.0 == "rollout mu" && r.1 >= 20));
+    for (what, n, err) in &report.rows {
+        assert!(*err <= 1e-4, "{what}: {n} cases, max abs error {err}");
+    }
+    let m = &b.manifest().model;
+    assert!(
+        m.description.contains("trained") && !m.description.contains("untrained"),
+        "models/default must be the trained network and say so: {}",
+        m.description
+    );
 }
 
 #[test]

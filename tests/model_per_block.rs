@@ -3,7 +3,7 @@
 //! separate tensors — as controllers from other trainers often do — runs from a manifest
 //! alone, with the same answers as the one-tensor form.
 //!
-//! The bundle here is the default's graphs with their `features` input replaced by a
+//! The bundle here is the seeded bundle's graphs with their `features` input replaced by a
 //! `Concat` of four inputs (the context graph's by a `Concat` of the two tick-constant
 //! blocks and zeros): the same network, another interface.
 
@@ -91,9 +91,9 @@ fn split_features(dir: &Path, file: &str, blocks: &[usize], zeros: i64) {
     });
 }
 
-/// The default bundle with per-block inputs named `names` in its manifest.
+/// The seeded bundle with per-block inputs named `names` in its manifest.
 fn per_block(names: &str) -> (tempfile::TempDir, std::path::PathBuf) {
-    let (t, dir) = common::copy_bundle("models/default");
+    let (t, dir) = common::copy_bundle("tests/fixtures/seeded");
     split_features(&dir, "controller.onnx", &[0, 1, 2, 3], 0);
     split_features(&dir, "context.onnx", &[0, 1], 7);
     edit_manifest(&dir, |s| {
@@ -131,8 +131,9 @@ fn a_per_block_controller_replays_and_steps_as_the_one_tensor_form() {
     let (_t, dir) = per_block(IN_ORDER);
     let mut split = Bundle::open(&dir).expect("the per-block bundle opens");
     split.check_golden().expect("its golden vectors replay");
-    let mut one = Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))
-        .expect("the default opens");
+    let mut one =
+        Bundle::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded"))
+            .expect("the seeded bundle opens");
     for (a, b) in steps(&mut split).iter().zip(&steps(&mut one)) {
         for (x, y) in a.mu().iter().zip(b.mu()) {
             assert!((x - y).abs() < 1e-6, "mu {x} vs {y}");
@@ -171,7 +172,7 @@ fn names_in_the_wrong_order_are_refused_naming_the_input_and_its_shape() {
 
 #[test]
 fn a_context_graph_that_takes_the_per_step_blocks_is_refused_naming_what_it_should_take() {
-    let (_t, dir) = common::copy_bundle("models/default");
+    let (_t, dir) = common::copy_bundle("tests/fixtures/seeded");
     split_features(&dir, "controller.onnx", &[0, 1, 2, 3], 0);
     split_features(&dir, "context.onnx", &[0, 1, 2, 3], 0);
     edit_manifest(&dir, |s| {

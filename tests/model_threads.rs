@@ -9,8 +9,8 @@ use armpilot::policy::Policy;
 use std::path::Path;
 
 fn bundle(threads: usize) -> Bundle {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-    let mut b = Bundle::open(&dir).expect("default bundle opens");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
+    let mut b = Bundle::open(&dir).expect("seeded bundle opens");
     b.set_threads(threads).expect("threads start");
     assert_eq!(b.threads(), threads);
     b
@@ -124,7 +124,7 @@ fn several_model_threads_do_the_work_and_change_no_output() {
 
 #[test]
 fn a_thread_count_out_of_range_is_refused_naming_the_field() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     let mut b = Bundle::open(&dir).unwrap();
     for bad in [0, MAX_MODEL_THREADS + 1] {
         let e = b.set_threads(bad).unwrap_err().to_string();

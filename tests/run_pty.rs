@@ -31,7 +31,7 @@ fn run_homes_obeys_a_press_and_stops_cleanly_on_sigterm() {
     let server = PtyServer::spawn(emu.clone()).unwrap();
     let port = server.slave_path().display().to_string();
     let (cfg_path, fifo) = common::robot_board(tmp.path(), &port);
-    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     let mut child = common::armpilot()
         .args(["run", "--config"])
         .arg(&cfg_path)

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 const HANG: Duration = Duration::from_secs(180);
 
 fn copy_default(to: &Path, version: &str) -> PathBuf {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(&src).unwrap() {
         let e = e.unwrap();

@@ -17,9 +17,9 @@ fn secs(s: f64) -> Duration {
     Duration::from_secs_f64(s)
 }
 
-/// The default bundle made ready for `board`.
+/// The seeded bundle made ready for `board`.
 fn pipeline(board: &BoardConfig) -> Pipeline {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     pipeline::prepare(board, &dir, Origin::CommandLine).unwrap()
 }
 

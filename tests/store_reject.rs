@@ -272,7 +272,7 @@ fn oversized_archive_and_directory() {
     refused(
         |tmp, store, o| {
             let mut o = o.clone();
-            o.max_bytes = 4 << 20; // the default bundle is ~11 MiB
+            o.max_bytes = 4 << 20; // the seeded bundle is ~11 MiB
             tar(store, &o, tar_of(&variant(tmp, "b", "0.2.0")))
         },
         &["larger than the limit of 4 MiB"],

@@ -55,7 +55,7 @@ fn a_policy_that_does_nothing_fails_every_task() {
     // The packaged (untrained) bundle through the whole runtime: an episode runs to the
     // time limit and is judged a failure, not an error.
     let board = crate::runtime::simboard::sim_board_config().unwrap();
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
     let o = episode::run(&board, Task::PushPlate, 7, Policy::Bundle(&dir), None, None).unwrap();
     assert!(!o.success, "{o:?}");
     assert!(

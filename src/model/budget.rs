@@ -274,7 +274,7 @@ mod tests {
 
     #[test]
     fn the_default_bundle_fits_the_default_budget() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
         for f in ["encoder.onnx", "controller.onnx", "context.onnx"] {
             let p = dir.join(f);
             let m = tract_onnx::onnx().proto_model_for_path(&p).unwrap();

@@ -22,7 +22,7 @@ pub fn repo() -> PathBuf {
 }
 
 pub fn default_bundle() -> PathBuf {
-    repo().join("models/default")
+    repo().join("tests/fixtures/seeded")
 }
 
 /// A copy of the default bundle at `<dir>/<name>`.

@@ -1,6 +1,6 @@
 """Export the encoder and the one-step controller to ONNX, with golden vectors and manifest.
 
-    python -m armpilot_export --out ../models/default --seed 0            # seeded demo model
+    python -m armpilot_export --out ../tests/fixtures/seeded --seed 0     # seeded test bundle
     python -m armpilot_export --out ../models/mine --checkpoint net.pt    # trained weights
 
 See tools/README.md for the bundle and golden-vector format.

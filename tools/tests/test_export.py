@@ -21,6 +21,7 @@ from armpilot_export.hoist import open_controller  # noqa: E402
 from armpilot_export.model import ArmPilotNet, Config, init_seeded  # noqa: E402
 
 DEFAULT_BUNDLE = TOOLS.parent / "models" / "default"
+SEEDED_BUNDLE = TOOLS.parent / "tests" / "fixtures" / "seeded"
 
 # Keys of src/model/manifest.rs (serde deny_unknown_fields): required, optional.
 SCHEMA = {
@@ -246,9 +247,15 @@ def test_export_checkpoint(tmp_path):
     np.testing.assert_allclose(mu, ref, atol=1e-5, rtol=0)
 
 
-@pytest.mark.skipif(not (DEFAULT_BUNDLE / "manifest.toml").exists(), reason="no models/default")
-def test_committed_default_bundle():
-    check_bundle(DEFAULT_BUNDLE)
+def test_committed_bundles():
+    """The shipped, trained default (its network's options read from its manifest: a pose
+    block, a last-motion state) and the seeded test bundle."""
+    m = tomllib.loads((DEFAULT_BUNDLE / "manifest.toml").read_text())
+    trained = Config(pose_input="pose" in m["controller"]["features"],
+                     motion_input=any(s["input"] == "motion" for s in m["controller"]["state"]))
+    assert trained.pose_input and trained.motion_input
+    check_bundle(DEFAULT_BUNDLE, trained)
+    check_bundle(SEEDED_BUNDLE)
 
 
 def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
