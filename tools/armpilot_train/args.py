@@ -16,16 +16,17 @@ PRESETS = {
     # Sized for a 2-core CPU: the paper's architecture with the convolutions' widths / 8.
     "sim-cpu": dict(conv=(16, 32, 64, 128), disc=(8, 32, 64, 64), vaegan_images=24_000, vae_batch=32,
                     pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0, window=50),
+                    epoch_images=5_000, ctl_epochs=80, ctl_batch=32, lr=0.003, joint_epochs=0, joint_batch=16,
+                    window=50),
     # The paper's sizes, for a GPU.
     "paper": dict(conv=(128, 256, 512, 1024), disc=(32, 128, 256, 256), vaegan_images=2_000_000,
                   pixel=0.0, feat=1.0, gan=1.0, d_floor=0.0, vae_lr=1e-4,
                   vae_batch=100, epoch_images=50_000, ctl_epochs=300, ctl_batch=128, lr=0.005,
-                  joint_epochs=50, window=50),
+                  joint_epochs=50, joint_batch=32, window=50),
     # Seconds, for tests.
     "tiny": dict(conv=(4, 8, 8, 16), disc=(4, 8, 8, 8), vaegan_images=64, vae_batch=8, epoch_images=32,
                  pixel=1.0, feat=0.1, gan=0.01, d_floor=0.2, vae_lr=5e-4,
-                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0, window=20),
+                 ctl_epochs=2, ctl_batch=4, lr=0.005, joint_epochs=0, joint_batch=2, window=20),
 }
 
 
@@ -120,6 +121,16 @@ def parse(argv=None) -> argparse.Namespace:
                         "sampling sharpness, 0..=10)")
     p.add_argument("--model-version", default="1.0.0")
     p.add_argument("--armpilot", help="armpilot binary for `armpilot check` (default: target/{release,debug})")
+    p.add_argument("--joint-epochs", type=int, metavar="N",
+                   help="epochs of the joint stage, the encoder trained through the controller with "
+                        "the VAE-GAN losses beside (the paper's last stage; the preset's: sim-cpu 0, "
+                        "paper 50; with --no-vaegan the preset's controller epochs)")
+    p.add_argument("--joint-batch", type=int, metavar="W",
+                   help="windows a joint step (each of their pictures through the encoder; the "
+                        "preset's: sim-cpu 16, paper 32)")
+    p.add_argument("--no-vaegan", action="store_true",
+                   help="the paper's ablation: no VAE-GAN stage, no reconstruction loss; a seeded "
+                        "encoder learns only through the controller (the joint stage alone)")
     p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
     p.add_argument("--init-from", metavar="STATE",
                    help="start from another run's state.pt (its VAE-GAN and controller weights): "
@@ -133,6 +144,21 @@ def parse(argv=None) -> argparse.Namespace:
     for key in ("vaegan_images", "window", "ctl_batch", "lr"):
         if getattr(a, key) is not None:
             pr[key] = getattr(a, key)
+    if a.joint_batch is not None:
+        pr["joint_batch"] = a.joint_batch
+    if a.joint_epochs is not None:
+        pr["joint_epochs"] = a.joint_epochs
+    elif a.no_vaegan:
+        pr["joint_epochs"] = pr["ctl_epochs"]
+    if not (0 <= pr["joint_epochs"] <= 100_000):
+        raise SystemExit(f"--joint-epochs {pr['joint_epochs']}: expected 0..=100000")
+    if not (1 <= pr["joint_batch"] <= 4096):
+        raise SystemExit(f"--joint-batch {pr['joint_batch']}: expected 1..=4096")
+    if a.no_vaegan and (a.init_from or a.latents_from):
+        raise SystemExit("--no-vaegan trains a seeded encoder through the controller: it cannot start "
+                         "from --init-from/--latents-from (their encoder is a VAE-GAN's)")
+    if a.no_vaegan and pr["joint_epochs"] == 0:
+        raise SystemExit("--no-vaegan with --joint-epochs 0 would train nothing: expected 1 or more")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
     if a.mu_scale_us and not a.pose_residual:

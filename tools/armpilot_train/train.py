@@ -28,9 +28,12 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    the ticks where a joint holds exactly still cannot buy an unbounded likelihood.
    ``--future-ticks``: a training-only head (``nets.FutureHead``, not exported) on the
    LSTM's state predicts the pose those ticks ahead, its L1 loss added to the MDN's.
-4. ``joint`` (``--joint-epochs``): encoder and controller fine-tuned together through
-   the pictures, with the VAE-GAN losses kept on (the paper trains everything jointly;
-   on a CPU this stage is short or skipped, see the presets).
+4. ``joint`` (``--joint-epochs``, ``joint.py``): the encoder trained through the
+   controller — every window's pictures through the live encoder, the MDN loss
+   backpropagated into it — with a VAE-GAN step on some of those pictures beside (the
+   paper trains everything jointly; on a CPU this stage is short or skipped, see the
+   presets). ``--no-vaegan`` (the paper's ablation) skips stages 1–3 and runs this one
+   alone from a seeded encoder, without the VAE-GAN losses.
 5. ``export``: the bundle through tools/armpilot_export (golden vectors), then
    ``armpilot check`` on it when the binary is found.
 """
@@ -42,6 +45,7 @@ import os
 import shutil
 import sys
 import time
+from types import SimpleNamespace
 from dataclasses import asdict
 
 import numpy as np
@@ -57,6 +61,7 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    kl_loss, mdn_nll)
+from . import joint  # noqa: E402
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
@@ -158,6 +163,13 @@ def main(argv=None) -> None:
             log(f"initialised the {what} from {a.init_from} (stage {s['run']['stage']}, controller "
                 f"epoch {s['run']['epoch']}); recomputing the latents")
 
+    if a.resume and st.get("no_vaegan", False) != a.no_vaegan:
+        raise SystemExit(f"--resume: {ckpt} was {'' if st.get('no_vaegan') else 'not '}a --no-vaegan run")
+    if a.resume and st["stage"] == "export" and st.get("joint_epoch", 0) < pr["joint_epochs"]:
+        st["stage"] = "joint"  # more joint epochs than the run had: go on with them
+    if a.no_vaegan and st["stage"] in ("vaegan", "latents", "controller"):
+        st["stage"] = "joint"  # the ablation: the encoder learns through the controller alone
+    st["no_vaegan"] = a.no_vaegan
     st["optimizer"] = a.optimizer
     st["mu_scale"] = mu_scale
     st["sigma_floor"] = floor
@@ -372,7 +384,12 @@ def main(argv=None) -> None:
     # ---------------------------------------------------------------- 4. joint
     if st["stage"] == "joint":
         if pr["joint_epochs"] > 0:
-            log("joint fine-tuning is not implemented yet; skipped")
+            j = SimpleNamespace(net=net, disc=disc, seq=seq, cfg=cfg, pr=pr, frames=frames, dev=dev,
+                                floor=floor, task_vector=task_vector, pose_noise=a.pose_noise_us / 2000.0,
+                                batch=pr["joint_batch"], per_episode=a.windows_per_episode, seed=a.seed,
+                                vaegan=not a.no_vaegan, bce=bce, opt_c=opt_c, opt_e=opt_e, opt_g=opt_g,
+                                opt_d=opt_d)
+            joint.run(j, st, split, rng, pr["joint_epochs"], checkpoint)
         stage_done("joint")
 
     # ---------------------------------------------------------------- 5. export
@@ -388,7 +405,9 @@ def main(argv=None) -> None:
     names = " + ".join(os.path.basename(os.path.normpath(d)) for d in a.data)
     desc = (f"{a.preset} preset, seed {a.seed}, trained on {len(split.episodes)} episodes of "
             f"{names} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
-            + (f", task {a.single_task} only" if a.single_task else ""))
+            + (f", task {a.single_task} only" if a.single_task else "")
+            + (", no VAE-GAN" if a.no_vaegan else "")
+            + (f", {st.get('joint_epoch', 0)} joint epochs" if st.get("joint_epoch") else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
                   description=desc, bias=a.bias)
     with open(os.path.join(a.out, "history.json"), "w") as f:

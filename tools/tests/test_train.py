@@ -568,3 +568,73 @@ def test_keyframe_weights_favour_the_ticks_where_the_motion_changes():
     assert np.allclose(w[[0, 1, 3, 4, 5, 7, 9]], 1.0, atol=1e-3)  # steady ticks weigh 1
     # the mean weight over valid ticks is 1 + gain (the changes normalised by their mean)
     assert np.isclose(w[:len(y)][valid].mean(), 5.0, atol=1e-3)
+
+
+def test_a_joint_step_teaches_the_encoder_through_the_controller(dataset):
+    """The joint stage's step: the MDN loss reaches the encoder's weights (not only the
+    controller's), the loss falls over a few steps, with and without the VAE-GAN losses."""
+    from types import SimpleNamespace
+    from armpilot_train import joint
+    from armpilot_train.util import Frames
+    split = data.load(dataset, 4.0, 2, 0.0, 0)
+    pr = dict(PRESETS["tiny"], window=6)
+    for vaegan in (True, False):
+        torch.manual_seed(0)
+        net = init_seeded(ArmPilotNet(TINY), 0)
+        disc = Discriminator(pr["disc"])
+        j = SimpleNamespace(net=net, disc=disc, seq=SeqController(net.controller), cfg=TINY, pr=pr,
+                            frames=Frames(split), dev=torch.device("cpu"), floor=1e-4, task_vector=True,
+                            pose_noise=0.0, batch=3, per_episode=1, seed=0, vaegan=vaegan,
+                            bce=torch.nn.BCEWithLogitsLoss(),
+                            opt_c=torch.optim.Adam(net.controller.parameters(), 3e-3),
+                            opt_e=torch.optim.Adam(net.encoder.parameters(), 1e-3),
+                            opt_g=torch.optim.Adam(net.generator.parameters(), 1e-3),
+                            opt_d=torch.optim.Adam(disc.parameters(), 1e-3))
+        cuts = [data.cut(c[0], 6) for c in split.train]  # fixed windows from the start
+        enc0 = {k: v.clone() for k, v in net.encoder.state_dict().items()}
+        gen0 = {k: v.clone() for k, v in net.generator.state_dict().items()}
+        gen = torch.Generator().manual_seed(0)
+        first = joint.step(j, cuts, gen)
+        assert set(first) == ({"nll", "loss_d", "feature_mse", "pixel_mse"} if vaegan else {"nll"})
+        moved = max((net.encoder.state_dict()[k].float() - v.float()).abs().max().item() for k, v in enc0.items())
+        assert moved > 0, "the encoder's weights must move"
+        same_gen = all(torch.equal(net.generator.state_dict()[k], v) for k, v in gen0.items())
+        assert same_gen == (not vaegan), "the generator trains only with the VAE-GAN losses"
+        _losses_fall(lambda: joint.step(j, cuts, gen)["nll"], n=12)
+        val, us = joint.validate(j, [c[0] for c in split.train])
+        assert math.isfinite(val) and us > 0
+
+
+def test_the_joint_stage_and_no_vaegan_runs_train_resume_and_export(dataset, tmp_path):
+    base = ["--data", dataset, "--preset", "tiny", "--threads", "1", "--armpilot", BIN, "--val", "0.34"]
+    # the full network with one joint epoch after its controller
+    out = str(tmp_path / "joint")
+    main(base + ["--out", out, "--joint-epochs", "1", "--joint-batch", "2"])
+    hist = json.load(open(os.path.join(out, "history.json")))
+    stages = [h["stage"] for h in hist["history"]]
+    assert "vaegan" in stages and stages.count("controller") == 2 and stages.count("joint") == 1
+    assert hist["joint_epoch"] == 1 and "joint" in hist["seconds"]
+    assert "1 joint epochs" in open(os.path.join(out, "bundle", "manifest.toml")).read()
+    # the ablation: no VAE-GAN stage, no latents, the joint stage alone; stopped and resumed
+    out = str(tmp_path / "novae")
+    args = base + ["--out", out, "--no-vaegan", "--joint-epochs", "2", "--joint-batch", "2"]
+    with pytest.raises(SystemExit):
+        main(args + ["--stop-after", "joint", "--joint-epochs", "1"])
+    s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert s["run"]["joint_epoch"] == 1 and s["run"]["no_vaegan"]
+    assert not os.path.exists(os.path.join(out, "latents.pt"))
+    main(args + ["--resume"])  # --joint-epochs 2: the second epoch, then the export
+    hist = json.load(open(os.path.join(out, "history.json")))
+    assert [(h["stage"], h["epoch"]) for h in hist["history"]] == [("joint", 1), ("joint", 2)]
+    assert all(math.isfinite(h["val_nll"]) for h in hist["history"])
+    manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert "no VAE-GAN" in manifest and "2 joint epochs" in manifest
+    r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    # refused: resuming it as a VAE-GAN run, or starting it from another run's encoder
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--out", out, "--resume", "--joint-epochs", "3"])
+    assert "--no-vaegan run" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--out", str(tmp_path / "x"), "--no-vaegan", "--init-from", os.path.join(out, "state.pt")])
+    assert "--init-from" in str(e.value)

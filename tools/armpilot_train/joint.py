@@ -1,0 +1,151 @@
+"""The joint stage: the encoder trained through the controller, as in the paper.
+
+Each step draws a batch of controller windows, encodes every picture of them with the
+live encoder (its mean, what the exported encoder gives the runtime), and backpropagates
+the MDN loss through the controller *into the encoder*. With the VAE-GAN (the paper's
+full network) the same step also takes a VAE-GAN step on ``vae_batch`` of those pictures —
+the encoder's KL and feature losses, the generator's, the discriminator's — so the latent
+stays a VAE's while it learns what the controller needs. ``--no-vaegan`` (the paper's
+ablation) runs this stage alone from a seeded encoder, with the MDN loss as the encoder's
+only teacher.
+
+Cost: every picture of every window goes through the encoder forward and backward, so a
+step costs ``joint_batch × window`` encoder passes (a GPU job at the paper's sizes; on a
+2-core CPU the sim-cpu encoder does a few hundred pictures a second).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from .batches import batch_of
+from .data import Sequence, cut
+from .nets import kl_loss, mdn_nll
+from .util import Progress, log
+
+
+def _windows_as_batch(cuts, frames, dev):
+    """The pictures of ``cuts`` (one tensor) and the windows renumbered to index a per-window
+    latent list: window ``k`` is episode ``k``, its frames ``0..len``."""
+    pairs = [(s.episode, int(f)) for s in cuts for f in s.frames]
+    x = frames.images(pairs).to(dev)
+    local = [Sequence(k, s.task, np.arange(len(s.frames)), s.targets, s.poses, s.valid, s.futures)
+             for k, s in enumerate(cuts)]
+    return x, local
+
+
+def _latents_of(mean, cuts):
+    out, at = [], 0
+    for s in cuts:
+        out.append(mean[at:at + len(s.frames)])
+        at += len(s.frames)
+    return out
+
+
+def validate(j, seqs):
+    """Validation NLL and the heaviest component's error (µs) on each validation episode's
+    first window, pictures through the live encoder (no gradient)."""
+    if not seqs:
+        return float("nan"), float("nan")
+    net, cfg, pr = j.net, j.cfg, j.pr
+    net.eval()
+    tot = err = n = 0.0
+    with torch.no_grad():
+        for i in range(0, len(seqs), j.batch):
+            cuts = [cut(q, pr["window"]) for q in seqs[i:i + j.batch]]
+            x, local = _windows_as_batch(cuts, j.frames, j.dev)
+            lat = _latents_of(net.encoder(x)[0], cuts)
+            xb, y, m = batch_of(local, lat, cfg, j.task_vector)
+            xb, y, m = xb.to(j.dev), y.to(j.dev), m.to(j.dev)
+            h = j.seq.hidden(xb)
+            mu, sr, al = j.seq.head_of(h, xb)
+            tot += mdn_nll(mu, sr, al, y, m, j.floor).item() * m.sum().item()
+            best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
+            err += ((best - y).abs() * m).sum().item()
+            n += m.sum().item()
+    return tot / max(n, 1), 2000.0 * err / max(n, 1)
+
+
+def step(j, cuts, gen) -> dict:
+    """One joint step on the windows ``cuts``; returns its losses."""
+    net, disc, pr, cfg = j.net, j.disc, j.pr, j.cfg
+    x, local = _windows_as_batch(cuts, j.frames, j.dev)
+    mean, logvar = net.encoder(x)
+    xb, y, m = batch_of(local, _latents_of(mean, cuts), cfg, j.task_vector, j.pose_noise, gen)
+    xb, y, m = xb.to(j.dev), y.to(j.dev), m.to(j.dev)
+    h = j.seq.hidden(xb)
+    mu, sr, al = j.seq.head_of(h, xb)
+    nll = mdn_nll(mu, sr, al, y, m, j.floor)
+    out = {"nll": nll.item()}
+    loss_e = nll
+    loss_g = None
+    if j.vaegan:
+        pick = torch.randperm(x.shape[0], generator=gen)[: pr["vae_batch"]]
+        xs, ms, ls = x[pick], mean[pick], logvar[pick]
+        z = ms + torch.randn(ms.shape, generator=gen) * torch.exp(0.5 * ls)
+        recon = net.generator(z)
+        prior = net.generator(torch.randn(z.shape, generator=gen))
+        dr, _ = disc(xs)
+        dx, _ = disc(recon.detach())
+        dp, _ = disc(prior.detach())
+        ones, zeros = torch.ones_like(dr), torch.zeros_like(dr)
+        loss_d = (j.bce(dr, ones) + j.bce(dx, zeros) + j.bce(dp, zeros)) / 3
+        if loss_d.item() > pr["d_floor"]:  # the VAE-GAN stage's equilibrium rule
+            j.opt_d.zero_grad()
+            loss_d.backward()
+            j.opt_d.step()
+        _, fr = disc(xs)
+        dx, fx = disc(recon)
+        dp, _ = disc(prior)
+        feat = torch.mean((fr.detach() - fx) ** 2)
+        pix = torch.mean((xs - recon) ** 2)
+        gan = (j.bce(dx, ones) + j.bce(dp, ones)) / 2
+        loss_e = nll + kl_loss(ms, ls, cfg.image_size) + pr["feat"] * feat + pr["pixel"] * pix
+        loss_g = pr["feat"] * feat + pr["pixel"] * pix + pr["gan"] * gan
+        out.update(loss_d=loss_d.item(), feature_mse=feat.item(), pixel_mse=pix.item())
+    j.opt_c.zero_grad()
+    j.opt_e.zero_grad()
+    enc_ctl = list(net.encoder.parameters()) + list(net.controller.parameters())
+    loss_e.backward(retain_graph=loss_g is not None, inputs=enc_ctl)
+    if loss_g is not None:
+        j.opt_g.zero_grad()
+        loss_g.backward(inputs=list(net.generator.parameters()))
+    torch.nn.utils.clip_grad_norm_(net.controller.parameters(), 1.0)
+    torch.nn.utils.clip_grad_norm_(net.encoder.parameters(), 1.0)
+    j.opt_c.step()
+    j.opt_e.step()
+    if loss_g is not None:
+        j.opt_g.step()
+    return out
+
+
+def run(j, st, split, rng, epochs: int, checkpoint) -> None:
+    """``epochs`` joint epochs (resumable: ``st["joint_epoch"]`` counts the done ones)."""
+    t0 = time.time() - st["seconds"].get("joint", 0.0)
+    what = "with the VAE-GAN losses" if j.vaegan else "no VAE-GAN: the controller's loss alone"
+    log(f"joint stage: encoder trained through the controller ({what}), {j.batch} windows of "
+        f"{j.pr['window']} ticks a step, {epochs} epochs")
+    while st.get("joint_epoch", 0) < epochs:
+        e = st.get("joint_epoch", 0)
+        j.net.train()
+        j.disc.train()
+        seqs = split.epoch(rng, j.pr["window"], j.per_episode)
+        order = rng.permutation(len(seqs))
+        gen = torch.Generator().manual_seed(j.seed * 104729 + e)
+        bar = Progress(f"joint epoch {e + 1}/{epochs}", len(order))
+        run_nll = 0.0
+        for k, i in enumerate(range(0, len(order), j.batch)):
+            out = step(j, [seqs[q] for q in order[i:i + j.batch]], gen)
+            run_nll = out["nll"] if k == 0 else 0.95 * run_nll + 0.05 * out["nll"]
+            bar.show(min(i + j.batch, len(order)), f"nll {run_nll:.3f}")
+        st["joint_epoch"] = e + 1
+        val, val_us = validate(j, split.val)
+        st["history"].append({"stage": "joint", "epoch": e + 1, "train_nll": run_nll, "val_nll": val,
+                              "val_mode_error_us": val_us, **{k: v for k, v in out.items() if k != "nll"}})
+        log(f"joint epoch {e + 1}: train nll {run_nll:.3f}, validation nll {val:.3f} (first windows), "
+            f"mode error {val_us:.0f} us")
+        st["seconds"]["joint"] = time.time() - t0
+        checkpoint()
