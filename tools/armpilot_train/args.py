@@ -128,6 +128,12 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--joint-batch", type=int, metavar="W",
                    help="windows a joint step (each of their pictures through the encoder; the "
                         "preset's: sim-cpu 16, paper 32)")
+    p.add_argument("--joint-lr", type=float, metavar="LR",
+                   help="the controller's learning rate in the joint stage (default: the "
+                        "controller stage's; fine-tuning a trained run wants ~1e-4)")
+    p.add_argument("--joint-encoder-lr", type=float, metavar="LR",
+                   help="the encoder's, generator's and discriminator's learning rate in the joint "
+                        "stage (default: the VAE-GAN stage's; fine-tuning a trained run wants ~2e-5)")
     p.add_argument("--no-vaegan", action="store_true",
                    help="the paper's ablation: no VAE-GAN stage, no reconstruction loss; a seeded "
                         "encoder learns only through the controller (the joint stage alone)")
@@ -152,6 +158,11 @@ def parse(argv=None) -> argparse.Namespace:
         pr["joint_epochs"] = pr["ctl_epochs"]
     if not (0 <= pr["joint_epochs"] <= 100_000):
         raise SystemExit(f"--joint-epochs {pr['joint_epochs']}: expected 0..=100000")
+    for flag, v in (("--joint-lr", a.joint_lr), ("--joint-encoder-lr", a.joint_encoder_lr)):
+        if v is not None and not (0.0 < v <= 1.0):
+            raise SystemExit(f"{flag} {v}: expected more than 0, at most 1")
+    pr["joint_lr"] = a.joint_lr if a.joint_lr is not None else pr["lr"]
+    pr["joint_encoder_lr"] = a.joint_encoder_lr if a.joint_encoder_lr is not None else pr["vae_lr"]
     if not (1 <= pr["joint_batch"] <= 4096):
         raise SystemExit(f"--joint-batch {pr['joint_batch']}: expected 1..=4096")
     if a.no_vaegan and (a.init_from or a.latents_from):

@@ -45,6 +45,17 @@ def _latents_of(mean, cuts):
     return out
 
 
+def freeze_batchnorm(encoder) -> None:
+    """Fine-tuning a trained encoder: its batch normalisation keeps the running statistics
+    the controller's latents were computed with (eval mode) instead of normalising by a
+    batch of a few correlated windows — measured: in train mode the windows' statistics
+    moved the latents so far that the controller's NLL went from −4.1 to −3.0 within 370
+    windows. A seeded encoder (``--no-vaegan``) still learns its statistics."""
+    for m in encoder.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.eval()
+
+
 def validate(j, seqs):
     """Validation NLL and the heaviest component's error (µs) on each validation episode's
     first window, pictures through the live encoder (no gradient)."""
@@ -125,13 +136,26 @@ def step(j, cuts, gen) -> dict:
 def run(j, st, split, rng, epochs: int, checkpoint) -> None:
     """``epochs`` joint epochs (resumable: ``st["joint_epoch"]`` counts the done ones)."""
     t0 = time.time() - st["seconds"].get("joint", 0.0)
+    for opt, lr in ((j.opt_c, j.pr["joint_lr"]), (j.opt_e, j.pr["joint_encoder_lr"]),
+                    (j.opt_g, j.pr["joint_encoder_lr"]), (j.opt_d, j.pr["joint_encoder_lr"])):
+        if st.get("joint_epoch", 0) == 0:
+            # The earlier stages' moments were gathered on other batches (the controller's
+            # 256 windows, the VAE-GAN's pictures): with them, the joint stage's first steps
+            # on a few windows threw a trained controller's NLL from -4.1 to -3.9 (measured);
+            # fresh moments held it.
+            opt.state.clear()
+        for g in opt.param_groups:
+            g["lr"] = lr
     what = "with the VAE-GAN losses" if j.vaegan else "no VAE-GAN: the controller's loss alone"
     log(f"joint stage: encoder trained through the controller ({what}), {j.batch} windows of "
-        f"{j.pr['window']} ticks a step, {epochs} epochs")
+        f"{j.pr['window']} ticks a step, {epochs} epochs, learning rates: controller "
+        f"{j.pr['joint_lr']:g}, encoder {j.pr['joint_encoder_lr']:g}")
     while st.get("joint_epoch", 0) < epochs:
         e = st.get("joint_epoch", 0)
         j.net.train()
         j.disc.train()
+        if j.vaegan:
+            freeze_batchnorm(j.net.encoder)
         seqs = split.epoch(rng, j.pr["window"], j.per_episode)
         order = rng.permutation(len(seqs))
         gen = torch.Generator().manual_seed(j.seed * 104729 + e)

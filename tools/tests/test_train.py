@@ -609,7 +609,13 @@ def test_the_joint_stage_and_no_vaegan_runs_train_resume_and_export(dataset, tmp
     base = ["--data", dataset, "--preset", "tiny", "--threads", "1", "--armpilot", BIN, "--val", "0.34"]
     # the full network with one joint epoch after its controller
     out = str(tmp_path / "joint")
-    main(base + ["--out", out, "--joint-epochs", "1", "--joint-batch", "2"])
+    main(base + ["--out", out, "--joint-epochs", "1", "--joint-batch", "2", "--joint-lr", "1e-4",
+                 "--joint-encoder-lr", "2e-5"])
+    s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert s["opt_c"]["param_groups"][0]["lr"] == 1e-4 and s["opt_e"]["param_groups"][0]["lr"] == 2e-5
+    # the joint stage starts its optimisers afresh: the controller's moments count its one step
+    # (2 training windows, 2 a step), not the controller stage's
+    assert {float(v["step"]) for v in s["opt_c"]["state"].values()} == {1.0}
     hist = json.load(open(os.path.join(out, "history.json")))
     stages = [h["stage"] for h in hist["history"]]
     assert "vaegan" in stages and stages.count("controller") == 2 and stages.count("joint") == 1
