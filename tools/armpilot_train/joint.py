@@ -48,9 +48,9 @@ def _latents_of(mean, cuts):
 def freeze_batchnorm(encoder) -> None:
     """Fine-tuning a trained encoder: its batch normalisation keeps the running statistics
     the controller's latents were computed with (eval mode) instead of normalising by a
-    batch of a few correlated windows — measured: in train mode the windows' statistics
-    moved the latents so far that the controller's NLL went from −4.1 to −3.0 within 370
-    windows. A seeded encoder (``--no-vaegan``) still learns its statistics."""
+    batch of a few correlated windows (the usual rule for fine-tuning on small batches; not
+    measured apart from the learning rates and moments below, which were what threw the
+    controller's NLL). A seeded encoder (``--no-vaegan``) still learns its statistics."""
     for m in encoder.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
             m.eval()
