@@ -23,7 +23,8 @@ import torch
 
 from .batches import batch_of
 from .data import Sequence, cut
-from .nets import kl_loss, mdn_nll
+from . import vaegan
+from .nets import mdn_nll
 from .util import Progress, log
 
 
@@ -95,28 +96,10 @@ def step(j, cuts, gen) -> dict:
     loss_g = None
     if j.vaegan:
         pick = torch.randperm(x.shape[0], generator=gen)[: pr["vae_batch"]]
-        xs, ms, ls = x[pick], mean[pick], logvar[pick]
-        z = ms + torch.randn(ms.shape, generator=gen) * torch.exp(0.5 * ls)
-        recon = net.generator(z)
-        prior = net.generator(torch.randn(z.shape, generator=gen))
-        dr, _ = disc(xs)
-        dx, _ = disc(recon.detach())
-        dp, _ = disc(prior.detach())
-        ones, zeros = torch.ones_like(dr), torch.zeros_like(dr)
-        loss_d = (j.bce(dr, ones) + j.bce(dx, zeros) + j.bce(dp, zeros)) / 3
-        if loss_d.item() > pr["d_floor"]:  # the VAE-GAN stage's equilibrium rule
-            j.opt_d.zero_grad()
-            loss_d.backward()
-            j.opt_d.step()
-        _, fr = disc(xs)
-        dx, fx = disc(recon)
-        dp, _ = disc(prior)
-        feat = torch.mean((fr.detach() - fx) ** 2)
-        pix = torch.mean((xs - recon) ** 2)
-        gan = (j.bce(dx, ones) + j.bce(dp, ones)) / 2
-        loss_e = nll + kl_loss(ms, ls, cfg.image_size) + pr["feat"] * feat + pr["pixel"] * pix
-        loss_g = pr["feat"] * feat + pr["pixel"] * pix + pr["gan"] * gan
-        out.update(loss_d=loss_d.item(), feature_mse=feat.item(), pixel_mse=pix.item())
+        loss_v, loss_g, stats = vaegan.losses(net, disc, j.bce, pr, x[pick], mean[pick],
+                                              logvar[pick], j.opt_d, cfg.image_size, gen)
+        loss_e = nll + loss_v
+        out.update(stats)
     j.opt_c.zero_grad()
     j.opt_e.zero_grad()
     enc_ctl = list(net.encoder.parameters()) + list(net.controller.parameters())

@@ -8,7 +8,8 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    dataset's pictures: encoder loss KL + feature MSE (the reconstruction compared on the
    discriminator's third conv), generator loss feature MSE - discriminator loss,
    discriminator loss the mean of three cross-entropies (real, reconstruction, prior
-   sample); Adam 1e-4, beta1 0.5, weight decay 1e-5. A reconstruction grid PNG per epoch.
+   sample); Adam 1e-4, beta1 0.5, weight decay 1e-5 (one step: ``vaegan.py``, shared with
+   the joint stage). A reconstruction grid PNG per epoch.
    The sim-cpu preset adds a pixel MSE term (weight ``pixel``), weights the feature and
    GAN terms down (``feat`` 0.1, ``gan`` 0.01: Larsen et al.'s gamma), trains at 5e-4 and
    skips discriminator updates while its loss is under ``d_floor``: with the small budget
@@ -53,15 +54,15 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.export import export_bundle  # noqa: E402
-from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E402
+from armpilot_export.model import ArmPilotNet, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
-                   kl_loss, mdn_nll)
-from . import joint  # noqa: E402
+                   mdn_nll)
+from . import joint, vaegan  # noqa: E402
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
@@ -211,30 +212,7 @@ def main(argv=None) -> None:
             pick = rng.integers(0, len(frames.index), bs)
             x = frames.images([frames.index[i] for i in pick]).to(dev)
             mean, logvar = net.encoder(x)
-            z = Encoder.sample(mean, logvar)
-            recon = net.generator(z)
-            prior = net.generator(torch.randn_like(z))
-            # discriminator
-            dr, _ = disc(x)
-            dx, _ = disc(recon.detach())
-            dp, _ = disc(prior.detach())
-            ones, zeros = torch.ones_like(dr), torch.zeros_like(dr)
-            loss_d = (bce(dr, ones) + bce(dx, zeros) + bce(dp, zeros)) / 3
-            # Equilibrium (Larsen et al.'s code): a discriminator that already wins by far
-            # is not trained further, or the generator gets no useful gradient.
-            if loss_d.item() > pr["d_floor"]:
-                opt_d.zero_grad()
-                loss_d.backward()
-                opt_d.step()
-            # encoder and generator
-            _, fr = disc(x)
-            dx, fx = disc(recon)
-            dp, _ = disc(prior)
-            feat = torch.mean((fr.detach() - fx) ** 2)
-            pix = torch.mean((x - recon) ** 2)
-            gan = (bce(dx, ones) + bce(dp, ones)) / 2  # = minus the discriminator's loss on fakes
-            loss_e = kl_loss(mean, logvar, cfg.image_size) + pr["feat"] * feat + pr["pixel"] * pix
-            loss_g = pr["feat"] * feat + pr["pixel"] * pix + pr["gan"] * gan
+            loss_e, loss_g, stats = vaegan.losses(net, disc, bce, pr, x, mean, logvar, opt_d, cfg.image_size)
             opt_e.zero_grad()
             opt_g.zero_grad()
             loss_e.backward(retain_graph=True, inputs=list(net.encoder.parameters()))
@@ -243,9 +221,9 @@ def main(argv=None) -> None:
             opt_g.step()
             before = st["images"]
             st["images"] += bs
-            info = f"D {loss_d.item():.3f} feat {feat.item():.4f} pix {pix.item():.4f} G {gan.item():.3f}"
-            st["history"].append({"stage": "vaegan", "images": st["images"], "loss_d": loss_d.item(),
-                                  "feature_mse": feat.item(), "pixel_mse": pix.item(), "gan": gan.item()})
+            info = (f"D {stats['loss_d']:.3f} feat {stats['feature_mse']:.4f} pix {stats['pixel_mse']:.4f} "
+                    f"G {stats['gan']:.3f}")
+            st["history"].append({"stage": "vaegan", "images": st["images"], **stats})
             bar.show(st["images"], info)
             if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:
                 st["epoch"] += 1

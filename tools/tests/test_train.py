@@ -595,7 +595,7 @@ def test_a_joint_step_teaches_the_encoder_through_the_controller(dataset):
         gen0 = {k: v.clone() for k, v in net.generator.state_dict().items()}
         gen = torch.Generator().manual_seed(0)
         first = joint.step(j, cuts, gen)
-        assert set(first) == ({"nll", "loss_d", "feature_mse", "pixel_mse"} if vaegan else {"nll"})
+        assert set(first) == ({"nll", "loss_d", "feature_mse", "pixel_mse", "gan"} if vaegan else {"nll"})
         moved = max((net.encoder.state_dict()[k].float() - v.float()).abs().max().item() for k, v in enc0.items())
         assert moved > 0, "the encoder's weights must move"
         same_gen = all(torch.equal(net.generator.state_dict()[k], v) for k, v in gen0.items())
