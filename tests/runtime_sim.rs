@@ -40,6 +40,11 @@ fn run_until(rt: &mut Runtime, until: Duration) -> Vec<(Duration, TickOutcome)> 
         let t = clock.now();
         let o = rt.tick().unwrap();
         let cfg = rt.board().arm.clone();
+        // the top speed over this tick's period (the safety stage's rule, written again)
+        let period = rt.settings().period.as_secs_f64();
+        let max_step = (f64::from(cfg.max_speed_us_per_s) * period)
+            .round()
+            .max(1.0) as i32;
         let now: Vec<u16> = rt.devices().arm.last_commanded().to_vec();
         if o == TickOutcome::Commanded {
             for (i, j) in cfg.joints.iter().enumerate() {
@@ -52,11 +57,7 @@ fn run_until(rt: &mut Runtime, until: Duration) -> Vec<(Duration, TickOutcome)> 
                     j.max_us
                 );
                 let step = (i32::from(now[i]) - i32::from(last[i])).abs();
-                assert!(
-                    step <= i32::from(cfg.max_step_us),
-                    "{} stepped {step} µs in one tick",
-                    j.name
-                );
+                assert!(step <= max_step, "{} stepped {step} µs in one tick", j.name);
             }
         } else if matches!(o, TickOutcome::Stopped(_))
             || (o == TickOutcome::Idle

@@ -251,8 +251,11 @@ fn pty_arm_starts_and_commands_over_the_real_driver() {
     let mut arm = Arm::new(open(&server), cfg.arm.clone()).unwrap();
     let clock = MonotonicClock::new();
     arm.start(&clock).unwrap();
-    arm.command(&[1600.0, 1500.0, 1250.0, 1500.0, 1350.0, f32::NAN], 50)
-        .unwrap();
+    arm.command(
+        &[1600.0, 1500.0, 1250.0, 1500.0, 1350.0, f32::NAN],
+        Duration::from_millis(50),
+    )
+    .unwrap();
     eventually(server.emulator(), "base reaches 1600", |e| {
         e.pulse_at(0) == Some(1600.0)
     });

@@ -15,10 +15,17 @@ use std::time::Duration;
 #[global_allocator]
 static A: CountingAlloc = CountingAlloc;
 
+/// The tests' tick: a model's 4 Hz.
+const TICK: Duration = Duration::from_millis(250);
+
+/// board/sim.toml's arm at 480 µs/s: 120 µs a 250 ms tick, so that a step from home is
+/// limited (the shipped 3600 µs/s allows 900 µs a tick, most of a joint's range).
 fn arm_config() -> ArmConfig {
-    BoardConfig::parse(include_str!("../board/sim.toml"), "board/sim.toml")
+    let mut arm = BoardConfig::parse(include_str!("../board/sim.toml"), "board/sim.toml")
         .unwrap()
-        .arm
+        .arm;
+    arm.max_speed_us_per_s = 480;
+    arm
 }
 
 fn sim() -> (SteppedClock, Arc<Mutex<Emulator>>, Arm<SimBus>) {
@@ -59,11 +66,11 @@ proptest! {
             .map(|(j, f)| j.min_us + ((j.max_us - j.min_us) as f32 * f) as u16)
             .collect();
         let mut out = [0u16; 6];
-        s.apply(&desired, &last, &mut out).unwrap();
+        s.apply(&desired, &last, &mut out, TICK).unwrap();
         for i in 0..6 {
             let j = &cfg.joints[i];
             prop_assert!((j.min_us..=j.max_us).contains(&out[i]), "joint {i}: {} outside limits", out[i]);
-            prop_assert!(out[i].abs_diff(last[i]) <= cfg.max_step_us, "joint {i}: step {} -> {}", last[i], out[i]);
+            prop_assert!(out[i].abs_diff(last[i]) <= s.max_step_us(TICK), "joint {i}: step {} -> {}", last[i], out[i]);
             if !desired[i].is_finite() {
                 prop_assert_eq!(out[i], last[i]);
             }
@@ -77,7 +84,7 @@ proptest! {
         let mut last = [start; 6];
         let mut out = [0u16; 6];
         for _ in 0..20 {
-            s.apply(&[target; 6], &last, &mut out).unwrap();
+            s.apply(&[target; 6], &last, &mut out, TICK).unwrap();
             last = out;
         }
         prop_assert!((f32::from(last[1]) - target).abs() <= 0.5);
@@ -138,7 +145,7 @@ fn command_clamps_limits_and_step_and_uses_period() {
     let n_before = emu.lock().unwrap().stats().moves;
     arm.command(
         &[f32::NAN, 9999.0, -5.0, 1550.0, 1350.0, f32::INFINITY],
-        250,
+        TICK,
     )
     .unwrap();
     // base holds, shoulder +120, elbow -120, wrist +50.
@@ -163,10 +170,10 @@ fn command_clamps_limits_and_step_and_uses_period() {
 #[test]
 fn command_before_start_is_refused() {
     let (_clock, emu, mut arm) = sim();
-    let e = arm.command(&[1500.0; 6], 250).unwrap_err();
+    let e = arm.command(&[1500.0; 6], TICK).unwrap_err();
     assert!(matches!(e, ServoError::NotStarted { .. }), "{e}");
     assert!(matches!(
-        arm.command(&[1500.0; 3], 250),
+        arm.command(&[1500.0; 3], TICK),
         Err(ServoError::NotStarted { .. })
     ));
     assert_eq!(emu.lock().unwrap().stats().moves, 0);
@@ -177,7 +184,7 @@ fn wrong_joint_count_is_an_error_not_a_panic() {
     let (clock, _emu, mut arm) = sim();
     arm.start(&clock).unwrap();
     assert!(matches!(
-        arm.command(&[1500.0; 5], 250),
+        arm.command(&[1500.0; 5], TICK),
         Err(ServoError::Invalid { .. })
     ));
     assert_eq!(arm.state(), ArmState::Ready);
@@ -189,7 +196,7 @@ fn link_down_refuses_then_recovers_and_rehomes_before_commands() {
     arm.set_reconnect_interval(Duration::from_millis(1000));
     arm.start(&clock).unwrap();
     for _ in 0..5 {
-        arm.command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], 250)
+        arm.command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], TICK)
             .unwrap();
         clock.advance(Duration::from_millis(250));
     }
@@ -197,12 +204,12 @@ fn link_down_refuses_then_recovers_and_rehomes_before_commands() {
     let link = arm.bus().link();
     link.set_link_down(true);
     let e = arm
-        .command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], 250)
+        .command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], TICK)
         .unwrap_err();
     assert!(matches!(e, ServoError::Write { .. }), "{e}");
     assert_eq!(arm.state(), ArmState::LinkDown);
     let moves = emu.lock().unwrap().stats().moves;
-    let e = arm.command(&[1500.0; 6], 250).unwrap_err();
+    let e = arm.command(&[1500.0; 6], TICK).unwrap_err();
     assert!(matches!(e, ServoError::LinkDown { .. }), "{e}");
     assert!(e.to_string().contains("ssc32-emulator"), "{e}");
     assert!(!arm.try_recover(&clock).unwrap(), "cable still out");
@@ -212,7 +219,7 @@ fn link_down_refuses_then_recovers_and_rehomes_before_commands() {
         "within the reconnect interval"
     );
     assert!(matches!(
-        arm.command(&[1500.0; 6], 250),
+        arm.command(&[1500.0; 6], TICK),
         Err(ServoError::LinkDown { .. })
     ));
     assert_eq!(
@@ -226,7 +233,7 @@ fn link_down_refuses_then_recovers_and_rehomes_before_commands() {
     // Re-homed slowly (base 2100 → 1500) before the next command is obeyed.
     assert_eq!(emu.lock().unwrap().pulse_at(0), Some(1500.0));
     assert_eq!(emu.lock().unwrap().move_status(), MoveStatus::Done);
-    arm.command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], 250)
+    arm.command(&[2400.0, 1500.0, 1250.0, 1500.0, 1350.0, 1600.0], TICK)
         .unwrap();
     assert_eq!(
         arm.last_commanded()[0],
@@ -243,11 +250,11 @@ fn replug_between_two_calls_still_needs_reconnect() {
     link.set_link_down(true);
     link.set_link_down(false);
     assert!(matches!(
-        arm.command(&[1500.0; 6], 250),
+        arm.command(&[1500.0; 6], TICK),
         Err(ServoError::Write { .. })
     ));
     assert!(arm.try_recover(&clock).unwrap());
-    arm.command(&[1500.0; 6], 250).unwrap();
+    arm.command(&[1500.0; 6], TICK).unwrap();
 }
 
 #[test]
@@ -265,7 +272,7 @@ fn deaf_board_fails_handshake_with_a_timeout_naming_the_port() {
         arm.try_recover(&clock).unwrap(),
         "a failed start is retried"
     );
-    arm.command(&[1500.0; 6], 250).unwrap();
+    arm.command(&[1500.0; 6], TICK).unwrap();
 }
 
 #[test]
@@ -300,7 +307,7 @@ fn jog_clamps_and_moves_slowly_and_release_goes_limp() {
     arm.release().unwrap();
     assert!((0..6).all(|c| emu.lock().unwrap().pulse_at(c).is_none()));
     assert!(matches!(
-        arm.command(&[1500.0; 6], 250),
+        arm.command(&[1500.0; 6], TICK),
         Err(ServoError::NotStarted { .. })
     ));
     arm.shutdown(&clock).unwrap();
@@ -315,7 +322,7 @@ fn shutdown_releases_only_when_configured() {
     cfg.release_on_shutdown = true;
     let mut arm = Arm::new(SimBus::new(emu.clone()), cfg).unwrap();
     arm.start(&clock).unwrap();
-    arm.command(&[1600.0; 6], 250).unwrap();
+    arm.command(&[1600.0; 6], TICK).unwrap();
     arm.shutdown(&clock).unwrap();
     assert_eq!(emu.lock().unwrap().pulse_at(0), None);
 }
@@ -325,10 +332,10 @@ fn command_allocates_nothing() {
     let (clock, _emu, mut arm) = sim();
     arm.start(&clock).unwrap();
     let desired = [1600.0f32, 1400.0, f32::NAN, 1500.0, 1300.0, 5000.0];
-    arm.command(&desired, 250).unwrap();
+    arm.command(&desired, TICK).unwrap();
     let before = AllocCounts::now();
     for _ in 0..20 {
-        arm.command(&desired, 250).unwrap();
+        arm.command(&desired, TICK).unwrap();
         clock.advance(Duration::from_millis(250));
     }
     assert_eq!(AllocCounts::now().since(before).ours, 0);

@@ -164,6 +164,29 @@ pub enum ConfigError {
     },
 }
 
+/// A field of an older board config that a new one names differently: the error says what
+/// to write instead (serde alone would only say "unknown field").
+fn replaced_field(text: &str) -> Option<FieldError> {
+    let table: toml::Table = text.parse().ok()?;
+    let old = table.get("arm")?.get("max_step_us")?;
+    let hint = old
+        .as_integer()
+        .map(|v| {
+            format!(
+                " (your {v} µs a tick is {} µs/s at a model's 4 Hz, {} at 30 Hz)",
+                v * 4,
+                v * 30
+            )
+        })
+        .unwrap_or_default();
+    Some(FieldError::new(
+        "arm.max_step_us",
+        format!(
+            "nothing: the per-tick step was replaced by arm.max_speed_us_per_s, a joint's top speed in µs per second whatever the tick rate{hint}; board/al5d.toml ships 3600"
+        ),
+    ))
+}
+
 impl BoardConfig {
     /// Read, parse and validate `path`.
     pub fn load(path: &Path) -> Result<BoardConfig, ConfigError> {
@@ -177,6 +200,12 @@ impl BoardConfig {
 
     /// Parse and validate `text`; `path` is only used in errors.
     pub fn parse(text: &str, path: &str) -> Result<BoardConfig, ConfigError> {
+        if let Some(e) = replaced_field(text) {
+            return Err(ConfigError::Field {
+                path: path.to_string(),
+                source: e,
+            });
+        }
         let cfg: BoardConfig = toml::from_str(text).map_err(|source| ConfigError::Parse {
             path: path.to_string(),
             source,
@@ -279,6 +308,28 @@ mod tests {
     }
 
     #[test]
+    fn an_old_per_tick_step_says_what_replaced_it() {
+        let old = AL5D.replace("max_speed_us_per_s = 3600", "max_step_us = 120");
+        let e = BoardConfig::parse(&old, "old.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("old.toml")
+                && e.contains("arm.max_step_us")
+                && e.contains("arm.max_speed_us_per_s")
+                && e.contains("480 µs/s at a model's 4 Hz"),
+            "{e}"
+        );
+        // beside the new field too: still refused, never silently ignored
+        let both = AL5D.replace(
+            "max_speed_us_per_s = 3600",
+            "max_speed_us_per_s = 3600\nmax_step_us = 120",
+        );
+        let e = BoardConfig::parse(&both, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("arm.max_step_us"), "{e}");
+    }
+
+    #[test]
     fn bad_limits_name_the_field() {
         let bad = AL5D.replacen("min_us = 600", "min_us = 2450", 1);
         let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
@@ -286,16 +337,19 @@ mod tests {
     }
 
     #[test]
-    fn a_step_limit_that_would_turn_the_limit_off_is_refused() {
-        for v in ["0", "2001", "65535"] {
-            let bad = AL5D.replace("max_step_us = 120", &format!("max_step_us = {v}"));
+    fn a_speed_limit_that_would_turn_the_limit_off_is_refused() {
+        for v in ["0", "20001", "65535"] {
+            let bad = AL5D.replace(
+                "max_speed_us_per_s = 3600",
+                &format!("max_speed_us_per_s = {v}"),
+            );
             let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
             assert!(
-                e.contains("arm.max_step_us") && e.contains("1..=2000"),
+                e.contains("arm.max_speed_us_per_s") && e.contains("1..=20000"),
                 "{v}: {e}"
             );
         }
-        let ok = AL5D.replace("max_step_us = 120", "max_step_us = 2000");
+        let ok = AL5D.replace("max_speed_us_per_s = 3600", "max_speed_us_per_s = 20000");
         BoardConfig::parse(&ok, "x.toml").unwrap();
         let bad = AL5D.replace("speed_mm_s = 120.0", "speed_mm_s = -1.0");
         let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();

@@ -8,7 +8,7 @@
 //! every 20,000 ticks; a task is pressed every 50 simulated seconds (tasks in turn; the
 //! task time limit ends each). Reported: resident memory (`/proc/self/statm`) at 20
 //! points, its growth after warm-up (first 2 % of the ticks), safety violations
-//! (commands outside a joint's limits or stepping more than `max_step_us`), the counters.
+//! (commands outside a joint's limits or moving faster than `max_speed_us_per_s`), the counters.
 //!
 //! Resident memory swings by ~20 MiB around each reload (two pipelines are alive while
 //! the new one is prepared), so a sample's value depends on where it falls in the reload
@@ -110,7 +110,10 @@ pub fn soak(ticks: u64) -> Result<()> {
         .iter()
         .map(|j| (j.min_us, j.max_us))
         .collect();
-    let max_step = i32::from(board.arm.max_step_us);
+    // The top speed over one tick (the safety stage's rule, written again: the soak checks it).
+    let max_step = (f64::from(board.arm.max_speed_us_per_s) * rt.settings().period.as_secs_f64())
+        .round()
+        .max(1.0) as i32;
     let mut last: Vec<u16> = rt.devices().arm.last_commanded().to_vec();
     let (mut violations, mut reloads_asked) = (0u64, 0u64);
     let warm = (ticks / 50).max(1);

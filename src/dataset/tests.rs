@@ -12,7 +12,7 @@ fn arm() -> ArmConfig {
         home_us: 1500,
     };
     ArmConfig {
-        max_step_us: 100,
+        max_speed_us_per_s: 400,
         home_speed_us_per_s: 500,
         release_on_shutdown: false,
         joints: vec![j("base", 0), j("gripper", 5)],

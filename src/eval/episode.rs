@@ -287,10 +287,7 @@ impl Episode {
                         return Ok(s);
                     }
                     let desired = board_order(&self.board.arm, &p);
-                    arm.command(
-                        &desired[..self.board.arm.joints.len()],
-                        demo_period.as_millis() as u16,
-                    )?;
+                    arm.command(&desired[..self.board.arm.joints.len()], demo_period)?;
                     s.commanded = true;
                 }
                 Driver::Bundle(rt) => {

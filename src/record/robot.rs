@@ -275,7 +275,7 @@ impl Recorder {
             .is_some();
         let p = self.teleop.step(dt, now, &input);
         let desired = board_order(&self.board.arm, &p);
-        let period = dt.as_millis().clamp(10, 500) as u16;
+        let period = dt.clamp(Duration::from_millis(10), Duration::from_millis(500));
         self.dev
             .arm
             .command(&desired[..self.board.arm.joints.len()], period)

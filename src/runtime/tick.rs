@@ -207,15 +207,10 @@ impl Runtime {
             self.desired[m.board[j]] = m.offset[j] + m.scale[j] * self.y[j];
         }
         let t = Instant::now();
-        let period_ms = self
-            .pipe
-            .settings()
-            .period
-            .as_millis()
-            .min(u128::from(u16::MAX)) as u16;
+        let period = self.pipe.settings().period;
         let n = self.dev.arm.joints().len();
         let (arm, desired) = (&mut self.dev.arm, &self.desired[..n]);
-        let sent = in_device(|| arm.command(desired, period_ms));
+        let sent = in_device(|| arm.command(desired, period));
         stages[Stage::Servo as usize] = t.elapsed();
         self.stats
             .record(Stage::Servo, stages[Stage::Servo as usize]);

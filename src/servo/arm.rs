@@ -29,6 +29,11 @@ use std::time::Duration;
 /// Time between two `Q` polls while waiting for a slow move.
 pub const POLL_INTERVAL: Duration = Duration::from_millis(20);
 
+/// A group move's `T` for a tick of `period`: whole ms, 1..=65535.
+fn period_ms(period: Duration) -> u16 {
+    period.as_millis().clamp(1, u128::from(u16::MAX)) as u16
+}
+
 /// Where the arm stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ArmState {
@@ -131,9 +136,10 @@ impl<B: ServoBus> Arm<B> {
         Ok(())
     }
 
-    /// One control tick: `desired_us` (board order, any f32) through the safety stage, then
-    /// one group move arriving after `period_ms`.
-    pub fn command(&mut self, desired_us: &[f32], period_ms: u16) -> Result<(), ServoError> {
+    /// One control tick of `period`: `desired_us` (board order, any f32) through the safety
+    /// stage (at most `arm.max_speed_us_per_s` × `period` a joint), then one group move
+    /// arriving after `period` (its `T`, in whole ms, at least 1).
+    pub fn command(&mut self, desired_us: &[f32], period: Duration) -> Result<(), ServoError> {
         match self.state {
             ArmState::Ready => {}
             ArmState::LinkDown => {
@@ -149,9 +155,9 @@ impl<B: ServoBus> Arm<B> {
             }
         }
         let mut out = [0u16; MAX_ARM_JOINTS];
-        self.report = self
-            .safety
-            .apply(desired_us, &self.last[..self.n], &mut out[..self.n])?;
+        self.report =
+            self.safety
+                .apply(desired_us, &self.last[..self.n], &mut out[..self.n], period)?;
         let mut targets = [ServoTarget {
             channel: 0,
             pulse_us: 0,
@@ -165,7 +171,7 @@ impl<B: ServoBus> Arm<B> {
             };
         }
         self.bus
-            .group_move(&targets[..self.n], Some(period_ms))
+            .group_move(&targets[..self.n], Some(period_ms(period)))
             .map_err(|e| self.fail(e))?;
         self.last[..self.n].copy_from_slice(&out[..self.n]);
         Ok(())

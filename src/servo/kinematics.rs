@@ -292,7 +292,7 @@ mod tests {
             home_us: centre_us,
         };
         ArmConfig {
-            max_step_us: 120,
+            max_speed_us_per_s: 480,
             home_speed_us_per_s: 300,
             release_on_shutdown: false,
             joints: vec![

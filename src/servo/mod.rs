@@ -269,8 +269,11 @@ pub struct JointConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmConfig {
-    /// Largest change of any joint's pulse within one control tick, in µs.
-    pub max_step_us: u16,
+    /// Top speed of any joint under control (model, teleoperation, recording), in µs of
+    /// pulse per second: the SSC-32U's own speed unit. Each tick a joint may move at most
+    /// this × the tick's period, so the limit means the same at 30 Hz (teleoperation) as at
+    /// a model's 4 Hz.
+    pub max_speed_us_per_s: u16,
     /// Speed of homing moves (start-up, stop, shutdown), in µs per second.
     pub home_speed_us_per_s: u16,
     /// Release (go limp) after homing at shutdown. Off by default: a limp AL5D drops its arm.
@@ -282,8 +285,13 @@ pub struct ArmConfig {
 
 const VALID_BAUDS: [u32; 4] = [9600, 38400, 57600, 115200];
 
-/// The largest `arm.max_step_us` accepted: a servo's whole range (500..=2500 µs).
+/// The largest change of a pulse in one tick, whatever the speed and period: a servo's
+/// whole range (500..=2500 µs).
 pub const MAX_STEP_US: u16 = 2000;
+
+/// The largest `arm.max_speed_us_per_s` accepted: a servo's whole range in a tenth of a
+/// second, faster than any hobby servo turns (more would turn the limit off).
+pub const MAX_SPEED_US_PER_S: u16 = 20_000;
 
 impl SerialConfig {
     /// Check the port, baud rate and timeout.
@@ -316,11 +324,11 @@ impl ArmConfig {
                 format!("1..={MAX_ARM_JOINTS} joints"),
             ));
         }
-        if self.max_step_us == 0 || self.max_step_us > MAX_STEP_US {
+        if self.max_speed_us_per_s == 0 || self.max_speed_us_per_s > MAX_SPEED_US_PER_S {
             return Err(FieldError::new(
-                "arm.max_step_us",
+                "arm.max_speed_us_per_s",
                 format!(
-                    "a step of 1..={MAX_STEP_US} µs per tick ({MAX_STEP_US} is a servo's whole range: more would turn the limit off)"
+                    "a speed of 1..={MAX_SPEED_US_PER_S} µs per second ({MAX_SPEED_US_PER_S} is a servo's whole range in 0.1 s: more would turn the limit off)"
                 ),
             ));
         }

@@ -32,10 +32,10 @@
 //! # Time
 //! [`World::step`] advances one fixed step of [`PHYSICS_HZ`]; the episode driver steps it
 //! on the stepped clock, independent of the control rate. Dynamic bodies use continuous
-//! collision detection, and at the arm's top speed (the safety stage's `max_step_us` per
-//! tick) a fingertip moves less than its radius per step, so nothing tunnels. The same
-//! inputs give the same trajectory bit for bit (rapier is deterministic on one machine;
-//! no parallel solver).
+//! collision detection, and at the arm's top speed (the safety stage's
+//! `max_speed_us_per_s`, 3600 µs/s on the simulated board) a fingertip moves less than its
+//! radius per step, so nothing tunnels. The same inputs give the same trajectory bit for
+//! bit (rapier is deterministic on one machine; no parallel solver).
 
 pub mod build;
 

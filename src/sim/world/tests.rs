@@ -126,7 +126,7 @@ fn closing_beside_an_object_does_not_take_it() {
 
 #[test]
 fn nothing_tunnels_at_the_arms_top_speed() {
-    // 120 µs per tick at 30 Hz is 3600 µs/s: the base sweeps 5.7 rad/s, the tip ~1.7 m/s
+    // board/sim.toml's top speed, 3600 µs/s: the base sweeps 5.7 rad/s, the tip ~1.7 m/s
     // at 300 mm; here 2 m/s (10 mm per step) straight through a plate.
     let plate = Spec {
         kind: Kind::Plate { radius: 60.0 },
