@@ -174,8 +174,8 @@ fn replaced_field(text: &str) -> Option<FieldError> {
         .map(|v| {
             format!(
                 " (your {v} µs a tick is {} µs/s at a model's 4 Hz, {} at 30 Hz)",
-                v * 4,
-                v * 30
+                v.saturating_mul(4),
+                v.saturating_mul(30)
             )
         })
         .unwrap_or_default();
@@ -327,6 +327,17 @@ mod tests {
         );
         let e = BoardConfig::parse(&both, "x.toml").unwrap_err().to_string();
         assert!(e.contains("arm.max_step_us"), "{e}");
+        // any value, any type: an error naming the field, never an overflow
+        for v in [
+            "9223372036854775807",
+            "-9223372036854775808",
+            "\"fast\"",
+            "1.5",
+        ] {
+            let odd = AL5D.replace("max_speed_us_per_s = 3600", &format!("max_step_us = {v}"));
+            let e = BoardConfig::parse(&odd, "x.toml").unwrap_err().to_string();
+            assert!(e.contains("arm.max_speed_us_per_s"), "{v}: {e}");
+        }
     }
 
     #[test]
