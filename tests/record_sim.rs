@@ -135,39 +135,51 @@ fn rows(dir: &Path, n: u32) -> Vec<(u8, Vec<i64>)> {
         .collect()
 }
 
+/// One trial of T3 on one thread: recorded plainly and disturbed, to compare.
+const ONE_TRIAL: [&str; 8] = [
+    "--task",
+    "3",
+    "--episodes",
+    "1",
+    "--seed",
+    "5",
+    "--threads",
+    "1",
+];
+
+/// The first step of `b` flagged PERTURBED (8) and how many are: none in the first second,
+/// and until the first, `b` is `a` (the plain recording of the same trial) step for step.
+fn flagged_after_a_quiet_second(a: &[(u8, Vec<i64>)], b: &[(u8, Vec<i64>)]) -> (usize, usize) {
+    let first = b
+        .iter()
+        .position(|(f, _)| f & 8 != 0)
+        .expect("a flagged step");
+    assert!(
+        first >= 30,
+        "the teacher's alone for the first second (step {first})"
+    );
+    assert_eq!(
+        a[..first],
+        b[..first],
+        "the same demonstration before the first flag"
+    );
+    (first, b.iter().filter(|(f, _)| f & 8 != 0).count())
+}
+
 #[test]
 fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_are_the_teachers() {
     // The same trial recorded plainly and with DART pushes: until the first push the two
     // agree step for step; the pushed steps carry flags::PERTURBED (8) and other pulses.
     let tmp = tempfile::tempdir().unwrap();
     let (plain, pushed) = (tmp.path().join("plain"), tmp.path().join("pushed"));
-    let common = [
-        "--task",
-        "3",
-        "--episodes",
-        "1",
-        "--seed",
-        "5",
-        "--threads",
-        "1",
-    ];
+    let common = ONE_TRIAL;
     ok(record(&plain, &common).output().unwrap());
     ok(record(&pushed, &common)
         .args(["--perturb-us", "60"])
         .output()
         .unwrap());
     let (a, b) = (rows(&plain, 0), rows(&pushed, 0));
-    let first = b
-        .iter()
-        .position(|(f, _)| f & 8 != 0)
-        .expect("a pushed step");
-    assert!(first >= 30, "quiet for the first second (step {first})");
-    assert_eq!(
-        a[..first],
-        b[..first],
-        "the same demonstration before the push"
-    );
-    let n_pushed = b.iter().filter(|(f, _)| f & 8 != 0).count();
+    let (first, n_pushed) = flagged_after_a_quiet_second(&a, &b);
     assert!(
         n_pushed > b.len() / 10 && n_pushed < b.len() * 3 / 5,
         "{n_pushed} of {} steps pushed",
@@ -182,6 +194,89 @@ fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_a
     assert!(s.contains("1 episodes, every step ok"), "{s}");
     let meta = std::fs::read_to_string(pushed.join("episodes/000000/episode.json")).unwrap();
     assert!(meta.contains("sim-scripted-perturbed"), "{meta}");
+}
+
+#[test]
+fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_bring_it_back() {
+    // The same trial recorded plainly and with the shipped policy taking over: until the
+    // first takeover the two agree step for step; the policy's steps carry
+    // flags::PERTURBED (8) and its commands, not the demonstrator's; the gripper stays the
+    // demonstrator's; the steps between are the demonstrator's and the episode still
+    // ends; the same recording twice is byte for byte the same.
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, taken, again) = (
+        tmp.path().join("plain"),
+        tmp.path().join("taken"),
+        tmp.path().join("again"),
+    );
+    let common = ONE_TRIAL;
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    ok(record(&plain, &common).output().unwrap());
+    for d in [&taken, &again] {
+        ok(record(d, &common)
+            .args(["--takeover", bundle.to_str().unwrap()])
+            .output()
+            .unwrap());
+    }
+    let (a, b) = (rows(&plain, 0), rows(&taken, 0));
+    let (first, n_taken) = flagged_after_a_quiet_second(&a, &b);
+    assert!(
+        n_taken > b.len() / 5 && n_taken < b.len() * 4 / 5,
+        "{n_taken} of {} steps the policy's",
+        b.len()
+    );
+    assert!(
+        b.len() - n_taken > b.len() / 5,
+        "the teacher drives between the takeovers"
+    );
+    let end = b[first..]
+        .iter()
+        .position(|(f, _)| f & 8 == 0)
+        .map_or(b.len(), |k| first + k);
+    let differ = (first..end.min(a.len()))
+        .filter(|&k| a[k].1[..5] != b[k].1[..5])
+        .count();
+    assert!(
+        differ > (end - first) / 2,
+        "the policy moves the arm its own way ({differ} of {} steps)",
+        end - first
+    );
+    assert_eq!(
+        episode_files(&taken),
+        episode_files(&again),
+        "drawn from the seed"
+    );
+    let s = ok(dataset("check", &taken));
+    assert!(s.contains("1 episodes, every step ok"), "{s}");
+    let meta = std::fs::read_to_string(taken.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("sim-scripted-takeover"), "{meta}");
+}
+
+#[test]
+fn record_refuses_a_takeover_bundle_it_cannot_load_and_a_takeover_off_the_simulator() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let none = tmp.path().join("no-bundle");
+    let o = record(&d, &["--takeover", none.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--takeover") && e.contains("no-bundle"),
+        "names the flag and the bundle: {e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+    assert!(!d.exists(), "nothing written");
+    let o = common::armpilot()
+        .args(["record", "--out", d.to_str().unwrap(), "--takeover"])
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("need --sim"), "{e}");
+    assert!(!d.exists(), "nothing written");
 }
 
 #[test]

@@ -49,6 +49,11 @@ pub struct RecordArgs {
     /// joint; DART) and flag the pushed steps, so a policy learns corrections. 0: never.
     #[arg(long, default_value_t = 0.0)]
     pub perturb_us: f32,
+    /// `--sim`: let this trained bundle take the arm from the demonstrator in bursts of
+    /// 1–3 s (its own mistakes as the disturbance; the demonstrator's way back, the
+    /// targets: DAgger) and flag its steps like the pushes.
+    #[arg(long, value_name = "BUNDLE")]
+    pub takeover: Option<PathBuf>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,
@@ -61,6 +66,11 @@ pub fn record(a: RecordArgs) -> Result<()> {
         return super::record_sim::record_sim(a);
         #[cfg(not(feature = "sim"))]
         bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
+    }
+    if a.takeover.is_some() || a.perturb_us != 0.0 {
+        bail!(
+            "--takeover and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
+        );
     }
     let text = std::fs::read_to_string(&a.config).with_context(|| {
         format!(

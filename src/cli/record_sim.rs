@@ -23,6 +23,17 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.perturb_us
         );
     }
+    if let Some(dir) = &a.takeover {
+        // Refused here, naming the bundle, rather than in the first episode's worker.
+        let board = sim_board_config()?;
+        armpilot::pipeline::prepare(&board, dir, armpilot::pipeline::Origin::CommandLine)
+            .with_context(|| {
+                format!(
+                    "--takeover {}: the bundle cannot drive the simulated board",
+                    dir.display()
+                )
+            })?;
+    }
     let free = dataset::free_bytes(&a.out)
         .with_context(|| format!("--out {}: cannot tell the free space", a.out.display()))?;
     if free < a.min_free_mib.saturating_mul(1 << 20) {
@@ -69,6 +80,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         seed: a.seed,
         threads,
         perturb_us: a.perturb_us,
+        takeover: a.takeover.as_deref(),
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

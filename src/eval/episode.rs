@@ -31,8 +31,10 @@ use std::time::{Duration, Instant};
 
 mod access;
 mod perturb;
+mod takeover;
 
 pub use perturb::Perturbation;
+pub use takeover::Takeover;
 
 /// The task's test must hold this long for a success (an object at rest, not passing by).
 pub const SETTLE: Duration = Duration::from_millis(500);
@@ -137,7 +139,9 @@ pub struct Episode {
     camera: Option<(Box<SimCamera>, FrameBuf)>,
     /// Disturbances of a scripted episode's commands ([`Episode::perturb`]).
     perturbation: Option<Perturbation>,
-    /// The last command was disturbed.
+    /// A bundle policy taking over a scripted episode now and then ([`Episode::take_over`]).
+    takeover: Option<Box<Takeover>>,
+    /// The last command was disturbed (pushed, or the policy's).
     perturbed: bool,
 }
 
@@ -228,6 +232,7 @@ impl Episode {
             times: StepTimes::default(),
             camera: None,
             perturbation: None,
+            takeover: None,
             perturbed: false,
         })
     }
@@ -286,7 +291,17 @@ impl Episode {
                         s.done = self.done;
                         return Ok(s);
                     }
-                    let desired = board_order(&self.board.arm, &p);
+                    let mut desired = board_order(&self.board.arm, &p);
+                    if let Some(tk) = self.takeover.as_mut() {
+                        let frame = self
+                            .camera
+                            .as_ref()
+                            .map(|(_, b)| b)
+                            .filter(|b| b.meta.is_some());
+                        let took =
+                            tk.apply(t.as_secs_f32(), frame, arm.last_commanded(), &mut desired)?;
+                        self.perturbed |= took;
+                    }
                     arm.command(&desired[..self.board.arm.joints.len()], demo_period)?;
                     s.commanded = true;
                 }

@@ -41,6 +41,12 @@ pub enum EvalError {
     /// The scripted buttons cannot be built.
     #[error(transparent)]
     Buttons(#[from] crate::buttons::ButtonError),
+    /// A policy taking over a scripted episode ([`episode::Takeover`]) failed to decide.
+    #[error("the policy taking over: {0}")]
+    Policy(#[from] crate::policy::PolicyError),
+    /// A camera frame could not be made the network's input.
+    #[error(transparent)]
+    Image(#[from] crate::model::image::ImageError),
     /// An episode's picture (`--gif`) cannot be written.
     #[error("episode picture {path}: {source} (is the --gif directory writable, with space left?)")]
     Gif {

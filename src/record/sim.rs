@@ -16,6 +16,7 @@ use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step, flags};
 use crate::eval::{Episode, Policy, episode_seed};
 use crate::model::image::Preprocessor;
 use crate::sim::task::Task;
+use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -33,24 +34,35 @@ pub struct SimPlan<'a> {
     /// σ of the demonstrator's disturbances, µs ([`crate::eval::Perturbation`]; 0: none).
     /// Disturbed steps are flagged [`crate::dataset::flags::PERTURBED`].
     pub perturb_us: f32,
+    /// A bundle that takes the arm over in bursts ([`crate::eval::episode::Takeover`]);
+    /// its steps are flagged [`crate::dataset::flags::PERTURBED`] too.
+    pub takeover: Option<&'a Path>,
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
-/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all).
+/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
+/// bundle `takeover` (if any).
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
     index: u32,
     (task, seed): (Task, u64),
     perturb_us: f32,
+    takeover: Option<&Path>,
 ) -> Result<EpisodeMeta, RecordError> {
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
-    let source = if perturb_us > 0.0 {
+    if perturb_us > 0.0 {
         ep.perturb(perturb_us);
-        "sim-scripted-perturbed"
-    } else {
-        "sim-scripted"
+    }
+    if let Some(dir) = takeover {
+        ep.take_over(dir)?;
+    }
+    let source = match (perturb_us > 0.0, takeover.is_some()) {
+        (false, false) => "sim-scripted",
+        (true, false) => "sim-scripted-perturbed",
+        (false, true) => "sim-scripted-takeover",
+        (true, true) => "sim-scripted-perturbed-takeover",
     };
     let spec = image_spec(board);
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
@@ -113,8 +125,14 @@ pub fn record_all(
                     let Some(&(task, seed)) = jobs.get(i) else {
                         return;
                     };
-                    let r =
-                        record_episode(board, ds, first + i as u32, (task, seed), plan.perturb_us);
+                    let r = record_episode(
+                        board,
+                        ds,
+                        first + i as u32,
+                        (task, seed),
+                        plan.perturb_us,
+                        plan.takeover,
+                    );
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),
                         Err(_) => failed.store(true, Ordering::SeqCst),

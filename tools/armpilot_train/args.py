@@ -114,7 +114,8 @@ def parse(argv=None) -> argparse.Namespace:
                         "motion gets wrong (training only; may change on --resume). 0: all alike")
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
-                        "encoder) instead of recomputing it")
+                        "encoder) instead of recomputing it; with --init-bundle: a latents.pt of a run "
+                        "from the same bundle, whose episodes are not encoded again")
     p.add_argument("--name", default="armpilot-trained")
     p.add_argument("--bias", type=float, default=1.0,
                    help="the bundle's default bias b (manifest [mdn] default_bias; the runtime's "
@@ -142,6 +143,11 @@ def parse(argv=None) -> argparse.Namespace:
                    help="start from another run's state.pt (its VAE-GAN and controller weights): "
                         "skip the vaegan stage, recompute the latents of --data, then train the "
                         "controller --ctl-epochs more epochs (e.g. after recording more demonstrations)")
+    p.add_argument("--init-bundle", metavar="DIR",
+                   help="start from an exported bundle (e.g. ../models/default): its encoder and "
+                        "controller read back from the ONNX files (checked against onnxruntime), "
+                        "the latents of --data computed with its encoder, then --ctl-epochs of the "
+                        "controller; the model arguments must be the bundle's (from_bundle.py)")
     a = p.parse_args(argv)
 
     pr = dict(PRESETS[a.preset])
@@ -170,6 +176,9 @@ def parse(argv=None) -> argparse.Namespace:
                          "from --init-from/--latents-from (their encoder is a VAE-GAN's)")
     if a.no_vaegan and pr["joint_epochs"] == 0:
         raise SystemExit("--no-vaegan with --joint-epochs 0 would train nothing: expected 1 or more")
+    if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
+        raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
+                         "or --no-vaegan (resume the run it started with --resume alone)")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
     if a.mu_scale_us and not a.pose_residual:

@@ -37,6 +37,10 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    alone from a seeded encoder, without the VAE-GAN losses.
 5. ``export``: the bundle through tools/armpilot_export (golden vectors), then
    ``armpilot check`` on it when the binary is found.
+
+``--init-from STATE`` starts from another run's weights; ``--init-bundle DIR`` from an
+exported bundle's (``from_bundle.py``: the encoder and controller read back from the ONNX
+files and checked against onnxruntime), at the latents stage.
 """
 
 from __future__ import annotations
@@ -62,7 +66,7 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import joint, vaegan  # noqa: E402
+from . import from_bundle, joint, vaegan  # noqa: E402
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
@@ -122,6 +126,15 @@ def main(argv=None) -> None:
         log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
+    elif a.init_bundle:
+        from_bundle.load(net, a.init_bundle, mu_scale)
+        st = {"stage": "latents", "images": 0, "epoch": 0, "history": [], "seconds": {},
+              "init_bundle": os.path.abspath(a.init_bundle)}
+        if a.latents_from:  # the latents stage encodes only the episodes it lacks
+            shutil.copyfile(a.latents_from, os.path.join(a.out, "latents.pt"))
+            st["latents_reuse"] = True
+        log(f"initialised the encoder and controller from the bundle {a.init_bundle} (checked "
+            f"against onnxruntime){'; latents from ' + a.latents_from if a.latents_from else ''}")
     elif a.init_from:
         s = torch.load(a.init_from, map_location=dev, weights_only=False)
         theirs = dict(CTL_DEFAULTS, **(s.get("config") or {}))
@@ -244,9 +257,16 @@ def main(argv=None) -> None:
         t0 = time.time()
         net.eval()
         lat = []
+        have = {}  # from --latents-from with --init-bundle: the same encoder, other --data
+        if st.get("latents_reuse") and os.path.exists(lat_path):
+            saved = torch.load(lat_path, weights_only=False)
+            have = dict(zip(saved.get("episodes", []), saved["latents"]))
         bar = Progress("latents episodes", len(split.episodes))
         with torch.no_grad():
             for e, ep in enumerate(split.episodes):
+                if episode_key(ep) in have:
+                    lat.append(have[episode_key(ep)])
+                    continue
                 out = []
                 for i in range(0, len(ep), 256):
                     x = frames.images([(e, k) for k in range(i, min(i + 256, len(ep)))]).to(dev)

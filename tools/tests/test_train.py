@@ -344,6 +344,45 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
         assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
 
 
+def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(dataset, tmp_path):
+    import onnxruntime as ort
+    from armpilot_train import from_bundle
+    model = ["--preset", "tiny", "--threads", "1", "--pose-input", "--pose-residual", "--mu-scale-us",
+             "40", "--pose-gain", "10", "--motion-input", "--val", "0.34", "--armpilot", BIN]
+    first = str(tmp_path / "first")
+    main(["--data", dataset, "--out", first] + model)
+    src = os.path.join(first, "bundle")
+    # the imported networks compute what onnxruntime computes from the files
+    net = init_seeded(ArmPilotNet(Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True,
+                                         pose_center=0.75, pose_gain=10.0, motion_input=True)), 7)
+    from_bundle.load(net, src, 40 / 2000)
+    fold_mu_scale(net.controller, 40 / 2000)
+    assert from_bundle.check(net, src) < 1e-4
+    # a run from it: no controller epochs, so its bundle is the same function
+    out = str(tmp_path / "from")
+    main(["--data", dataset, "--out", out, "--init-bundle", src, "--ctl-epochs", "0"] + model)
+    st = torch.load(os.path.join(out, "state.pt"), weights_only=False)["run"]
+    assert st["init_bundle"] == os.path.abspath(src) and "vaegan" not in st["seconds"]
+    new = os.path.join(out, "bundle")
+    r = subprocess.run([BIN, "check", new], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    img = np.random.default_rng(1).uniform(-1, 1, (1, 3, 128, 128)).astype(np.float32)
+    a, b = (ort.InferenceSession(os.path.join(d, "encoder.onnx"), opts).run(None, {"image": img})[0]
+            for d in (src, new))
+    assert np.abs(a - b).max() < 1e-4
+    # a bundle of another architecture is refused, naming the file
+    with pytest.raises(SystemExit) as e:
+        main(["--data", dataset, "--out", str(tmp_path / "bad"), "--init-bundle", src, "--preset", "tiny",
+              "--pose-input", "--pose-residual", "--threads", "1"])
+    assert "controller.onnx" in str(e.value) and "--motion-input" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(["--data", dataset, "--out", str(tmp_path / "none"), "--init-bundle", str(tmp_path / "nope")]
+             + model)
+    assert "nope/encoder.onnx: no such file" in str(e.value)
+
+
 def test_a_run_with_a_future_loss_trains_it_and_resumes_only_with_the_same_ticks(dataset, tmp_path):
     out = str(tmp_path / "run")
     args = ["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--pose-input",

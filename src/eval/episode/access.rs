@@ -1,6 +1,6 @@
 //! The episode's accessors: time, trial, arm, objects, camera frame, runtime.
 
-use super::{Driver, Episode, Outcome, Perturbation, StepTimes, scene_for};
+use super::{Driver, Episode, Outcome, Perturbation, StepTimes, Takeover, scene_for};
 use crate::board::BoardConfig;
 use crate::camera::{Camera, FrameBuf};
 use crate::clock::Clock;
@@ -58,7 +58,20 @@ impl Episode {
         }
     }
 
-    /// The last scripted command was disturbed ([`perturb`](Self::perturb)).
+    /// Let the bundle at `dir` take the arm of a scripted episode in bursts from now on
+    /// ([`Takeover`]: the policy's own mistakes as the disturbance, the demonstrator's way
+    /// back as the targets). Needs the camera ([`attach_camera`](Self::attach_camera)).
+    /// A bundle's episode is not taken over (this does nothing there).
+    pub fn take_over(&mut self, dir: &std::path::Path) -> Result<(), EvalError> {
+        if matches!(self.driver, Driver::Scripted(..)) {
+            let tk = Takeover::new(&self.board, dir, self.task, self.seed)?;
+            self.takeover = Some(Box::new(tk));
+        }
+        Ok(())
+    }
+
+    /// The last scripted command was disturbed ([`perturb`](Self::perturb)) or the
+    /// policy's ([`take_over`](Self::take_over)).
     pub fn last_perturbed(&self) -> bool {
         self.perturbed
     }

@@ -1,0 +1,147 @@
+//! A trained policy takes the arm from the scripted demonstrator now and then, so a
+//! recording shows how to come back from *that policy's* mistakes (DAgger's idea, Ross et
+//! al. 2011, in the form of HG-DAgger, Kelly et al. 2019: the learner drives, the teacher
+//! takes over and its corrections are the labels).
+//!
+//! DART's pushes ([`super::Perturbation`]) are random offsets; a policy trained on them
+//! still drifts to where *it* goes wrong — the average place of the demonstrations rather
+//! than this trial's (docs/results.md). [`Takeover`] runs the bundle through the same
+//! preprocessing, encoder, controller and sampler as the runtime, at the bundle's rate, on
+//! the simulated camera's frames, from the episode's start to its end, so its LSTM has the
+//! whole episode behind it as on the robot (its pose block is the arm's last command,
+//! whoever gave it). In bursts of [`BURST_S`] after quiet gaps of [`GAP_S`] its command,
+//! held between its ticks, replaces the demonstrator's on the arm joints (the gripper
+//! stays the demonstrator's: a policy that drops what it carries leaves nothing to show);
+//! the safety stage limits it like any command. When a burst ends the demonstrator, which
+//! sees the world's ground truth and plans again, brings the arm back. The recorder flags
+//! the policy's steps [`crate::dataset::flags::PERTURBED`], so a trainer uses their
+//! pictures and poses as inputs and learns the corrections as targets. Bursts, sampling
+//! and the policy's RNG are drawn from the episode's seed: a recording stays the same on
+//! any machine.
+
+use crate::board::BoardConfig;
+use crate::camera::FrameBuf;
+use crate::eval::EvalError;
+use crate::model::manifest::MAX_JOINTS;
+use crate::pipeline::{self, Origin, Pipeline};
+use crate::rng::Rng;
+use crate::sim::task::Task;
+use std::path::Path;
+
+/// Quiet time between takeovers, seconds (uniform within).
+pub const GAP_S: (f32, f32) = (1.5, 3.5);
+/// Length of a takeover, seconds (uniform within).
+pub const BURST_S: (f32, f32) = (0.5, 1.5);
+
+/// A bundle policy that takes over a scripted episode in bursts (see the module docs).
+#[derive(Debug)]
+pub struct Takeover {
+    pipe: Pipeline,
+    period_s: f32,
+    next_tick: f32,
+    rng: Rng,
+    start: f32,
+    end: f32,
+    /// The policy's last command, pulses in the board's joint order.
+    desired: [f32; MAX_JOINTS],
+    /// `desired` holds a command (the policy has ticked at least once).
+    ready: bool,
+    /// Board index of the gripper (never taken over), if the arm has one.
+    gripper: Option<usize>,
+}
+
+impl Takeover {
+    /// The bundle at `dir` made ready for `board` (its golden replay included), running
+    /// `task` with its sampler seeded from the trial's `seed`.
+    pub fn new(
+        board: &BoardConfig,
+        dir: &Path,
+        task: Task,
+        seed: u64,
+    ) -> Result<Takeover, EvalError> {
+        let mut board = board.clone();
+        board.control.seed = seed;
+        let mut pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
+        pipe.policy.reset(task.index())?;
+        let mut rng = Rng::new(seed ^ 0x7A4E_0FE5_0000_DA66);
+        let start = uniform(&mut rng, GAP_S);
+        let end = start + uniform(&mut rng, BURST_S);
+        Ok(Takeover {
+            period_s: pipe.settings().period.as_secs_f32(),
+            pipe,
+            next_tick: 0.0,
+            rng,
+            start,
+            end,
+            desired: [0.0; MAX_JOINTS],
+            ready: false,
+            gripper: board.arm.joint_index("gripper"),
+        })
+    }
+
+    /// At `t` seconds into the episode, with the camera's newest `frame` and the pulses
+    /// last commanded (board order): tick the policy when its tick is due, then overwrite
+    /// the arm joints of `desired` (the demonstrator's command, board order) with the
+    /// policy's during a takeover. Returns whether it did. Call with increasing `t`.
+    pub fn apply(
+        &mut self,
+        t: f32,
+        frame: Option<&FrameBuf>,
+        commanded: &[u16],
+        desired: &mut [f32],
+    ) -> Result<bool, EvalError> {
+        if t >= self.next_tick
+            && let Some(frame) = frame
+        {
+            self.tick(frame, commanded)?;
+            self.next_tick += self.period_s;
+            while self.next_tick <= t {
+                self.next_tick += self.period_s;
+            }
+        }
+        while t >= self.end {
+            let from = self.end;
+            self.start = from + uniform(&mut self.rng, GAP_S);
+            self.end = self.start + uniform(&mut self.rng, BURST_S);
+        }
+        if !self.ready || t < self.start {
+            return Ok(false);
+        }
+        for (i, d) in desired.iter_mut().enumerate().take(MAX_JOINTS) {
+            if Some(i) != self.gripper {
+                *d = self.desired[i];
+            }
+        }
+        Ok(true)
+    }
+
+    /// One policy tick, as the runtime's: preprocessing, the pose block, encoder, the
+    /// joint steps with the bias, the manifest's pulse mapping.
+    fn tick(&mut self, frame: &FrameBuf, commanded: &[u16]) -> Result<(), EvalError> {
+        let pipe = &mut self.pipe;
+        pipe.pre.run(frame, &mut pipe.image)?;
+        if pipe.policy.wants_pose() {
+            let mut pose = [0.0f32; MAX_JOINTS];
+            pipe.map.pose_of(commanded, &mut pose);
+            pipe.policy.set_pose(&pose);
+        }
+        let mut y = [0.0f32; MAX_JOINTS];
+        pipe.policy.tick(&pipe.image, &mut y)?;
+        let m = &pipe.map;
+        for (j, v) in y.iter().enumerate().take(m.n) {
+            self.desired[m.board[j]] = m.offset[j] + m.scale[j] * v;
+        }
+        // Board joints the model does not drive hold where they were commanded.
+        for (i, d) in self.desired.iter_mut().enumerate() {
+            if !m.board[..m.n].contains(&i) {
+                *d = commanded.get(i).map_or(0.0, |&p| f32::from(p));
+            }
+        }
+        self.ready = true;
+        Ok(())
+    }
+}
+
+fn uniform(rng: &mut Rng, (lo, hi): (f32, f32)) -> f32 {
+    lo + (hi - lo) * rng.uniform() as f32
+}
