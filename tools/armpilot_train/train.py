@@ -266,6 +266,7 @@ def main(argv=None) -> None:
             for e, ep in enumerate(split.episodes):
                 if episode_key(ep) in have:
                     lat.append(have[episode_key(ep)])
+                    st["latents_reused"] = st.get("latents_reused", 0) + 1
                     continue
                 out = []
                 for i in range(0, len(ep), 256):

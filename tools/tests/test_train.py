@@ -372,6 +372,14 @@ def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(
     a, b = (ort.InferenceSession(os.path.join(d, "encoder.onnx"), opts).run(None, {"image": img})[0]
             for d in (src, new))
     assert np.abs(a - b).max() < 1e-4
+    # a second run from it reuses the first's latents (the same encoder), episode by episode
+    reuse = str(tmp_path / "reuse")
+    main(["--data", dataset, "--out", reuse, "--init-bundle", src, "--ctl-epochs", "0",
+          "--latents-from", os.path.join(out, "latents.pt")] + model)
+    a, b = (torch.load(os.path.join(d, "latents.pt"), weights_only=False) for d in (out, reuse))
+    assert a["episodes"] == b["episodes"] and all(torch.equal(x, y) for x, y in zip(a["latents"], b["latents"]))
+    run = torch.load(os.path.join(reuse, "state.pt"), weights_only=False)["run"]
+    assert run["latents_reused"] == len(a["episodes"]) and "latents_reused" not in st
     # a bundle of another architecture is refused, naming the file
     with pytest.raises(SystemExit) as e:
         main(["--data", dataset, "--out", str(tmp_path / "bad"), "--init-bundle", src, "--preset", "tiny",
