@@ -150,6 +150,17 @@ impl JointMap {
         map
     }
 
+    /// The pulses of model values `y` (model joint order) written into `out` (board order)
+    /// through the manifest's mapping; board joints the model does not drive are left as
+    /// they are.
+    pub(crate) fn pulses_into(&self, y: &[f32], out: &mut [f32]) {
+        for (j, v) in y.iter().enumerate().take(self.n) {
+            if let Some(o) = out.get_mut(self.board[j]) {
+                *o = self.offset[j] + self.scale[j] * v;
+            }
+        }
+    }
+
     /// The model values of board pulses (`pulses` in board order): the inverse of the
     /// manifest's mapping, what a `pose` feature block takes.
     pub(crate) fn pose_of(&self, pulses: &[u16], out: &mut [f32; MAX_JOINTS]) {

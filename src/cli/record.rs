@@ -49,9 +49,10 @@ pub struct RecordArgs {
     /// joint; DART) and flag the pushed steps, so a policy learns corrections. 0: never.
     #[arg(long, default_value_t = 0.0)]
     pub perturb_us: f32,
-    /// `--sim`: let this trained bundle take the arm from the demonstrator in bursts of
-    /// 1–3 s (its own mistakes as the disturbance; the demonstrator's way back, the
-    /// targets: DAgger) and flag its steps like the pushes.
+    /// `--sim`: let this trained bundle take the arm joints from the demonstrator in bursts
+    /// of 0.5–1.5 s after 1.5–3.5 s of the demonstrator (its own mistakes as the
+    /// disturbance; the demonstrator's way back, the targets: DAgger) and flag its steps
+    /// like the pushes.
     #[arg(long, value_name = "BUNDLE")]
     pub takeover: Option<PathBuf>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.

@@ -202,10 +202,7 @@ impl Runtime {
             }
             return Ok(TickOutcome::Stopped(StopReason::Fault));
         }
-        let m = &self.pipe.map;
-        for j in 0..m.n {
-            self.desired[m.board[j]] = m.offset[j] + m.scale[j] * self.y[j];
-        }
+        self.pipe.map.pulses_into(&self.y, &mut self.desired);
         let t = Instant::now();
         let period = self.pipe.settings().period;
         let n = self.dev.arm.joints().len();

@@ -85,13 +85,13 @@ def load(net: ArmPilotNet, bundle: str, mu_scale: float) -> None:
         c = net.controller
         n, lat = cfg.lstm_cells, cfg.latent_size
         context = _by_shape(ctx, (lat, cfg.lstm_layers * 4 * n), ctx_path, "latent weight")[0]
+        gains = _by_shape(ctl, (4, n), ctl_path, "gate norms")  # gain, shift per layer, in order
         for k, cell in enumerate(c.cells):
             rest = cell.linear.weight.shape[1] - lat
             mats = _by_shape(ctl, (rest, 4 * n), ctl_path, f"layer {k} weight")
             m = mats[sum(1 for cc in c.cells[:k] if cc.linear.weight.shape == cell.linear.weight.shape)]
             w = np.concatenate([context[:, 4 * n * k:4 * n * (k + 1)].T, m.T], axis=1)
             cell.linear.weight.copy_(t(w))
-            gains = _by_shape(ctl, (4, n), ctl_path, "gate norms")  # gain, shift per layer
             for g, ln in enumerate(cell.ln_gates):
                 ln.weight.copy_(t(gains[2 * k][g]))
                 ln.bias.copy_(t(gains[2 * k + 1][g]))

@@ -127,16 +127,11 @@ impl Takeover {
         }
         let mut y = [0.0f32; MAX_JOINTS];
         pipe.policy.tick(&pipe.image, &mut y)?;
-        let m = &pipe.map;
-        for (j, v) in y.iter().enumerate().take(m.n) {
-            self.desired[m.board[j]] = m.offset[j] + m.scale[j] * v;
-        }
         // Board joints the model does not drive hold where they were commanded.
-        for (i, d) in self.desired.iter_mut().enumerate() {
-            if !m.board[..m.n].contains(&i) {
-                *d = commanded.get(i).map_or(0.0, |&p| f32::from(p));
-            }
+        for (d, &p) in self.desired.iter_mut().zip(commanded) {
+            *d = f32::from(p);
         }
+        pipe.map.pulses_into(&y, &mut self.desired);
         self.ready = true;
         Ok(())
     }
