@@ -23,6 +23,7 @@
 
 use crate::board::BoardConfig;
 use crate::board::fit::{self, CompatError};
+use crate::camera::FrameBuf;
 use crate::model::image::{ImageError, Preprocessor};
 use crate::model::manifest::MAX_JOINTS;
 use crate::model::sign::{self, SignatureError};
@@ -87,6 +88,17 @@ pub enum PrepareError {
     /// The warm-up tick failed (a model that cannot run, or samples that are not finite).
     #[error("the warm-up tick failed: {0}")]
     WarmUp(#[from] PolicyError),
+}
+
+/// Why a policy tick outside the runtime's loop ([`Pipeline::command`]) failed.
+#[derive(Debug, Error)]
+pub enum TickError {
+    /// The camera frame could not be made the network's input.
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    /// The models failed, or their samples were not finite.
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
 }
 
 /// Settings resolved from the board config and the manifest.
@@ -218,6 +230,37 @@ impl Pipeline {
     /// The preprocessor for this board's camera.
     pub fn preprocessor(&self) -> &Preprocessor {
         &self.pre
+    }
+
+    /// Start an episode of `task` (0-based): the LSTM's state cleared, the task block set.
+    pub fn reset(&mut self, task: usize) -> Result<(), PolicyError> {
+        self.policy.reset(task)
+    }
+
+    /// One policy tick outside the runtime's loop (the recorders' takeovers), as the
+    /// runtime's tick does it: `frame` preprocessed, the pose block set from `commanded`
+    /// (the pulses last commanded, board order), the encoder and the joint steps sampled
+    /// with the bias, and the pulses written into `desired` (board order) through the
+    /// manifest's mapping — board joints the model does not drive hold `commanded`.
+    pub fn command(
+        &mut self,
+        frame: &FrameBuf,
+        commanded: &[u16],
+        desired: &mut [f32],
+    ) -> Result<(), TickError> {
+        self.pre.run(frame, &mut self.image)?;
+        if self.policy.wants_pose() {
+            let mut pose = [0.0f32; MAX_JOINTS];
+            self.map.pose_of(commanded, &mut pose);
+            self.policy.set_pose(&pose);
+        }
+        let mut y = [0.0f32; MAX_JOINTS];
+        self.policy.tick(&self.image, &mut y)?;
+        for (d, &p) in desired.iter_mut().zip(commanded) {
+            *d = f32::from(p);
+        }
+        self.map.pulses_into(&y, desired);
+        Ok(())
     }
 }
 

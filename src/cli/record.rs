@@ -5,6 +5,7 @@
 use anyhow::{Context, Result, bail};
 use armpilot::board::BoardConfig;
 use armpilot::dataset::{self, Dataset};
+use armpilot::record::assist::{Assist, Driver, HAND_BACK_AFTER};
 use armpilot::record::robot::{Event, Recorder};
 use armpilot::teleop::TeleopInput;
 use std::io::Write;
@@ -55,6 +56,11 @@ pub struct RecordArgs {
     /// like the pushes.
     #[arg(long, value_name = "BUNDLE")]
     pub takeover: Option<PathBuf>,
+    /// On the robot: let this trained bundle drive every recorded episode; move the stick
+    /// (or a motion key) to take over, let go for a second to hand back. The policy's
+    /// steps are flagged, your corrections are the labels (HG-DAgger).
+    #[arg(long, value_name = "BUNDLE")]
+    pub assist: Option<PathBuf>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,
@@ -64,6 +70,12 @@ pub struct RecordArgs {
 pub fn record(a: RecordArgs) -> Result<()> {
     if a.sim {
         #[cfg(feature = "sim")]
+        if let Some(b) = &a.assist {
+            bail!(
+                "--assist {} is for the robot (a person takes over); in the simulator use --takeover",
+                b.display()
+            );
+        }
         return super::record_sim::record_sim(a);
         #[cfg(not(feature = "sim"))]
         bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
@@ -98,6 +110,14 @@ pub fn record(a: RecordArgs) -> Result<()> {
     } else {
         a.tasks.iter().map(String::as_str).collect()
     };
+    // Before any device opens: a bundle that cannot assist is refused with the arm still.
+    let assist = match &a.assist {
+        Some(dir) => {
+            let tasks: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+            Some(Assist::new(&board, dir, &tasks)?)
+        }
+        None => None,
+    };
     let input: Box<dyn TeleopInput> = match (&a.keyboard, &a.gamepad) {
         (Some(tty), _) => Box::new(armpilot::teleop::keyboard::Keyboard::open(Some(tty))?),
         (None, Some(dev)) => Box::new(armpilot::teleop::gamepad::Gamepad::open(Some(dev.clone()))?),
@@ -122,6 +142,14 @@ pub fn record(a: RecordArgs) -> Result<()> {
     );
     let devices = armpilot::runtime::devices::open_real(&board)?;
     let mut rec = Recorder::new(board, devices, input, ds, min_free)?;
+    if let Some(assist) = assist {
+        eprint!(
+            "--assist {}: the policy drives each episode; move to take over, let go {} s to hand back\r\n",
+            assist.pipeline().dir().display(),
+            HAND_BACK_AFTER.as_secs_f32()
+        );
+        rec = rec.with_assist(assist);
+    }
     let term = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, term.clone()).context("installing the signal handler")?;
@@ -174,6 +202,11 @@ fn status_line(rec: &Recorder) {
             bytes as f64 / 1e6
         ),
         None => "idle".to_string(),
+    };
+    let state = match rec.driver() {
+        Some(Driver::Policy) => format!("{state} · policy driving"),
+        Some(Driver::Operator) => format!("{state} · you drive"),
+        None => state,
     };
     let free = rec.free_bytes();
     let free = if free == u64::MAX {

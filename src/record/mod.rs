@@ -2,7 +2,8 @@
 //!
 //! - [`robot`]: teleoperation on the robot (a gamepad or the keyboard through the inverse
 //!   kinematics, `crate::teleop`), the task buttons and the input's keys controlling the
-//!   episodes.
+//!   episodes; [`assist`] (`--assist BUNDLE`): a trained policy drives each episode and
+//!   the operator takes over where it errs, their corrections the labels (HG-DAgger).
 //! - `sim` (feature `sim`): the scripted demonstrators of the simulated tasks drive the arm at 30 Hz;
 //!   each step's camera frame goes through the real preprocessing (crop, area-averaging
 //!   resize: [`crate::model::image::Preprocessor::run_rgb`]) and is stored with the pulses
@@ -13,6 +14,7 @@
 //! crop of the dataset ([`image_spec`]): the trainer reads exactly what the runtime's
 //! preprocessing will give the network on the robot.
 
+pub mod assist;
 pub mod robot;
 #[cfg(feature = "sim")]
 pub mod sim;
@@ -57,6 +59,12 @@ pub enum RecordError {
     /// The arm (its servo controller) failed.
     #[error(transparent)]
     Servo(#[from] crate::servo::ServoError),
+    /// `--assist`: the policy failed to decide (its frame, its models or its samples).
+    #[error("the assisting policy: {0}")]
+    Assist(#[from] crate::pipeline::TickError),
+    /// `--assist`: the policy could not start an episode.
+    #[error("the assisting policy: {0}")]
+    AssistStart(#[from] crate::policy::PolicyError),
 }
 
 /// The preprocessing of a recording: the dataset's size, the board's `camera.crop` (or

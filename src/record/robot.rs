@@ -14,6 +14,7 @@
 //! recording, idle otherwise. Recording refuses to start, and stops (keeping the
 //! episode), when the dataset's disk has less than `min_free` left.
 
+use super::assist::{Assist, Driver};
 use super::{RecordError, image_spec};
 use crate::board::BoardConfig;
 use crate::buttons::{ButtonEvent, LedState};
@@ -21,7 +22,7 @@ use crate::camera::FrameBuf;
 use crate::dataset::{Dataset, EpisodeWriter, Outcome, Step, flags, free_bytes};
 use crate::model::image::Preprocessor;
 use crate::runtime::Devices;
-use crate::servo::kinematics::{ArmModel, board_order, home_pulses};
+use crate::servo::kinematics::{ArmModel, board_order, home_pulses, names_order};
 use crate::teleop::{Action, Teleop, TeleopInput};
 use std::time::Duration;
 
@@ -62,6 +63,10 @@ pub struct Recorder {
     next_disk_check: Duration,
     last_tick: Option<Duration>,
     free: u64,
+    /// `--assist`: the policy that drives recorded episodes until the operator takes over.
+    assist: Option<Assist>,
+    /// The policy commanded the arm this tick (its step is flagged).
+    policy_drove: bool,
 }
 
 impl Recorder {
@@ -99,7 +104,22 @@ impl Recorder {
             next_disk_check: Duration::ZERO,
             last_tick: None,
             free: u64::MAX,
+            assist: None,
+            policy_drove: false,
         })
+    }
+
+    /// Let `assist`'s policy drive every recorded episode until the operator takes over
+    /// (`record --assist`; see [`super::assist`]).
+    pub fn with_assist(mut self, assist: Assist) -> Recorder {
+        self.assist = Some(assist);
+        self
+    }
+
+    /// Who drives the arm now: `None` when no assisted episode is being recorded.
+    pub fn driver(&self) -> Option<Driver> {
+        self.writer.as_ref()?;
+        self.assist.as_ref().map(Assist::driver)
     }
 
     /// The dataset.
@@ -136,7 +156,14 @@ impl Recorder {
         }
         self.task = task;
         let n = self.ds.next_index()?;
-        let w = self.ds.begin(n, task, "teleop", None)?;
+        let source = match self.assist.as_mut() {
+            Some(a) => {
+                a.begin(task, self.dev.clock.now())?;
+                "teleop-assist"
+            }
+            None => "teleop",
+        };
+        let w = self.ds.begin(n, task, source, None)?;
         self.writer = Some((w, self.dev.clock.now()));
         self.pending_flags = 0;
         Ok(Event::Started(n))
@@ -216,7 +243,10 @@ impl Recorder {
         }
         self.pre.run_rgb(&self.frame, &mut self.rgb)?;
         let t = self.dev.clock.now() - *t0;
-        let flags = std::mem::take(&mut self.pending_flags);
+        let mut flags = std::mem::take(&mut self.pending_flags);
+        if self.policy_drove {
+            flags |= flags::PERTURBED;
+        }
         w.push(&Step {
             t,
             pulses: self.dev.arm.last_commanded(),
@@ -273,13 +303,36 @@ impl Recorder {
             .latest(&mut self.frame)
             .map_err(RecordError::from)?
             .is_some();
-        let p = self.teleop.step(dt, now, &input);
-        let desired = board_order(&self.board.arm, &p);
-        let period = dt.clamp(Duration::from_millis(10), Duration::from_millis(500));
-        self.dev
-            .arm
-            .command(&desired[..self.board.arm.joints.len()], period)
-            .map_err(RecordError::from)?;
+        let n = self.board.arm.joints.len();
+        let drove = std::mem::take(&mut self.policy_drove);
+        if let (Some(a), Some(_)) = (self.assist.as_mut(), self.writer.as_ref()) {
+            let moves = self.teleop.moves(now, &input);
+            let mut commanded = [0u16; 8];
+            let last = self.dev.arm.last_commanded();
+            commanded[..last.len()].copy_from_slice(last);
+            if let Some((desired, period)) =
+                a.step(now, &self.frame, fresh, &commanded[..n], moves)?
+            {
+                self.dev
+                    .arm
+                    .command(desired, period)
+                    .map_err(RecordError::from)?;
+                self.policy_drove = true;
+            } else if drove {
+                // The operator takes the arm from where the policy left it.
+                self.teleop
+                    .reset(names_order(&self.board.arm, &commanded[..n]));
+            }
+        }
+        if !self.policy_drove {
+            let p = self.teleop.step(dt, now, &input);
+            let desired = board_order(&self.board.arm, &p);
+            let period = dt.clamp(Duration::from_millis(10), Duration::from_millis(500));
+            self.dev
+                .arm
+                .command(&desired[..n], period)
+                .map_err(RecordError::from)?;
+        }
         if fresh {
             self.record_step()?;
         }

@@ -210,6 +210,18 @@ pub fn board_order(arm: &ArmConfig, p: &[f32; 6]) -> [f32; 8] {
     out
 }
 
+/// Pulses in the board's joint order → [`JOINT_NAMES`] order (1500 µs for a name the
+/// board lacks): the inverse of [`board_order`].
+pub fn names_order(arm: &ArmConfig, pulses: &[u16]) -> [f32; 6] {
+    JOINT_NAMES.map(|n| {
+        arm.joints
+            .iter()
+            .position(|j| j.name == n)
+            .and_then(|k| pulses.get(k))
+            .map_or(1500.0, |&p| f32::from(p))
+    })
+}
+
 /// Forward kinematics.
 pub fn forward(a: &JointAngles) -> ArmPoints {
     let (sy, cy) = a.base.sin_cos();

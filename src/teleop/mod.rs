@@ -224,6 +224,17 @@ impl Teleop {
         *self = Teleop::new(self.cfg, self.model.clone(), pulses);
     }
 
+    /// Whether `input` moves the arm at `now`: a velocity or the fingers' away from zero,
+    /// reported within `hold_after` (what `record --assist` takes as the operator taking
+    /// over).
+    pub fn moves(&self, now: Duration, input: &Input) -> bool {
+        let fresh = input
+            .last_event
+            .is_some_and(|t| now.saturating_sub(t) <= self.cfg.hold_after);
+        let live = |x: f32| x.is_finite() && x != 0.0;
+        fresh && (input.velocity.iter().any(|&v| live(v)) || live(input.grip))
+    }
+
     /// Move by `input` for `dt` (held when the input is older than `hold_after`) and give
     /// the pulses (µs, `JOINT_NAMES` order) of the new pose, or of the last pose the arm
     /// could reach.
@@ -246,10 +257,15 @@ impl Teleop {
         let w = &c.workspace;
         let mut t = self.target;
         for k in 0..3 {
-            t.tip[k] = (t.tip[k] + v[k] * c.speed_mm_s * dt).clamp(w[k], w[k + 3]);
+            t.tip[k] = bounded(t.tip[k], v[k] * c.speed_mm_s * dt, w[k], w[k + 3]);
         }
-        t.pitch = (t.pitch + v[3] * c.pitch_rad_s * dt).clamp(-std::f32::consts::FRAC_PI_2, 0.5);
-        t.roll = (t.roll + v[4] * c.roll_rad_s * dt).clamp(-1.5, 1.5);
+        t.pitch = bounded(
+            t.pitch,
+            v[3] * c.pitch_rad_s * dt,
+            -std::f32::consts::FRAC_PI_2,
+            0.5,
+        );
+        t.roll = bounded(t.roll, v[4] * c.roll_rad_s * dt, -1.5, 1.5);
         let g = if input.grip.is_finite() {
             input.grip.clamp(-1.0, 1.0)
         } else {
@@ -266,6 +282,13 @@ impl Teleop {
         }
         self.pulses
     }
+}
+
+/// `x + dx` kept within `lo..=hi` — or, when `x` is already outside (the arm was put
+/// there by something else: `record --assist`'s policy), no further out than `x`: the
+/// operator can move back in, never out, and taking the arm over does not make it jump.
+fn bounded(x: f32, dx: f32, lo: f32, hi: f32) -> f32 {
+    (x + dx).clamp(lo.min(x), hi.max(x))
 }
 
 #[cfg(test)]

@@ -287,3 +287,32 @@ fn the_teleop_section_is_checked_by_field() {
     let c = TeleopSection::default().config();
     assert_eq!(c.hold_after, Duration::from_millis(500));
 }
+
+#[test]
+fn a_pose_outside_the_workspace_is_kept_and_only_left_inwards() {
+    // What `record --assist` hands over: the policy may have put the tip outside the box.
+    let arm = board_arm();
+    let t = Teleop::new(TeleopConfig::default(), ArmModel::new(&arm), home(&arm));
+    let x0 = t.target().tip[0];
+    let cfg = TeleopConfig {
+        workspace: [0.0, -300.0, -50.0, x0 - 40.0, 300.0, 400.0],
+        ..TeleopConfig::default()
+    };
+    let mut t = Teleop::new(cfg, ArmModel::new(&arm), home(&arm));
+    let go = |v: [f32; 5]| Input {
+        velocity: v,
+        last_event: Some(Duration::ZERO),
+        ..Default::default()
+    };
+    let start = t.step(TICK, Duration::ZERO, &go([0.0, 0.05, 0.0, 0.0, 0.0]));
+    assert!((t.target().tip[0] - x0).abs() < 1e-3, "pulled into the box");
+    within_limits(&arm, &start);
+    for _ in 0..10 {
+        t.step(TICK, Duration::ZERO, &go([1.0, 0.0, 0.0, 0.0, 0.0]));
+    }
+    assert!(t.target().tip[0] <= x0 + 1e-3, "moved further out");
+    for _ in 0..10 {
+        t.step(TICK, Duration::ZERO, &go([-1.0, 0.0, 0.0, 0.0, 0.0]));
+    }
+    assert!(t.target().tip[0] < x0 - 10.0, "could not move back in");
+}

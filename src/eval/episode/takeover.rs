@@ -23,7 +23,7 @@ use crate::board::BoardConfig;
 use crate::camera::FrameBuf;
 use crate::eval::EvalError;
 use crate::model::manifest::MAX_JOINTS;
-use crate::pipeline::{self, Origin, Pipeline};
+use crate::pipeline::{self, Origin, Pipeline, TickError};
 use crate::rng::Rng;
 use crate::sim::task::Task;
 use std::path::Path;
@@ -62,7 +62,7 @@ impl Takeover {
         let mut board = board.clone();
         board.control.seed = seed;
         let mut pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
-        pipe.policy.reset(task.index())?;
+        pipe.reset(task.index())?;
         let mut rng = Rng::new(seed ^ 0x7A4E_0FE5_0000_DA66);
         let start = uniform(&mut rng, GAP_S);
         let end = start + uniform(&mut rng, BURST_S);
@@ -115,23 +115,14 @@ impl Takeover {
         Ok(true)
     }
 
-    /// One policy tick, as the runtime's: preprocessing, the pose block, encoder, the
-    /// joint steps with the bias, the manifest's pulse mapping.
+    /// One policy tick, as the runtime's ([`Pipeline::command`]).
     fn tick(&mut self, frame: &FrameBuf, commanded: &[u16]) -> Result<(), EvalError> {
-        let pipe = &mut self.pipe;
-        pipe.pre.run(frame, &mut pipe.image)?;
-        if pipe.policy.wants_pose() {
-            let mut pose = [0.0f32; MAX_JOINTS];
-            pipe.map.pose_of(commanded, &mut pose);
-            pipe.policy.set_pose(&pose);
-        }
-        let mut y = [0.0f32; MAX_JOINTS];
-        pipe.policy.tick(&pipe.image, &mut y)?;
-        // Board joints the model does not drive hold where they were commanded.
-        for (d, &p) in self.desired.iter_mut().zip(commanded) {
-            *d = f32::from(p);
-        }
-        pipe.map.pulses_into(&y, &mut self.desired);
+        self.pipe
+            .command(frame, commanded, &mut self.desired)
+            .map_err(|e| match e {
+                TickError::Image(e) => EvalError::Image(e),
+                TickError::Policy(e) => EvalError::Policy(e),
+            })?;
         self.ready = true;
         Ok(())
     }
