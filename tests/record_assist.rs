@@ -45,15 +45,17 @@ fn recorder(dir: &Path, board: BoardConfig, input: Vec<(f32, Scripted)>) -> Reco
         .with_assist(assist)
 }
 
-/// Ticks at 30 Hz for `seconds`; who drove at each tick, with its time.
-fn run(r: &mut Recorder, seconds: f32) -> Vec<(f32, Option<Driver>, Event)> {
+/// Ticks at 30 Hz for `seconds`; at each tick its time, who drove, what happened and the
+/// pulses commanded.
+fn run(r: &mut Recorder, seconds: f32) -> Vec<(f32, Option<Driver>, Event, Vec<u16>)> {
     let clock = r.devices().clock.clone();
     let t0 = clock.now();
     let until = t0 + Duration::from_secs_f32(seconds);
     let mut out = vec![];
     while clock.now() < until {
         let e = r.tick().unwrap();
-        out.push(((clock.now() - t0).as_secs_f32(), r.driver(), e));
+        let pulses = r.devices().arm.last_commanded().to_vec();
+        out.push(((clock.now() - t0).as_secs_f32(), r.driver(), e, pulses));
         clock.sleep_until(clock.now() + Duration::from_micros(33_333));
     }
     out
@@ -83,7 +85,7 @@ fn the_policy_drives_until_the_operator_moves_and_drives_again_after_they_let_go
         ticks
             .iter()
             .filter(|(t, ..)| (from..to).contains(t))
-            .map(|(_, d, _)| *d)
+            .map(|(_, d, ..)| *d)
             .collect()
     };
     assert!(
@@ -97,10 +99,27 @@ fn the_policy_drives_until_the_operator_moves_and_drives_again_after_they_let_go
             .all(|d| *d == Some(Driver::Operator))
     );
     assert!(who(5.1, 6.9).iter().all(|d| *d == Some(Driver::Policy)));
-    assert!(matches!(
-        ticks.last().unwrap().2,
-        Event::None | Event::Kept(0, _)
-    ));
+    // The episode ends at 7.0 s with the policy driving: the arm stays where it left it
+    // (the teleoperation takes it from there, not from where the operator let go).
+    let end = ticks
+        .iter()
+        .position(|t| matches!(t.2, Event::Kept(0, _)))
+        .unwrap();
+    for t in &ticks[end..] {
+        let d =
+            t.3.iter()
+                .zip(&ticks[end - 1].3)
+                .map(|(a, b)| a.abs_diff(*b))
+                .max();
+        assert!(
+            d.unwrap() <= 25,
+            "{:.2} s: {:?} after {:?}",
+            t.0,
+            t.3,
+            ticks[end - 1].3
+        );
+    }
+    assert_eq!(ticks[end].1, None);
     r.stop().unwrap();
 
     let ds = r.dataset();

@@ -13,6 +13,10 @@
 //! k / next task (when idle), home (when idle), quit. The LEDs show the task while
 //! recording, idle otherwise. Recording refuses to start, and stops (keeping the
 //! episode), when the dataset's disk has less than `min_free` left.
+//!
+//! With an [`Assist`] ([`Recorder::with_assist`], `--assist BUNDLE`) a trained policy
+//! drives each recorded episode until the operator moves, and again once they let go
+//! (see [`super::assist`]); the steps it drove are flagged `PERTURBED`.
 
 use super::assist::{Assist, Driver};
 use super::{RecordError, image_spec};
@@ -305,11 +309,11 @@ impl Recorder {
             .is_some();
         let n = self.board.arm.joints.len();
         let drove = std::mem::take(&mut self.policy_drove);
+        let mut commanded = [0u16; 8];
+        let last = self.dev.arm.last_commanded();
+        commanded[..last.len()].copy_from_slice(last);
         if let (Some(a), Some(_)) = (self.assist.as_mut(), self.writer.as_ref()) {
             let moves = self.teleop.moves(now, &input);
-            let mut commanded = [0u16; 8];
-            let last = self.dev.arm.last_commanded();
-            commanded[..last.len()].copy_from_slice(last);
             if let Some((desired, period)) =
                 a.step(now, &self.frame, fresh, &commanded[..n], moves)?
             {
@@ -318,13 +322,15 @@ impl Recorder {
                     .command(desired, period)
                     .map_err(RecordError::from)?;
                 self.policy_drove = true;
-            } else if drove {
-                // The operator takes the arm from where the policy left it.
-                self.teleop
-                    .reset(names_order(&self.board.arm, &commanded[..n]));
             }
         }
         if !self.policy_drove {
+            if drove {
+                // The operator takes the arm from where the policy left it (a takeover,
+                // or the episode's end).
+                self.teleop
+                    .reset(names_order(&self.board.arm, &commanded[..n]));
+            }
             let p = self.teleop.step(dt, now, &input);
             let desired = board_order(&self.board.arm, &p);
             let period = dt.clamp(Duration::from_millis(10), Duration::from_millis(500));
