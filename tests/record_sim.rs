@@ -253,6 +253,49 @@ fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_b
 }
 
 #[test]
+fn record_sim_takeover_gripper_gives_the_policy_the_gripper_too() {
+    // T4, where the squeeze is the skill: by default the policy's bursts leave the gripper
+    // to the demonstrator (the same commands as a plain recording in the first burst);
+    // with --takeover-gripper the policy's gripper commands are recorded in them.
+    let tmp = tempfile::tempdir().unwrap();
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    // (Seed 3: a trial whose first burst finds the shipped policy's gripper away from the
+    // demonstrator's — in many it is at the same limit, open or shut.)
+    let mut trial = ONE_TRIAL;
+    trial[1] = "4";
+    trial[5] = "3";
+    let run = |name: &str, extra: &[&str]| {
+        let d = tmp.path().join(name);
+        ok(record(&d, &trial).args(extra).output().unwrap());
+        rows(&d, 0)
+    };
+    let tk = ["--takeover", bundle.to_str().unwrap()];
+    let plain = run("plain", &[]);
+    let taken = run("taken", &tk);
+    let gripped = run("gripped", &[&tk[..], &["--takeover-gripper"]].concat());
+    let (first, _) = flagged_after_a_quiet_second(&plain, &taken);
+    let end = taken[first..]
+        .iter()
+        .position(|(f, _)| f & 8 == 0)
+        .map_or(taken.len(), |k| first + k);
+    let gripper_differs = |x: &[(u8, Vec<i64>)]| {
+        (first..end.min(x.len()).min(plain.len()))
+            .filter(|&k| plain[k].1[5] != x[k].1[5])
+            .count()
+    };
+    assert_eq!(
+        gripper_differs(&taken),
+        0,
+        "the gripper stays the demonstrator's"
+    );
+    assert!(gripped[first].0 & 8 != 0, "the same bursts");
+    assert!(
+        gripper_differs(&gripped) > 0,
+        "--takeover-gripper: the policy's gripper in the first burst"
+    );
+}
+
+#[test]
 fn record_refuses_a_takeover_bundle_it_cannot_load_and_a_takeover_off_the_simulator() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("d");
@@ -276,6 +319,14 @@ fn record_refuses_a_takeover_bundle_it_cannot_load_and_a_takeover_off_the_simula
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("need --sim"), "{e}");
+    assert!(!d.exists(), "nothing written");
+    let o = record(&d, &["--takeover-gripper"]).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--takeover-gripper") && e.contains("--takeover BUNDLE"),
+        "{e}"
+    );
     assert!(!d.exists(), "nothing written");
 }
 

@@ -56,6 +56,10 @@ pub struct RecordArgs {
     /// like the pushes.
     #[arg(long, value_name = "BUNDLE")]
     pub takeover: Option<PathBuf>,
+    /// `--sim --takeover`: the bundle drives the gripper too (the arm joints only by
+    /// default: a dropped object leaves the demonstrator nothing to show).
+    #[arg(long)]
+    pub takeover_gripper: bool,
     /// On the robot: let this trained bundle drive every recorded episode; move the stick
     /// (or a motion key) to take over, let go for a second to hand back. The policy's
     /// steps are flagged, your corrections are the labels (HG-DAgger).
@@ -80,7 +84,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
         #[cfg(not(feature = "sim"))]
         bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
     }
-    if a.takeover.is_some() || a.perturb_us != 0.0 {
+    if a.takeover.is_some() || a.takeover_gripper || a.perturb_us != 0.0 {
         bail!(
             "--takeover and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
         );

@@ -23,6 +23,9 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.perturb_us
         );
     }
+    if a.takeover_gripper && a.takeover.is_none() {
+        bail!("--takeover-gripper: name the bundle that takes over with --takeover BUNDLE");
+    }
     if let Some(dir) = &a.takeover {
         // Refused here, naming the bundle, rather than in the first episode's worker.
         let board = sim_board_config()?;
@@ -81,6 +84,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         threads,
         perturb_us: a.perturb_us,
         takeover: a.takeover.as_deref(),
+        takeover_gripper: a.takeover_gripper,
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

@@ -37,11 +37,13 @@ pub struct SimPlan<'a> {
     /// A bundle that takes the arm over in bursts ([`crate::eval::episode::Takeover`]);
     /// its steps are flagged [`crate::dataset::flags::PERTURBED`] too.
     pub takeover: Option<&'a Path>,
+    /// The takeover drives the gripper too.
+    pub takeover_gripper: bool,
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
 /// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
-/// bundle `takeover` (if any).
+/// bundle `takeover` (if any; the gripper too with `takeover_gripper`).
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
@@ -49,6 +51,7 @@ pub fn record_episode(
     (task, seed): (Task, u64),
     perturb_us: f32,
     takeover: Option<&Path>,
+    takeover_gripper: bool,
 ) -> Result<EpisodeMeta, RecordError> {
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
@@ -56,7 +59,7 @@ pub fn record_episode(
         ep.perturb(perturb_us);
     }
     if let Some(dir) = takeover {
-        ep.take_over(dir)?;
+        ep.take_over(dir, takeover_gripper)?;
     }
     let source = match (perturb_us > 0.0, takeover.is_some()) {
         (false, false) => "sim-scripted",
@@ -132,6 +135,7 @@ pub fn record_all(
                         (task, seed),
                         plan.perturb_us,
                         plan.takeover,
+                        plan.takeover_gripper,
                     );
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),

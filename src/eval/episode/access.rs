@@ -60,11 +60,12 @@ impl Episode {
 
     /// Let the bundle at `dir` take the arm of a scripted episode in bursts from now on
     /// ([`Takeover`]: the policy's own mistakes as the disturbance, the demonstrator's way
-    /// back as the targets). Needs the camera ([`attach_camera`](Self::attach_camera)).
-    /// A bundle's episode is not taken over (this does nothing there).
-    pub fn take_over(&mut self, dir: &std::path::Path) -> Result<(), EvalError> {
+    /// back as the targets), the gripper too with `gripper`. Needs the camera
+    /// ([`attach_camera`](Self::attach_camera)). A bundle's episode is not taken over
+    /// (this does nothing there).
+    pub fn take_over(&mut self, dir: &std::path::Path, gripper: bool) -> Result<(), EvalError> {
         if matches!(self.driver, Driver::Scripted(..)) {
-            let tk = Takeover::new(&self.board, dir, self.task, self.seed)?;
+            let tk = Takeover::new(&self.board, dir, self.task, self.seed, gripper)?;
             self.takeover = Some(Box::new(tk));
         }
         Ok(())

@@ -11,7 +11,9 @@
 //! whole episode behind it as on the robot (its pose block is the arm's last command,
 //! whoever gave it). In bursts of [`BURST_S`] after quiet gaps of [`GAP_S`] its command,
 //! held between its ticks, replaces the demonstrator's on the arm joints (the gripper
-//! stays the demonstrator's: a policy that drops what it carries leaves nothing to show);
+//! stays the demonstrator's unless asked for — a policy that drops what it carries leaves
+//! nothing to show — while in a task whose skill is the squeeze, T4's, the gripper's
+//! mistakes are the ones to correct);
 //! the safety stage limits it like any command. When a burst ends the demonstrator, which
 //! sees the world's ground truth and plans again, brings the arm back. The recorder flags
 //! the policy's steps [`crate::dataset::flags::PERTURBED`], so a trainer uses their
@@ -46,18 +48,20 @@ pub struct Takeover {
     desired: [f32; MAX_JOINTS],
     /// `desired` holds a command (the policy has ticked at least once).
     ready: bool,
-    /// Board index of the gripper (never taken over), if the arm has one.
+    /// Board index of the gripper when it is not taken over.
     gripper: Option<usize>,
 }
 
 impl Takeover {
     /// The bundle at `dir` made ready for `board` (its golden replay included), running
-    /// `task` with its sampler seeded from the trial's `seed`.
+    /// `task` with its sampler seeded from the trial's `seed`; with `gripper` it drives the
+    /// gripper too.
     pub fn new(
         board: &BoardConfig,
         dir: &Path,
         task: Task,
         seed: u64,
+        gripper: bool,
     ) -> Result<Takeover, EvalError> {
         let mut board = board.clone();
         board.control.seed = seed;
@@ -75,7 +79,7 @@ impl Takeover {
             end,
             desired: [0.0; MAX_JOINTS],
             ready: false,
-            gripper: board.arm.joint_index("gripper"),
+            gripper: board.arm.joint_index("gripper").filter(|_| !gripper),
         })
     }
 
