@@ -309,7 +309,7 @@ impl Recorder {
             .is_some();
         let n = self.board.arm.joints.len();
         let drove = std::mem::take(&mut self.policy_drove);
-        let mut commanded = [0u16; 8];
+        let mut commanded = [0u16; crate::servo::MAX_ARM_JOINTS];
         let last = self.dev.arm.last_commanded();
         commanded[..last.len()].copy_from_slice(last);
         if let (Some(a), Some(_)) = (self.assist.as_mut(), self.writer.as_ref()) {
