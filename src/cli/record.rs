@@ -73,13 +73,13 @@ pub struct RecordArgs {
 /// `armpilot record`: `--sim`, or teleoperation on the robot.
 pub fn record(a: RecordArgs) -> Result<()> {
     if a.sim {
-        #[cfg(feature = "sim")]
         if let Some(b) = &a.assist {
             bail!(
                 "--assist {} is for the robot (a person takes over); in the simulator use --takeover",
                 b.display()
             );
         }
+        #[cfg(feature = "sim")]
         return super::record_sim::record_sim(a);
         #[cfg(not(feature = "sim"))]
         bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
