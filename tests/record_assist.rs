@@ -33,12 +33,7 @@ fn recorder(dir: &Path, board: BoardConfig, input: Vec<(f32, Scripted)>) -> Reco
         "00".repeat(32),
     );
     let ds = Dataset::create_or_append(dir, meta).unwrap();
-    let input = ScriptedInput::new(
-        input
-            .into_iter()
-            .map(|(t, e)| (Duration::from_secs_f32(t), e))
-            .collect(),
-    );
+    let input = ScriptedInput::at_seconds(input);
     let assist = Assist::new(&board, &default_bundle(), &tasks()).unwrap();
     Recorder::new(board, dev, Box::new(input), ds, 0)
         .unwrap()

@@ -25,7 +25,6 @@ use crate::board::BoardConfig;
 use crate::camera::FrameBuf;
 use crate::model::manifest::MAX_JOINTS;
 use crate::pipeline::{self, Origin, Pipeline, PrepareError, TickError};
-use crate::policy::PolicyError;
 use std::path::Path;
 use std::time::Duration;
 use thiserror::Error;
@@ -129,7 +128,7 @@ impl Assist {
 
     /// An episode of `task` (1-based) starts at `now`: the policy's state cleared, the
     /// policy driving.
-    pub fn begin(&mut self, task: u8, now: Duration) -> Result<(), PolicyError> {
+    pub fn begin(&mut self, task: u8, now: Duration) -> Result<(), TickError> {
         self.pipe.reset(usize::from(task.saturating_sub(1)))?;
         self.next_tick = now;
         self.ready = false;

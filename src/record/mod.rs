@@ -59,12 +59,10 @@ pub enum RecordError {
     /// The arm (its servo controller) failed.
     #[error(transparent)]
     Servo(#[from] crate::servo::ServoError),
-    /// `--assist`: the policy failed to decide (its frame, its models or its samples).
+    /// `--assist`: the policy could not start an episode or decide (its frame, its models
+    /// or its samples).
     #[error("the assisting policy: {0}")]
     Assist(#[from] crate::pipeline::TickError),
-    /// `--assist`: the policy could not start an episode.
-    #[error("the assisting policy: {0}")]
-    AssistStart(#[from] crate::policy::PolicyError),
 }
 
 /// The preprocessing of a recording: the dataset's size, the board's `camera.crop` (or

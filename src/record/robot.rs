@@ -387,12 +387,7 @@ mod tests {
         ];
         let meta = super::super::dataset_meta(&board, &names, 30.0, "00".repeat(32));
         let ds = Dataset::create_or_append(dir, meta).unwrap();
-        let input = ScriptedInput::new(
-            input
-                .into_iter()
-                .map(|(t, e)| (Duration::from_secs_f32(t), e))
-                .collect(),
-        );
+        let input = ScriptedInput::at_seconds(input);
         Recorder::new(board, dev, Box::new(input), ds, min_free).unwrap()
     }
 

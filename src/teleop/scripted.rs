@@ -24,6 +24,16 @@ pub struct ScriptedInput {
 }
 
 impl ScriptedInput {
+    /// Events at `(seconds, event)`, sorted by time.
+    pub fn at_seconds(events: Vec<(f32, Scripted)>) -> ScriptedInput {
+        ScriptedInput::new(
+            events
+                .into_iter()
+                .map(|(t, e)| (Duration::from_secs_f32(t), e))
+                .collect(),
+        )
+    }
+
     /// The events, sorted by time.
     pub fn new(mut events: Vec<(Duration, Scripted)>) -> ScriptedInput {
         events.sort_by_key(|e| e.0);
