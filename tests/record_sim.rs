@@ -253,6 +253,39 @@ fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_b
 }
 
 #[test]
+fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
+    // Fixed ranges: the first burst starts 1.5 s in (step 45 at 30 Hz) and lasts 4 s (120
+    // steps), against the default's 0.5-1.5 s (at most 45 steps).
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("long");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    ok(record(&d, &ONE_TRIAL)
+        .args(["--takeover", bundle.to_str().unwrap()])
+        .args(["--takeover-gap", "1.5,1.5", "--takeover-burst", "4,4"])
+        .output()
+        .unwrap());
+    let b = rows(&d, 0);
+    let first = b
+        .iter()
+        .position(|(f, _)| f & 8 != 0)
+        .expect("a flagged step");
+    let run = b[first..].iter().take_while(|(f, _)| f & 8 != 0).count();
+    assert!(
+        (44..=46).contains(&first),
+        "the first burst at step {first}"
+    );
+    assert!((118..=122).contains(&run), "a 4 s burst: {run} steps");
+    let gap = b[first + run..]
+        .iter()
+        .take_while(|(f, _)| f & 8 == 0)
+        .count();
+    assert!(
+        first + run + gap == b.len() || (44..=46).contains(&gap),
+        "then 1.5 s of the demonstrator: {gap} steps"
+    );
+}
+
+#[test]
 fn record_sim_takeover_gripper_gives_the_policy_the_gripper_too() {
     // T4, where the squeeze is the skill: by default the policy's bursts leave the gripper
     // to the demonstrator (the same commands as a plain recording in the first burst);
@@ -328,6 +361,51 @@ fn record_refuses_a_takeover_bundle_it_cannot_load_and_a_takeover_off_the_simula
         "{e}"
     );
     assert!(!d.exists(), "nothing written");
+}
+
+#[test]
+fn record_refuses_takeover_timings_it_cannot_draw_from_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let tk = ["--takeover", bundle.to_str().unwrap()];
+    for (args, says) in [
+        (
+            &["--takeover-burst", "2,5"][..],
+            "--takeover-burst: name the bundle",
+        ),
+        (
+            &["--takeover-gap", "1,2"][..],
+            "--takeover-gap: name the bundle",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-burst", "5,2"][..],
+            "--takeover-burst 5,2 s: expected MIN,MAX",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-burst", "0,2"][..],
+            "--takeover-burst 0,2 s: expected",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-gap", "-1,2"][..],
+            "--takeover-gap -1,2 s: expected",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-gap", "2"][..],
+            "expected MIN,MAX in seconds",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-gap", "a,b"][..],
+            "expected MIN,MAX in seconds",
+        ),
+    ] {
+        let o = record(&d, args).output().unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(says), "{args:?}: {e}");
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!d.exists(), "nothing written");
+    }
 }
 
 #[test]

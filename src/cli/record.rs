@@ -60,6 +60,15 @@ pub struct RecordArgs {
     /// default: a dropped object leaves the demonstrator nothing to show).
     #[arg(long)]
     pub takeover_gripper: bool,
+    /// `--sim --takeover`: the demonstrator's time between bursts, `MIN,MAX` seconds
+    /// (drawn uniformly; the first from the episode's start) [default: 1.5,3.5].
+    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s)]
+    pub takeover_gap: Option<(f32, f32)>,
+    /// `--sim --takeover`: the policy's time at the arm, `MIN,MAX` seconds. Longer bursts
+    /// let it drift as far as it does in an evaluation before the demonstrator takes over
+    /// [default: 0.5,1.5].
+    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s)]
+    pub takeover_burst: Option<(f32, f32)>,
     /// On the robot: let this trained bundle drive every recorded episode; move the stick
     /// (or a motion key) to take over, let go for a second to hand back. The policy's
     /// steps are flagged, your corrections are the labels (HG-DAgger).
@@ -68,6 +77,15 @@ pub struct RecordArgs {
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,
+}
+
+/// `MIN,MAX` seconds: two finite numbers (their order and bounds are checked with the rest
+/// of the takeover, [`armpilot::eval::episode::TakeoverTiming::check`]).
+fn parse_range_s(s: &str) -> Result<(f32, f32), String> {
+    let bad = || format!("{s:?}: expected MIN,MAX in seconds, e.g. 2,5");
+    let (lo, hi) = s.split_once(',').ok_or_else(bad)?;
+    let num = |x: &str| x.trim().parse::<f32>().ok().filter(|v| v.is_finite());
+    Ok((num(lo).ok_or_else(bad)?, num(hi).ok_or_else(bad)?))
 }
 
 /// `armpilot record`: `--sim`, or teleoperation on the robot.
@@ -84,9 +102,14 @@ pub fn record(a: RecordArgs) -> Result<()> {
         #[cfg(not(feature = "sim"))]
         bail!("record --sim: this armpilot is built without the simulator (cargo feature sim)");
     }
-    if a.takeover.is_some() || a.takeover_gripper || a.perturb_us != 0.0 {
+    if a.takeover.is_some()
+        || a.takeover_gripper
+        || a.takeover_gap.is_some()
+        || a.takeover_burst.is_some()
+        || a.perturb_us != 0.0
+    {
         bail!(
-            "--takeover and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
+            "--takeover (and its --takeover-* options) and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
         );
     }
     let text = std::fs::read_to_string(&a.config).with_context(|| {

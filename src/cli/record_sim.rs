@@ -9,6 +9,7 @@ use std::time::Instant;
 
 /// `armpilot record --sim`: the scripted demonstrators into a dataset.
 pub fn record_sim(a: RecordArgs) -> Result<()> {
+    use armpilot::eval::episode::TakeoverTiming;
     use armpilot::record::{dataset_meta, sim};
     use armpilot::runtime::simboard::{SIM_TOML, sim_board_config};
     use armpilot::sim::task::Task;
@@ -23,8 +24,24 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.perturb_us
         );
     }
-    if a.takeover_gripper && a.takeover.is_none() {
-        bail!("--takeover-gripper: name the bundle that takes over with --takeover BUNDLE");
+    if a.takeover.is_none() {
+        for (flag, given) in [
+            ("--takeover-gripper", a.takeover_gripper),
+            ("--takeover-gap", a.takeover_gap.is_some()),
+            ("--takeover-burst", a.takeover_burst.is_some()),
+        ] {
+            if given {
+                bail!("{flag}: name the bundle that takes over with --takeover BUNDLE");
+            }
+        }
+    }
+    let defaults = TakeoverTiming::default();
+    let timing = TakeoverTiming {
+        gap_s: a.takeover_gap.unwrap_or(defaults.gap_s),
+        burst_s: a.takeover_burst.unwrap_or(defaults.burst_s),
+    };
+    if let Err(e) = timing.check() {
+        bail!("--takeover-{e}");
     }
     if let Some(dir) = &a.takeover {
         // Refused here, naming the bundle, rather than in the first episode's worker.
@@ -84,7 +101,10 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         threads,
         perturb_us: a.perturb_us,
         takeover: a.takeover.as_deref(),
-        takeover_gripper: a.takeover_gripper,
+        takeover_how: sim::TakeoverHow {
+            gripper: a.takeover_gripper,
+            timing,
+        },
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

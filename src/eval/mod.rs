@@ -47,6 +47,9 @@ pub enum EvalError {
     /// A camera frame could not be made the network's input.
     #[error(transparent)]
     Image(#[from] crate::model::image::ImageError),
+    /// The takeover's gaps or bursts cannot be drawn from ([`episode::TakeoverTiming`]).
+    #[error("takeover timing: {0}")]
+    Takeover(String),
     /// An episode's picture (`--gif`) cannot be written.
     #[error("episode picture {path}: {source} (is the --gif directory writable, with space left?)")]
     Gif {

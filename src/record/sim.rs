@@ -13,6 +13,7 @@
 use super::{RecordError, image_spec};
 use crate::board::BoardConfig;
 use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step, flags};
+use crate::eval::episode::TakeoverTiming;
 use crate::eval::{Episode, Policy, episode_seed};
 use crate::model::image::Preprocessor;
 use crate::sim::task::Task;
@@ -37,13 +38,22 @@ pub struct SimPlan<'a> {
     /// A bundle that takes the arm over in bursts ([`crate::eval::episode::Takeover`]);
     /// its steps are flagged [`crate::dataset::flags::PERTURBED`] too.
     pub takeover: Option<&'a Path>,
-    /// The takeover drives the gripper too.
-    pub takeover_gripper: bool,
+    /// How the takeover runs: the gripper too, and its gaps and bursts.
+    pub takeover_how: TakeoverHow,
+}
+
+/// How a takeover runs ([`SimPlan::takeover`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TakeoverHow {
+    /// The bundle drives the gripper too.
+    pub gripper: bool,
+    /// Its gaps and bursts.
+    pub timing: TakeoverTiming,
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
 /// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
-/// bundle `takeover` (if any; the gripper too with `takeover_gripper`).
+/// bundle `takeover` (if any) as `how` says.
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
@@ -51,7 +61,7 @@ pub fn record_episode(
     (task, seed): (Task, u64),
     perturb_us: f32,
     takeover: Option<&Path>,
-    takeover_gripper: bool,
+    how: TakeoverHow,
 ) -> Result<EpisodeMeta, RecordError> {
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
@@ -59,7 +69,7 @@ pub fn record_episode(
         ep.perturb(perturb_us);
     }
     if let Some(dir) = takeover {
-        ep.take_over(dir, takeover_gripper)?;
+        ep.take_over(dir, how.gripper, how.timing)?;
     }
     let source = match (perturb_us > 0.0, takeover.is_some()) {
         (false, false) => "sim-scripted",
@@ -135,7 +145,7 @@ pub fn record_all(
                         (task, seed),
                         plan.perturb_us,
                         plan.takeover,
-                        plan.takeover_gripper,
+                        plan.takeover_how,
                     );
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),

@@ -20,6 +20,11 @@
 //! pictures and poses as inputs and learns the corrections as targets. Bursts, sampling
 //! and the policy's RNG are drawn from the episode's seed: a recording stays the same on
 //! any machine.
+//!
+//! [`TakeoverTiming`] sets the gaps and bursts (`record --takeover-gap/--takeover-burst`).
+//! The default's short bursts show the way back from the policy's first steps off the
+//! demonstrations; longer ones let it drift as far as it does in an evaluation (to the
+//! wrong object, or hovering over the goal) before the demonstrator takes the arm back.
 
 use crate::board::BoardConfig;
 use crate::camera::FrameBuf;
@@ -34,6 +39,44 @@ use std::path::Path;
 pub const GAP_S: (f32, f32) = (1.5, 3.5);
 /// Length of a takeover, seconds (uniform within).
 pub const BURST_S: (f32, f32) = (0.5, 1.5);
+
+/// When the policy takes over: quiet gaps of the demonstrator, then bursts of the policy,
+/// each drawn uniformly from its range (seconds; the first gap from the episode's start).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TakeoverTiming {
+    /// The demonstrator's time between bursts, `(min, max)` s.
+    pub gap_s: (f32, f32),
+    /// The policy's time at the arm, `(min, max)` s.
+    pub burst_s: (f32, f32),
+}
+
+impl Default for TakeoverTiming {
+    fn default() -> TakeoverTiming {
+        TakeoverTiming {
+            gap_s: GAP_S,
+            burst_s: BURST_S,
+        }
+    }
+}
+
+/// The longest gap or burst [`TakeoverTiming::check`] accepts, s (the longest task's limit).
+pub const MAX_SPAN_S: f32 = 120.0;
+
+impl TakeoverTiming {
+    /// Whether both ranges can be drawn from: finite, `min <= max`, gaps within
+    /// `0..=MAX_SPAN_S` and bursts within `0.1..=MAX_SPAN_S` s. The error names the range
+    /// (`gap` or `burst`) and what was expected.
+    pub fn check(&self) -> Result<(), String> {
+        for (name, (lo, hi), least) in [("gap", self.gap_s, 0.0), ("burst", self.burst_s, 0.1)] {
+            if !(lo.is_finite() && hi.is_finite() && least <= lo && lo <= hi && hi <= MAX_SPAN_S) {
+                return Err(format!(
+                    "{name} {lo},{hi} s: expected MIN,MAX with {least} <= MIN <= MAX <= {MAX_SPAN_S}"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
 
 /// A bundle policy that takes over a scripted episode in bursts (see the module docs).
 #[derive(Debug)]
@@ -50,26 +93,29 @@ pub struct Takeover {
     ready: bool,
     /// Board index of the gripper when it is not taken over.
     gripper: Option<usize>,
+    timing: TakeoverTiming,
 }
 
 impl Takeover {
     /// The bundle at `dir` made ready for `board` (its golden replay included), running
     /// `task` with its sampler seeded from the trial's `seed`; with `gripper` it drives the
-    /// gripper too.
+    /// gripper too, in bursts as `timing` says (checked: [`TakeoverTiming::check`]).
     pub fn new(
         board: &BoardConfig,
         dir: &Path,
         task: Task,
         seed: u64,
         gripper: bool,
+        timing: TakeoverTiming,
     ) -> Result<Takeover, EvalError> {
+        timing.check().map_err(EvalError::Takeover)?;
         let mut board = board.clone();
         board.control.seed = seed;
         let mut pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
         pipe.reset(task.index())?;
         let mut rng = Rng::new(seed ^ 0x7A4E_0FE5_0000_DA66);
-        let start = uniform(&mut rng, GAP_S);
-        let end = start + uniform(&mut rng, BURST_S);
+        let start = uniform(&mut rng, timing.gap_s);
+        let end = start + uniform(&mut rng, timing.burst_s);
         Ok(Takeover {
             period_s: pipe.settings().period.as_secs_f32(),
             pipe,
@@ -80,6 +126,7 @@ impl Takeover {
             desired: [0.0; MAX_JOINTS],
             ready: false,
             gripper: board.arm.joint_index("gripper").filter(|_| !gripper),
+            timing,
         })
     }
 
@@ -105,8 +152,8 @@ impl Takeover {
         }
         while t >= self.end {
             let from = self.end;
-            self.start = from + uniform(&mut self.rng, GAP_S);
-            self.end = self.start + uniform(&mut self.rng, BURST_S);
+            self.start = from + uniform(&mut self.rng, self.timing.gap_s);
+            self.end = self.start + uniform(&mut self.rng, self.timing.burst_s);
         }
         if !self.ready || t < self.start {
             return Ok(false);
@@ -134,4 +181,42 @@ impl Takeover {
 
 fn uniform(rng: &mut Rng, (lo, hi): (f32, f32)) -> f32 {
     lo + (hi - lo) * rng.uniform() as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_timing_is_the_documented_one_and_checks() {
+        let t = TakeoverTiming::default();
+        assert_eq!((t.gap_s, t.burst_s), (GAP_S, BURST_S));
+        assert_eq!(t.check(), Ok(()));
+        let long = TakeoverTiming {
+            gap_s: (0.0, 4.0),
+            burst_s: (2.0, MAX_SPAN_S),
+        };
+        assert_eq!(long.check(), Ok(()));
+    }
+
+    #[test]
+    fn a_timing_that_cannot_be_drawn_from_is_refused_naming_the_range() {
+        let t = |gap_s, burst_s| TakeoverTiming { gap_s, burst_s };
+        let (g, b) = (GAP_S, BURST_S);
+        let inf = f32::INFINITY;
+        for (t, names) in [
+            (t((3.0, 1.0), b), "gap 3,1"),
+            (t((-1.0, 1.0), b), "gap -1,1"),
+            (t((inf, inf), b), "gap inf,inf"),
+            (t(g, (0.0, 1.0)), "burst 0,1"),
+            (t(g, (1.0, 500.0)), "burst 1,500"),
+            (t(g, (1.0, f32::NAN)), "burst 1,NaN"),
+        ] {
+            let e = t.check().expect_err(names);
+            assert!(
+                e.starts_with(names) && e.contains("expected MIN,MAX"),
+                "{e}"
+            );
+        }
+    }
 }
