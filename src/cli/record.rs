@@ -62,12 +62,12 @@ pub struct RecordArgs {
     pub takeover_gripper: bool,
     /// `--sim --takeover`: the demonstrator's time between bursts, `MIN,MAX` seconds
     /// (drawn uniformly; the first from the episode's start) [default: 1.5,3.5].
-    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s)]
+    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s, allow_hyphen_values = true)]
     pub takeover_gap: Option<(f32, f32)>,
     /// `--sim --takeover`: the policy's time at the arm, `MIN,MAX` seconds. Longer bursts
     /// let it drift as far as it does in an evaluation before the demonstrator takes over
     /// [default: 0.5,1.5].
-    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s)]
+    #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s, allow_hyphen_values = true)]
     pub takeover_burst: Option<(f32, f32)>,
     /// On the robot: let this trained bundle drive every recorded episode; move the stick
     /// (or a motion key) to take over, let go for a second to hand back. The policy's
