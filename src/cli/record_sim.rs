@@ -9,7 +9,7 @@ use std::time::Instant;
 
 /// `armpilot record --sim`: the scripted demonstrators into a dataset.
 pub fn record_sim(a: RecordArgs) -> Result<()> {
-    use armpilot::eval::episode::TakeoverTiming;
+    use armpilot::eval::episode::{TakeoverHow, TakeoverTiming};
     use armpilot::record::{dataset_meta, sim};
     use armpilot::runtime::simboard::{SIM_TOML, sim_board_config};
     use armpilot::sim::task::Task;
@@ -101,7 +101,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         threads,
         perturb_us: a.perturb_us,
         takeover: a.takeover.as_deref(),
-        takeover_how: sim::TakeoverHow {
+        takeover_how: TakeoverHow {
             gripper: a.takeover_gripper,
             timing,
         },

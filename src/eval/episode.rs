@@ -34,7 +34,7 @@ mod perturb;
 mod takeover;
 
 pub use perturb::Perturbation;
-pub use takeover::{Takeover, TakeoverTiming};
+pub use takeover::{Takeover, TakeoverHow, TakeoverTiming};
 
 /// The task's test must hold this long for a success (an object at rest, not passing by).
 pub const SETTLE: Duration = Duration::from_millis(500);

@@ -13,7 +13,7 @@
 use super::{RecordError, image_spec};
 use crate::board::BoardConfig;
 use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step, flags};
-use crate::eval::episode::TakeoverTiming;
+use crate::eval::episode::TakeoverHow;
 use crate::eval::{Episode, Policy, episode_seed};
 use crate::model::image::Preprocessor;
 use crate::sim::task::Task;
@@ -42,15 +42,6 @@ pub struct SimPlan<'a> {
     pub takeover_how: TakeoverHow,
 }
 
-/// How a takeover runs ([`SimPlan::takeover`]).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct TakeoverHow {
-    /// The bundle drives the gripper too.
-    pub gripper: bool,
-    /// Its gaps and bursts.
-    pub timing: TakeoverTiming,
-}
-
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
 /// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
 /// bundle `takeover` (if any) as `how` says.
@@ -69,7 +60,7 @@ pub fn record_episode(
         ep.perturb(perturb_us);
     }
     if let Some(dir) = takeover {
-        ep.take_over(dir, how.gripper, how.timing)?;
+        ep.take_over(dir, how)?;
     }
     let source = match (perturb_us > 0.0, takeover.is_some()) {
         (false, false) => "sim-scripted",

@@ -1,8 +1,6 @@
 //! The episode's accessors: time, trial, arm, objects, camera frame, runtime.
 
-use super::{
-    Driver, Episode, Outcome, Perturbation, StepTimes, Takeover, TakeoverTiming, scene_for,
-};
+use super::{Driver, Episode, Outcome, Perturbation, StepTimes, Takeover, TakeoverHow, scene_for};
 use crate::board::BoardConfig;
 use crate::camera::{Camera, FrameBuf};
 use crate::clock::Clock;
@@ -62,17 +60,12 @@ impl Episode {
 
     /// Let the bundle at `dir` take the arm of a scripted episode in bursts from now on
     /// ([`Takeover`]: the policy's own mistakes as the disturbance, the demonstrator's way
-    /// back as the targets), the gripper too with `gripper`, the bursts as `timing` says.
-    /// Needs the camera ([`attach_camera`](Self::attach_camera)). A bundle's episode is not
+    /// back as the targets) as `how` says (the gripper too, the gaps and bursts). Needs the
+    /// camera ([`attach_camera`](Self::attach_camera)). A bundle's episode is not
     /// taken over (this does nothing there).
-    pub fn take_over(
-        &mut self,
-        dir: &std::path::Path,
-        gripper: bool,
-        timing: TakeoverTiming,
-    ) -> Result<(), EvalError> {
+    pub fn take_over(&mut self, dir: &std::path::Path, how: TakeoverHow) -> Result<(), EvalError> {
         if matches!(self.driver, Driver::Scripted(..)) {
-            let tk = Takeover::new(&self.board, dir, self.task, self.seed, gripper, timing)?;
+            let tk = Takeover::new(&self.board, dir, self.task, self.seed, how)?;
             self.takeover = Some(Box::new(tk));
         }
         Ok(())

@@ -59,6 +59,15 @@ impl Default for TakeoverTiming {
     }
 }
 
+/// How a takeover runs: who has the gripper, and when and how long the policy drives.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TakeoverHow {
+    /// The bundle drives the gripper too.
+    pub gripper: bool,
+    /// Its gaps and bursts.
+    pub timing: TakeoverTiming,
+}
+
 /// The longest gap or burst [`TakeoverTiming::check`] accepts, s (the longest task's limit).
 pub const MAX_SPAN_S: f32 = 120.0;
 
@@ -98,16 +107,16 @@ pub struct Takeover {
 
 impl Takeover {
     /// The bundle at `dir` made ready for `board` (its golden replay included), running
-    /// `task` with its sampler seeded from the trial's `seed`; with `gripper` it drives the
-    /// gripper too, in bursts as `timing` says (checked: [`TakeoverTiming::check`]).
+    /// `task` with its sampler seeded from the trial's `seed`, driving as `how` says (the
+    /// gripper too with `how.gripper`; the timing checked: [`TakeoverTiming::check`]).
     pub fn new(
         board: &BoardConfig,
         dir: &Path,
         task: Task,
         seed: u64,
-        gripper: bool,
-        timing: TakeoverTiming,
+        how: TakeoverHow,
     ) -> Result<Takeover, EvalError> {
+        let TakeoverHow { gripper, timing } = how;
         timing.check().map_err(EvalError::Takeover)?;
         let mut board = board.clone();
         board.control.seed = seed;
