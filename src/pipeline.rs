@@ -116,10 +116,6 @@ pub struct LoopSettings {
     pub bias: f32,
     /// Seed of the sampler's RNG.
     pub seed: u64,
-    /// The controller's memory restarts every this many ticks (0: never).
-    pub state_horizon: u32,
-    /// Ticks the controller replays each tick from a zeroed memory (0: off).
-    pub state_window: u32,
 }
 
 impl LoopSettings {
@@ -135,8 +131,6 @@ impl LoopSettings {
             stats_interval: Duration::from_secs_f32(c.stats_interval_s),
             bias: c.bias.unwrap_or(m.mdn.default_bias),
             seed: c.seed,
-            state_horizon: c.state_horizon_ticks.unwrap_or(0),
-            state_window: c.state_window_ticks.unwrap_or(0),
         }
     }
 }
@@ -321,8 +315,6 @@ pub fn prepare(board: &BoardConfig, dir: &Path, origin: Origin) -> Result<Pipeli
     let settings = LoopSettings::resolve(board, &bundle);
     let map = JointMap::new(board, &bundle);
     let mut policy = Policy::new(bundle, settings.bias, settings.seed);
-    policy.set_state_horizon(settings.state_horizon);
-    policy.set_state_window(settings.state_window);
     let golden = with_raw_case(&mut policy, golden, dir)?;
     let image = vec![0.0; policy.image_len()];
     // A few untimed ticks, so the first real tick is not the slowest (and a model that

@@ -31,29 +31,3 @@ fn policy_tick_allocates_only_inside_tract() {
     );
     assert!(out[..6].iter().all(|y| y.is_finite()));
 }
-
-#[test]
-fn a_windowed_or_restarted_tick_allocates_only_inside_tract() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/seeded");
-    for (horizon, window) in [(3, 0), (0, 4)] {
-        let mut p = Policy::new(Bundle::open(&dir).unwrap(), 1.0, 3);
-        p.set_state_horizon(horizon);
-        p.set_state_window(window);
-        p.reset(1).unwrap();
-        let image = vec![0.25f32; p.image_len()];
-        let mut out = [0.0f32; MAX_JOINTS];
-        p.tick(&image, &mut out).unwrap(); // warm-up
-        let before = AllocCounts::now();
-        // past the window's fill and two restarts
-        for _ in 0..10 {
-            p.tick(&image, &mut out).unwrap();
-        }
-        let d = AllocCounts::now().since(before);
-        assert_eq!(
-            d.ours, 0,
-            "horizon {horizon}, window {window}: {} allocations",
-            d.ours
-        );
-        assert!(d.tract > 0);
-    }
-}

@@ -85,14 +85,6 @@ pub struct ControlConfig {
     /// Seed of the sampler's RNG (a run is reproducible).
     #[serde(default)]
     pub seed: u64,
-    /// Restart the controller's memory (LSTM state, previous joint) every this many
-    /// ticks of a task, as its training windows start; default: never.
-    #[serde(default)]
-    pub state_horizon_ticks: Option<u32>,
-    /// Decide every tick from a zeroed memory after replaying the last this-many-minus-one
-    /// ticks (a training window's length); default: off. Not with `state_horizon_ticks`.
-    #[serde(default)]
-    pub state_window_ticks: Option<u32>,
     /// A task stops by itself after this long (the paper's demonstrations: 45–75 s).
     pub task_time_limit_s: f32,
     /// Period of the one-line latency summary in the log.
@@ -242,28 +234,6 @@ impl BoardConfig {
         {
             return Err(FieldError::new("control.bias", "a bias b in 0..=10"));
         }
-        if let Some(n) = c.state_horizon_ticks
-            && !(1..=1_000_000).contains(&n)
-        {
-            return Err(FieldError::new(
-                "control.state_horizon_ticks",
-                "a tick count in 1..=1000000 (or leave it out: never restart)",
-            ));
-        }
-        if let Some(n) = c.state_window_ticks
-            && !(1..=64).contains(&n)
-        {
-            return Err(FieldError::new(
-                "control.state_window_ticks",
-                "a tick count in 1..=64 (each tick replays that many)",
-            ));
-        }
-        if c.state_window_ticks.is_some() && c.state_horizon_ticks.is_some() {
-            return Err(FieldError::new(
-                "control.state_window_ticks",
-                "either it or control.state_horizon_ticks, not both",
-            ));
-        }
         if !(c.task_time_limit_s.is_finite()
             && c.task_time_limit_s > 0.0
             && c.task_time_limit_s <= 86_400.0)
@@ -395,23 +365,5 @@ mod tests {
         let bad = AL5D.replace("speed_mm_s = 120.0", "speed_mm_s = -1.0");
         let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
         assert!(e.contains("teleop.speed_mm_s"), "{e}");
-    }
-
-    #[test]
-    fn a_state_horizon_of_zero_is_refused_by_name() {
-        for v in ["0", "1000001"] {
-            let bad = AL5D.replace(
-                "[control]",
-                &format!("[control]\nstate_horizon_ticks = {v}"),
-            );
-            let e = BoardConfig::parse(&bad, "x.toml").unwrap_err().to_string();
-            assert!(
-                e.contains("control.state_horizon_ticks") && e.contains("1..=1000000"),
-                "{v}: {e}"
-            );
-        }
-        let ok = AL5D.replace("[control]", "[control]\nstate_horizon_ticks = 8");
-        let c = BoardConfig::parse(&ok, "x.toml").unwrap();
-        assert_eq!(c.control.state_horizon_ticks, Some(8));
     }
 }

@@ -37,14 +37,6 @@ pub struct EvalArgs {
     /// Write an animated GIF of every episode into this directory (created if missing).
     #[arg(long, value_name = "DIR")]
     pub gif: Option<PathBuf>,
-    /// Restart a bundle policy's memory every N ticks (the board's
-    /// `control.state_horizon_ticks`; default: never).
-    #[arg(long, value_name = "N")]
-    pub state_horizon: Option<u32>,
-    /// Replay the last N ticks from a zeroed memory every tick (the board's
-    /// `control.state_window_ticks`; default: off).
-    #[arg(long, value_name = "N")]
-    pub state_window: Option<u32>,
     /// Worker threads (default: all cores). The result does not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -86,19 +78,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         Some(b) => Policy::Bundle(b),
         None => Policy::Scripted,
     };
-    let mut board = sim_board_config()?;
-    if let Some(n) = a.state_horizon {
-        if !(1..=1_000_000).contains(&n) {
-            bail!("--state-horizon {n}: expected a tick count in 1..=1000000");
-        }
-        board.control.state_horizon_ticks = Some(n);
-    }
-    if let Some(n) = a.state_window {
-        if !(1..=64).contains(&n) || a.state_horizon.is_some() {
-            bail!("--state-window {n}: expected a tick count in 1..=64, without --state-horizon");
-        }
-        board.control.state_window_ticks = Some(n);
-    }
+    let board = sim_board_config()?;
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));

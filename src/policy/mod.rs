@@ -14,7 +14,6 @@
 pub mod mdn;
 pub mod raw_golden;
 mod snapshot;
-mod window;
 pub use crate::rng;
 pub use snapshot::Snapshot;
 
@@ -23,7 +22,6 @@ use crate::model::{Bundle, BundleError, MdnParams};
 use mdn::{Mixture, SampleError};
 use rng::Rng;
 use thiserror::Error;
-use window::History;
 
 /// Why a tick (or a task change) failed.
 #[derive(Debug, Error)]
@@ -79,12 +77,6 @@ pub struct Policy {
     task: Option<usize>,
     prev: f32,
     pose: [f32; MAX_JOINTS],
-    /// Ticks between restarts of the memory (0: never), and ticks since the last one.
-    horizon: u32,
-    since: u32,
-    /// The windowed mode's past ticks, and the current tick's features while they replay.
-    history: Option<History>,
-    scratch: Vec<f32>,
 }
 
 impl Policy {
@@ -115,10 +107,6 @@ impl Policy {
             task: None,
             prev: 0.0,
             pose: [0.0; MAX_JOINTS],
-            horizon: 0,
-            since: 0,
-            history: None,
-            scratch: Vec::new(),
             bundle,
         }
     }
@@ -146,23 +134,6 @@ impl Policy {
     /// Set the bias *b*, clamped to 0..=10.
     pub fn set_bias(&mut self, b: f32) {
         self.bias = b.clamp(0.0, 10.0);
-    }
-
-    /// Restart the controller's memory (LSTM state and previous joint value, not the
-    /// task or the pose) every `ticks` ticks of a task, as a training window starts
-    /// mid-episode from a zeroed state; 0: never (the state carries for the whole task).
-    pub fn set_state_horizon(&mut self, ticks: u32) {
-        self.horizon = ticks;
-    }
-
-    /// Decide every tick from a zeroed memory after replaying the last `ticks - 1` ticks
-    /// (their features and decided joints, teacher forced as in training), so the LSTM
-    /// never runs longer than a training window; 0 or 1: off. Costs `ticks` times the
-    /// controller's steps a tick; the buffers are sized here.
-    pub fn set_state_window(&mut self, ticks: u32) {
-        let n = self.features.len();
-        self.history = (ticks > 1).then(|| History::new(ticks as usize - 1, n));
-        self.scratch = vec![0.0; n];
     }
 
     /// Whether the controller takes the arm's pose (a `pose` feature block): then the
@@ -202,10 +173,6 @@ impl Policy {
         }
         self.bundle.controller.reset();
         self.prev = 0.0;
-        self.since = 0;
-        if let Some(h) = self.history.as_mut() {
-            h.clear();
-        }
         self.pose = [0.0; MAX_JOINTS];
         self.write_pose();
         self.task = Some(task);
@@ -238,17 +205,6 @@ impl Policy {
             return Err(PolicyError::Idle);
         }
         let joints = self.joints;
-        if self.horizon > 0 {
-            if self.since >= self.horizon {
-                self.bundle.controller.reset();
-                self.prev = 0.0;
-                self.since = 0;
-            }
-            self.since += 1;
-        }
-        if self.history.is_some() {
-            self.replay()?;
-        }
         // Format 3: the tick's share of the steps, once (a no-op for older bundles).
         self.bundle.controller.begin_tick(&self.features)?;
         for (j, slot) in out.iter_mut().enumerate().take(joints) {
@@ -266,40 +222,7 @@ impl Policy {
             *slot = y;
             self.prev = y;
         }
-        if let Some(h) = self.history.as_mut() {
-            h.push(&self.scratch, out);
-        }
         Ok(())
-    }
-
-    /// The windowed mode's start of a tick: memory zeroed, the held ticks run again with
-    /// their decided joints as the previous values, the current features put back.
-    fn replay(&mut self) -> Result<(), PolicyError> {
-        let Some(h) = self.history.take() else {
-            return Ok(());
-        };
-        self.bundle.controller.reset();
-        self.prev = 0.0;
-        self.scratch.copy_from_slice(&self.features);
-        let mut result = Ok(());
-        'ticks: for k in 0..h.len() {
-            let (f, o) = h.get(k);
-            self.features.copy_from_slice(f);
-            if let Err(e) = self.bundle.controller.begin_tick(&self.features) {
-                result = Err(e.into());
-                break;
-            }
-            for (j, &v) in o.iter().enumerate().take(self.joints) {
-                if let Err(e) = self.step(j) {
-                    result = Err(e);
-                    break 'ticks;
-                }
-                self.prev = v;
-            }
-        }
-        self.features.copy_from_slice(&self.scratch);
-        self.history = Some(h);
-        result
     }
 
     /// One controller step for joint `j`: the previous value and the joint one-hot
