@@ -79,7 +79,7 @@ pub fn check(args: CheckArgs) -> Result<()> {
         load
     );
     println!(
-        "  {} tasks, {} joints, latent {}, {} features, {}, {} mixture components{}, sigma {:?}, b = {}",
+        "  {} tasks, {} joints, latent {}, {} features, {}, {} mixture components, sigma {:?}, b = {}",
         m.tasks.len(),
         m.joints.len(),
         m.encoder.latent_size,
@@ -90,10 +90,6 @@ pub fn check(args: CheckArgs) -> Result<()> {
             "not autoregressive (one LSTM step a tick)"
         },
         m.mdn.components,
-        match m.mdn.members {
-            1 => String::new(),
-            n => format!(" ({n} ensemble members of {} each)", m.mdn.components / n),
-        },
         m.mdn.sigma_activation,
         m.mdn.default_bias
     );

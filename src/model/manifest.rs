@@ -18,9 +18,7 @@ pub const MAX_JOINTS: usize = 8;
 /// Most task names a manifest may list.
 pub const MAX_TASKS: usize = 8;
 /// Most mixture components (`mdn.components`) a model may have.
-pub const MAX_COMPONENTS: usize = 128;
-/// Most ensemble members (`mdn.members`) a model's head may hold.
-pub const MAX_MEMBERS: usize = 8;
+pub const MAX_COMPONENTS: usize = 64;
 
 /// A parsed `manifest.toml`.
 #[derive(Debug, Clone, Deserialize)]
@@ -276,16 +274,6 @@ pub struct MdnSpec {
     pub sigma_activation: SigmaActivation,
     /// The paper's sampling bias b (0 = unbiased, 10 = most probable point); 1 worked best.
     pub default_bias: f32,
-    /// Controllers whose mixtures the head holds side by side (an ensemble; 1..=8,
-    /// dividing `components`; default 1). Member m's components are the m-th run of
-    /// `components / members`; each member's `alpha_logits` are its own softmax logits,
-    /// normalised per member before the bias (see `policy::mdn`).
-    #[serde(default = "one_member")]
-    pub members: usize,
-}
-
-fn one_member() -> usize {
-    1
 }
 
 /// `[control]`: control-loop settings.

@@ -42,17 +42,6 @@ pub enum SampleError {
     /// The component count is 0 or over `MAX_COMPONENTS`.
     #[error("mixture has {0} components; 1..={MAX_COMPONENTS} expected")]
     Size(usize),
-    /// The ensemble's member count does not divide the components.
-    #[error(
-        "{members} ensemble members cannot share {components} mixture components evenly \
-         (mdn.members must divide mdn.components)"
-    )]
-    Members {
-        /// `mdn.members`.
-        members: usize,
-        /// The mixture's components.
-        components: usize,
-    },
 }
 
 /// A biased mixture, ready to sample.
@@ -98,62 +87,22 @@ impl Mixture {
         b: f32,
         out: &mut Mixture,
     ) -> Result<(), SampleError> {
-        Self::from_members(p, act, b, 1, out)
-    }
-
-    /// [`from_params`](Self::from_params) for a head that holds `members` controllers'
-    /// mixtures side by side (`mdn.members`): each member's logits are first made its
-    /// log-probabilities (`l − logsumexp` over its own run of components), so a
-    /// component's weight is `π^(1+b)` of its member's own `π`, normalised over all of
-    /// them — the more confident member is the likelier pick. `members` 1 is
-    /// `from_params` exactly; a count that does not divide the components is an error.
-    pub fn from_members(
-        p: &MdnParams,
-        act: SigmaActivation,
-        b: f32,
-        members: usize,
-        out: &mut Mixture,
-    ) -> Result<(), SampleError> {
         let k = p.len;
         if k == 0 || k > MAX_COMPONENTS {
             return Err(SampleError::Size(k));
-        }
-        if members == 0 || !k.is_multiple_of(members) {
-            return Err(SampleError::Members {
-                members,
-                components: k,
-            });
         }
         finite("mu", p.mu())?;
         finite("sigma_raw", p.sigma_raw())?;
         finite("alpha_logits", p.alpha_logits())?;
         let sharp = 1.0 + f64::from(b.clamp(0.0, 10.0));
         let b = sharp - 1.0;
-        // out.mu holds the (normalised) logits until the loop below overwrites it.
-        let run = k / members;
-        for (m, logits) in p.alpha_logits().chunks(run).enumerate() {
-            let at = m * run;
-            let top = logits
-                .iter()
-                .fold(f64::NEG_INFINITY, |t, &x| t.max(f64::from(x)));
-            let lse = match members {
-                1 => 0.0,
-                _ => {
-                    top + logits
-                        .iter()
-                        .map(|&x| (f64::from(x) - top).exp())
-                        .sum::<f64>()
-                        .ln()
-                }
-            };
-            for (i, &x) in logits.iter().enumerate() {
-                out.mu[at + i] = f64::from(x) - lse;
-            }
-        }
-        let max = out.mu[..k].iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
+        let max = p
+            .alpha_logits()
+            .iter()
+            .fold(f32::NEG_INFINITY, |m, &x| m.max(x));
         let mut total = 0.0;
         for i in 0..k {
-            let w = ((out.mu[i] - max) * sharp).exp();
+            let w = ((f64::from(p.alpha_logits[i]) - f64::from(max)) * sharp).exp();
             out.weight[i] = w;
             total += w;
             let raw = f64::from(p.sigma_raw[i]);

@@ -70,7 +70,6 @@ pub struct Policy {
     params: MdnParams,
     mixture: Mixture,
     activation: SigmaActivation,
-    members: usize,
     bias: f32,
     rng: Rng,
     joints: usize,
@@ -101,7 +100,6 @@ impl Policy {
             params: MdnParams::new(m.mdn.components),
             mixture: Mixture::default(),
             activation: m.mdn.sigma_activation,
-            members: m.mdn.members,
             bias: bias.clamp(0.0, 10.0),
             rng: Rng::new(seed),
             joints: m.joints.len(),
@@ -212,14 +210,8 @@ impl Policy {
         for (j, slot) in out.iter_mut().enumerate().take(joints) {
             self.step(j)?;
             let joint = joint_name(j);
-            Mixture::from_members(
-                &self.params,
-                self.activation,
-                self.bias,
-                self.members,
-                &mut self.mixture,
-            )
-            .map_err(|source| PolicyError::Sample { joint, source })?;
+            Mixture::from_params(&self.params, self.activation, self.bias, &mut self.mixture)
+                .map_err(|source| PolicyError::Sample { joint, source })?;
             let y = self.mixture.sample(&mut self.rng);
             if !y.is_finite() {
                 return Err(PolicyError::Sample {

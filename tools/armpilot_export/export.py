@@ -383,9 +383,6 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden, version: i
     L.append(f"components = {cfg.components}")
     L.append('sigma_activation = "exp"')
     L.append(f"default_bias = {float(info.get('bias', 1.0))!r}")
-    if cfg.members != 1:
-        L.append(f"members = {cfg.members}  # an ensemble: each member's {cfg.components // cfg.members} "
-                 "components in turn, its logits normalised on their own")
     L.append("")
     L.append("[control]")
     L.append("rate_hz = 4.0")
@@ -426,13 +423,11 @@ def export_bundle(
     verbose: bool = True,
     bias: float = 1.0,
     format_version: int = FORMAT_VERSION,
-    net: ArmPilotNet | None = None,
 ) -> dict:
     """Write encoder.onnx, controller.onnx, (format 3) context.onnx, golden.bin and
     manifest.toml into `out`. ``bias`` is the manifest's ``[mdn] default_bias`` (the paper's
-    b the runtime samples with); ``format_version`` 2 writes the one-graph controller;
-    ``net`` (instead of ``seed``'s weights and ``checkpoint``) a network built by the
-    caller, such as an ensemble (``ensemble.py``). Returns the max torch-vs-onnxruntime errors and the smallest top-2 alpha-logit gap."""
+    b the runtime samples with); ``format_version`` 2 writes the one-graph controller.
+    Returns the max torch-vs-onnxruntime errors and the smallest top-2 alpha-logit gap."""
     if not 0.0 <= bias <= 10.0:
         raise SystemExit(f"bias {bias}: expected 0..=10 (the runtime's range for b)")
     if format_version not in (2, 3):
@@ -440,7 +435,7 @@ def export_bundle(
     torch.set_num_threads(max(1, min(4, os.cpu_count() or 1)))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    net = build_net(seed, checkpoint) if net is None else net.eval()
+    net = build_net(seed, checkpoint)
     cfg = net.cfg
     if description is None:
         description = (

@@ -65,10 +65,6 @@ class Config:
     # joint, holds its state for the others and picks joint j's mixture by the joint
     # one-hot; there is no prev_joint block.
     autoregressive: bool = True
-    # An ensemble's head (ensemble.py): ``members`` controllers' mixtures side by side, so
-    # ``lstm_cells`` and ``components`` are the members' summed; the manifest's
-    # ``[mdn] members``. A single Controller is always 1.
-    members: int = 1
 
     @property
     def feature_blocks(self) -> list:
@@ -233,8 +229,6 @@ class Controller(nn.Module):
 
     def __init__(self, cfg: Config = Config()):
         super().__init__()
-        if cfg.members != 1:
-            raise ValueError(f"members = {cfg.members}: one Controller is one member (see ensemble.py)")
         self.cfg = cfg
         f, n = cfg.lstm_input_size, cfg.lstm_cells
         self.cells = nn.ModuleList(

@@ -40,18 +40,6 @@ def _inits(path: str) -> dict:
     return {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
 
 
-def _members(bundle: str) -> int:
-    import tomllib
-    path = os.path.join(bundle, "manifest.toml")
-    try:
-        with open(path, "rb") as f:
-            return int(tomllib.load(f).get("mdn", {}).get("members", 1))
-    except FileNotFoundError:
-        return 1  # the ONNX files' absence is the clearer error (_inits)
-    except (tomllib.TOMLDecodeError, TypeError, ValueError) as e:
-        raise SystemExit(f"--init-bundle: {path}: not a bundle manifest ({e})") from None
-
-
 def _by_shape(inits: dict, shape, path: str, what: str) -> list:
     """The initializers of ``shape``, in the file's (graph) order."""
     out = [v for v in inits.values() if tuple(v.shape) == tuple(shape)]
@@ -66,11 +54,6 @@ def load(net: ArmPilotNet, bundle: str, mu_scale: float) -> None:
     """Fill ``net``'s encoder and controller from the bundle directory ``bundle`` (see the
     module docs), then check them against onnxruntime."""
     cfg = net.cfg
-    members = _members(bundle)
-    if members != 1:
-        raise SystemExit(f"--init-bundle: {bundle} is an ensemble of {members} controllers "
-                         "(manifest.toml [mdn] members): start from one of its members' bundles "
-                         "(its manifest's description names them)")
     enc_path = os.path.join(bundle, "encoder.onnx")
     ctl_path = os.path.join(bundle, "controller.onnx")
     ctx_path = os.path.join(bundle, "context.onnx")

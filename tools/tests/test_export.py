@@ -34,7 +34,7 @@ SCHEMA = {
                    {"autoregressive", "context"}),
     "controller.context": ({"file", "output", "size"}, set()),
     "controller.state": ({"input", "output", "size"}, set()),
-    "mdn": ({"components", "sigma_activation", "default_bias"}, {"members"}),
+    "mdn": ({"components", "sigma_activation", "default_bias"}, set()),
     "control": ({"rate_hz"}, set()),
     "joints": ({"name", "pulse_offset", "pulse_scale"}, set()),
     "golden": ({"file", "tolerance", "tensors"}, {"raw_image", "raw_task"}),

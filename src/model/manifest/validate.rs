@@ -135,15 +135,6 @@ impl Manifest {
             format!("1..={MAX_COMPONENTS}"),
         )?;
         check(
-            (1..=MAX_MEMBERS).contains(&self.mdn.members)
-                && self.mdn.components.is_multiple_of(self.mdn.members),
-            "mdn.members",
-            format!(
-                "1..={MAX_MEMBERS} controllers that share mdn.components ({}) evenly",
-                self.mdn.components
-            ),
-        )?;
-        check(
             self.mdn.default_bias.is_finite() && (0.0..=10.0).contains(&self.mdn.default_bias),
             "mdn.default_bias",
             "a bias b in 0..=10",
