@@ -125,7 +125,9 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--joint-epochs", type=int, metavar="N",
                    help="epochs of the joint stage, the encoder trained through the controller with "
                         "the VAE-GAN losses beside (the paper's last stage; the preset's: sim-cpu 0, "
-                        "paper 50; with --no-vaegan the preset's controller epochs)")
+                        "paper 50; with --no-vaegan the preset's controller epochs; with "
+                        "--init-bundle the controller's loss alone, the bundle having no generator "
+                        "or discriminator, its encoder's BatchNorms kept as they are)")
     p.add_argument("--joint-batch", type=int, metavar="W",
                    help="windows a joint step (each of their pictures through the encoder; the "
                         "preset's: sim-cpu 16, paper 32)")

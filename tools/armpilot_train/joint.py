@@ -51,7 +51,9 @@ def freeze_batchnorm(encoder) -> None:
     the controller's latents were computed with (eval mode) instead of normalising by a
     batch of a few correlated windows (the usual rule for fine-tuning on small batches; not
     measured apart from the learning rates and moments below, which were what threw the
-    controller's NLL). A seeded encoder (``--no-vaegan``) still learns its statistics."""
+    controller's NLL). Only a seeded encoder (``--no-vaegan`` from scratch) learns its
+    statistics: one read back from a bundle (``--init-bundle``) has its BatchNorms folded
+    into the convolutions, where batch statistics would be a different network."""
     for m in encoder.modules():
         if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
             m.eval()
@@ -137,7 +139,7 @@ def run(j, st, split, rng, epochs: int, checkpoint) -> None:
         e = st.get("joint_epoch", 0)
         j.net.train()
         j.disc.train()
-        if j.vaegan:
+        if j.vaegan or getattr(j, "trained_encoder", False):
             freeze_batchnorm(j.net.encoder)
         seqs = split.epoch(rng, j.pr["window"], j.per_episode)
         order = rng.permutation(len(seqs))

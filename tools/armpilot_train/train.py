@@ -386,8 +386,10 @@ def main(argv=None) -> None:
             j = SimpleNamespace(net=net, disc=disc, seq=seq, cfg=cfg, pr=pr, frames=frames, dev=dev,
                                 floor=floor, task_vector=task_vector, pose_noise=a.pose_noise_us / 2000.0,
                                 batch=pr["joint_batch"], per_episode=a.windows_per_episode, seed=a.seed,
-                                vaegan=not a.no_vaegan, bce=bce, opt_c=opt_c, opt_e=opt_e, opt_g=opt_g,
-                                opt_d=opt_d)
+                                # a bundle has no generator or discriminator: from one, the
+                                # joint stage is the controller's loss alone
+                                vaegan=not a.no_vaegan and "init_bundle" not in st, bce=bce, opt_c=opt_c, opt_e=opt_e, opt_g=opt_g,
+                                opt_d=opt_d, trained_encoder="init_bundle" in st or "init_from" in st)
             joint.run(j, st, split, rng, pr["joint_epochs"], checkpoint)
         stage_done("joint")
 
@@ -406,6 +408,7 @@ def main(argv=None) -> None:
             f"{names} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
             + (f", task {a.single_task} only" if a.single_task else "")
             + (", no VAE-GAN" if a.no_vaegan else "")
+            + (f", from the bundle {st['init_bundle']}" if "init_bundle" in st else "")
             + (f", {st.get('joint_epoch', 0)} joint epochs" if st.get("joint_epoch") else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
                   description=desc, bias=a.bias)

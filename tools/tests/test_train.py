@@ -344,14 +344,19 @@ def test_a_run_resumes_and_exports_a_bundle_that_checks(dataset, tmp_path):
         assert open(os.path.join(out, "bundle", f), "rb").read() == open(os.path.join(again, f), "rb").read()
 
 
-def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(dataset, tmp_path):
-    import onnxruntime as ort
-    from armpilot_train import from_bundle
+def first_bundle(dataset, tmp_path):
+    """The model arguments of a tiny run with the pose and motion inputs, and its bundle."""
     model = ["--preset", "tiny", "--threads", "1", "--pose-input", "--pose-residual", "--mu-scale-us",
              "40", "--pose-gain", "10", "--motion-input", "--val", "0.34", "--armpilot", BIN]
     first = str(tmp_path / "first")
     main(["--data", dataset, "--out", first] + model)
-    src = os.path.join(first, "bundle")
+    return model, os.path.join(first, "bundle")
+
+
+def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(dataset, tmp_path):
+    import onnxruntime as ort
+    from armpilot_train import from_bundle
+    model, src = first_bundle(dataset, tmp_path)
     # the imported networks compute what onnxruntime computes from the files
     net = init_seeded(ArmPilotNet(Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True,
                                          pose_center=0.75, pose_gain=10.0, motion_input=True)), 7)
@@ -389,6 +394,35 @@ def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(
         main(["--data", dataset, "--out", str(tmp_path / "none"), "--init-bundle", str(tmp_path / "nope")]
              + model)
     assert "nope/encoder.onnx: no such file" in str(e.value)
+
+
+def test_the_joint_stage_from_a_bundle_trains_its_encoder_on_the_controllers_loss(dataset, tmp_path):
+    import onnxruntime as ort
+    model, src = first_bundle(dataset, tmp_path)
+    out = str(tmp_path / "joint")
+    main(["--data", dataset, "--out", out, "--init-bundle", src, "--ctl-epochs", "0", "--joint-epochs", "1",
+          "--joint-batch", "2", "--joint-lr", "1e-4", "--joint-encoder-lr", "1e-3"] + model)
+    hist = json.load(open(os.path.join(out, "history.json")))
+    joint = [h for h in hist["history"] if h["stage"] == "joint"]
+    # the bundle carries no generator or discriminator: no VAE-GAN losses beside
+    assert len(joint) == 1 and "feature_mse" not in joint[0] and math.isfinite(joint[0]["val_nll"])
+    manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert "from the bundle" in manifest and "1 joint epochs" in manifest
+    # the folded BatchNorms keep the statistics from_bundle gave them (a batch's would be
+    # another network)
+    final = torch.load(os.path.join(out, "final.pt"), weights_only=False)["model"]
+    bns = [k for k in final if k.startswith("encoder.") and k.endswith("running_mean")]
+    assert bns and all(float(final[k].abs().max()) == 0.0 for k in bns)
+    for k in bns:
+        var = final[k.replace("running_mean", "running_var")]
+        assert torch.allclose(var, torch.full_like(var, 1.0 - 1e-5))
+    # and the encoder did learn: another function of the same picture
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    img = np.random.default_rng(2).uniform(-1, 1, (1, 3, 128, 128)).astype(np.float32)
+    a, b = (ort.InferenceSession(os.path.join(d, "encoder.onnx"), opts).run(None, {"image": img})[0]
+            for d in (src, os.path.join(out, "bundle")))
+    assert np.abs(a - b).max() > 1e-4
 
 
 def test_a_run_with_a_future_loss_trains_it_and_resumes_only_with_the_same_ticks(dataset, tmp_path):
