@@ -140,6 +140,10 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--no-vaegan", action="store_true",
                    help="the paper's ablation: no VAE-GAN stage, no reconstruction loss; a seeded "
                         "encoder learns only through the controller (the joint stage alone)")
+    p.add_argument("--distill-weight", type=float, default=0.0, metavar="W",
+                   help="fine-tuning without forgetting (distill.py): the controller as its stage "
+                        "began is kept as a frozen teacher, and the loss adds W x the student's NLL "
+                        "of draws from the teacher's mixture at every step (0: off)")
     p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
     p.add_argument("--init-from", metavar="STATE",
                    help="start from another run's state.pt (its VAE-GAN and controller weights): "
@@ -181,6 +185,8 @@ def parse(argv=None) -> argparse.Namespace:
     if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
         raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
                          "or --no-vaegan (resume the run it started with --resume alone)")
+    if not (0.0 <= a.distill_weight <= 100.0):
+        raise SystemExit(f"--distill-weight {a.distill_weight}: expected 0..=100")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
     if a.mu_scale_us and not a.pose_residual:

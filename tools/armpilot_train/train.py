@@ -67,6 +67,7 @@ from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, w
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
 from . import from_bundle, joint, vaegan  # noqa: E402
+from .distill import Distiller  # noqa: E402
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
 
@@ -338,6 +339,8 @@ def main(argv=None) -> None:
             lat_noise = a.latent_noise * spread
             log(f"latent noise: {a.latent_noise} x each dimension's spread (median "
                 f"{spread.median().item():.3f})")
+        dist = (Distiller(net.controller, mu_scale, a.distill_weight, os.path.join(a.out, "teacher.pt"))
+                if a.distill_weight > 0 else None)
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"], a.windows_per_episode)
@@ -355,6 +358,8 @@ def main(argv=None) -> None:
                 mu, sr, al = seq.head_of(h, x)
                 loss = mdn_nll(mu, sr, al, y.to(dev), m, floor)
                 total = loss
+                if dist is not None:
+                    total = total + dist.weight * dist.loss(x, [seqs[j] for j in order[i:i + bs]], mu, sr, al, floor, gen)
                 if fut is not None:
                     batch = [seqs[j] for j in order[i:i + bs]]
                     aux, _ = fut.loss(seq.per_step(h), futures_batch(batch, m.shape[1]).to(dev), m)

@@ -425,6 +425,43 @@ def test_the_joint_stage_from_a_bundle_trains_its_encoder_on_the_controllers_los
     assert np.abs(a - b).max() > 1e-4
 
 
+def test_distillation_keeps_a_fine_tuned_controller_near_its_start(dataset, tmp_path):
+    from armpilot_export.hoist import open_controller
+    model, src = first_bundle(dataset, tmp_path)
+    args = ["--data", dataset, "--init-bundle", src, "--ctl-epochs", "3", "--optimizer", "adam",
+            "--lr", "0.01"] + model
+    free, kept = str(tmp_path / "free"), str(tmp_path / "kept")
+    main(args + ["--out", free])
+    main(args + ["--out", kept, "--distill-weight", "50"])
+    assert os.path.exists(os.path.join(kept, "teacher.pt")) and not os.path.exists(os.path.join(free, "teacher.pt"))
+    ctl = {k: open_controller(d) for k, d in (("start", src), ("free", os.path.join(free, "bundle")),
+                                                ("kept", os.path.join(kept, "bundle")))}
+    m = ctl["start"]
+    rng = np.random.default_rng(3)
+    feeds = []
+    for _ in range(8):
+        f = (rng.standard_normal((1, TINY.feature_size + 6)) * 0.5).astype(np.float32)
+        f[0, -6:] = np.eye(6, dtype=np.float32)[rng.integers(6)]
+        feeds.append(f)
+    names = ["h0", "c0", "h1", "c1", "h2", "c2"]
+    state = {n: np.zeros((1, TINY.lstm_cells), np.float32) for n in names}
+    state["motion"] = np.zeros((1, 13), np.float32)
+
+    def means(c):  # each step's mixture mean (the softmax in numpy)
+        out = []
+        for f in feeds:
+            mu, al = c.run(["mu", "alpha_logits"], {"features": f, **state})
+            w = np.exp(al - al.max())
+            out.append(float((w * mu).sum() / w.sum()))
+        return np.array(out)
+    base = means(m)
+    d_free, d_kept = (float(np.abs(means(ctl[k]) - base).mean()) for k in ("free", "kept"))
+    assert d_kept < 0.5 * d_free, (d_kept, d_free)
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--out", str(tmp_path / "bad"), "--distill-weight", "-1"])
+    assert "--distill-weight" in str(e.value)
+
+
 def test_a_run_with_a_future_loss_trains_it_and_resumes_only_with_the_same_ticks(dataset, tmp_path):
     out = str(tmp_path / "run")
     args = ["--data", dataset, "--out", out, "--preset", "tiny", "--threads", "1", "--pose-input",
