@@ -33,16 +33,16 @@ def pad_mask(seqs, steps: int) -> torch.Tensor:
 
 
 class Distiller:
-    """The teacher: a frozen copy of ``controller`` as it is now, or the one saved at
-    ``path`` by an earlier part of the run (``--resume``), so a resumed run distils from
-    the same network."""
+    """The teacher: a frozen copy of ``controller`` as it is now, saved at ``path`` (a
+    ``fresh`` stage, any earlier run's file replaced), or the one saved there by the run's
+    earlier part (a resumed stage), so a resumed run distils from the same network."""
 
-    def __init__(self, controller, mu_scale: float, weight: float, path: str):
+    def __init__(self, controller, mu_scale: float, weight: float, path: str, fresh: bool):
         teacher = copy.deepcopy(controller)
-        if os.path.exists(path):
-            teacher.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        else:
+        if fresh or not os.path.exists(path):
             torch.save(teacher.state_dict(), path)
+        else:
+            teacher.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
         teacher.eval()
         for p in teacher.parameters():
             p.requires_grad_(False)

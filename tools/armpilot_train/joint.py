@@ -139,7 +139,7 @@ def run(j, st, split, rng, epochs: int, checkpoint) -> None:
         e = st.get("joint_epoch", 0)
         j.net.train()
         j.disc.train()
-        if j.vaegan or getattr(j, "trained_encoder", False):
+        if j.vaegan or j.trained_encoder:
             freeze_batchnorm(j.net.encoder)
         seqs = split.epoch(rng, j.pr["window"], j.per_episode)
         order = rng.permutation(len(seqs))

@@ -339,8 +339,8 @@ def main(argv=None) -> None:
             lat_noise = a.latent_noise * spread
             log(f"latent noise: {a.latent_noise} x each dimension's spread (median "
                 f"{spread.median().item():.3f})")
-        dist = (Distiller(net.controller, mu_scale, a.distill_weight, os.path.join(a.out, "teacher.pt"))
-                if a.distill_weight > 0 else None)
+        dist = (Distiller(net.controller, mu_scale, a.distill_weight, os.path.join(a.out, "teacher.pt"),
+                          fresh=st["epoch"] == 0) if a.distill_weight > 0 else None)
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"], a.windows_per_episode)
@@ -349,21 +349,20 @@ def main(argv=None) -> None:
             bar = Progress(f"controller epoch {st['epoch'] + 1}/{pr['ctl_epochs']}", len(order))
             run = 0.0
             for k, i in enumerate(range(0, len(order), bs)):
-                x, y, m = batch_of([seqs[j] for j in order[i:i + bs]], latents, cfg, task_vector,
-                                   a.pose_noise_us / 2000.0, gen, lat_noise)
+                batch = [seqs[j] for j in order[i:i + bs]]
+                x, y, m = batch_of(batch, latents, cfg, task_vector, a.pose_noise_us / 2000.0, gen, lat_noise)
                 if a.keyframe_weight > 0:
-                    m = keyframe_weights([seqs[j] for j in order[i:i + bs]], m.shape[1], a.keyframe_weight)
+                    m = keyframe_weights(batch, m.shape[1], a.keyframe_weight)
                 x, m = x.to(dev), m.to(dev)
                 h = seq.hidden(x)
                 mu, sr, al = seq.head_of(h, x)
                 loss = mdn_nll(mu, sr, al, y.to(dev), m, floor)
                 total = loss
                 if dist is not None:
-                    total = total + dist.weight * dist.loss(x, [seqs[j] for j in order[i:i + bs]], mu, sr, al, floor, gen)
+                    total = total + dist.weight * dist.loss(x, batch, mu, sr, al, floor, gen)
                 if fut is not None:
-                    batch = [seqs[j] for j in order[i:i + bs]]
                     aux, _ = fut.loss(seq.per_step(h), futures_batch(batch, m.shape[1]).to(dev), m)
-                    total = loss + a.future_weight * aux
+                    total = total + a.future_weight * aux
                     opt_a.zero_grad()
                 opt_c.zero_grad()
                 total.backward()
@@ -393,8 +392,9 @@ def main(argv=None) -> None:
                                 batch=pr["joint_batch"], per_episode=a.windows_per_episode, seed=a.seed,
                                 # a bundle has no generator or discriminator: from one, the
                                 # joint stage is the controller's loss alone
-                                vaegan=not a.no_vaegan and "init_bundle" not in st, bce=bce, opt_c=opt_c, opt_e=opt_e, opt_g=opt_g,
-                                opt_d=opt_d, trained_encoder="init_bundle" in st or "init_from" in st)
+                                vaegan=not a.no_vaegan and "init_bundle" not in st,
+                                trained_encoder="init_bundle" in st or "init_from" in st,
+                                bce=bce, opt_c=opt_c, opt_e=opt_e, opt_g=opt_g, opt_d=opt_d)
             joint.run(j, st, split, rng, pr["joint_epochs"], checkpoint)
         stage_done("joint")
 

@@ -425,6 +425,22 @@ def test_the_joint_stage_from_a_bundle_trains_its_encoder_on_the_controllers_los
     assert np.abs(a - b).max() > 1e-4
 
 
+def test_a_resumed_stage_distils_from_the_saved_teacher_a_fresh_one_from_now(tmp_path):
+    from armpilot_train.distill import Distiller
+    ctl = init_seeded(ArmPilotNet(TINY), 0).controller
+    path = str(tmp_path / "teacher.pt")
+    first = {k: v.clone() for k, v in ctl.state_dict().items()}
+    Distiller(ctl, 1.0, 1.0, path, fresh=True)
+    with torch.no_grad():
+        for p in ctl.parameters():
+            p.add_(0.5)
+    resumed = Distiller(ctl, 1.0, 1.0, path, fresh=False).seq
+    assert all(torch.equal(v, first[k]) for k, v in resumed.ctl.state_dict().items())
+    again = Distiller(ctl, 1.0, 1.0, path, fresh=True).seq  # a new run in the same directory
+    assert all(torch.equal(v, ctl.state_dict()[k]) for k, v in again.ctl.state_dict().items())
+    assert not any(p.requires_grad for p in again.ctl.parameters())
+
+
 def test_distillation_keeps_a_fine_tuned_controller_near_its_start(dataset, tmp_path):
     from armpilot_export.hoist import open_controller
     model, src = first_bundle(dataset, tmp_path)
