@@ -2,8 +2,9 @@
 //!
 //! `--policy scripted` runs the scripted demonstrators; `--policy DIR` a bundle through the
 //! whole runtime. One row per task: successes/N, the 95 % Wilson interval, the median time
-//! to success. `--json FILE` writes every episode, `--gif DIR` an animated picture of each
-//! (`eval::gif`). The exit status says whether the
+//! to success; then, for the tasks with failures, how far they got (the count at each
+//! furthest milestone, `Task::milestones`). `--json FILE` writes every episode with its
+//! milestone, `--gif DIR` an animated picture of each (`eval::gif`). The exit status says whether the
 //! evaluation ran, not whether the policy succeeded.
 
 use anyhow::{Context, Result, bail};
@@ -147,6 +148,23 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 .map_or("-".to_string(), |t| format!("{t:.1} s"))
         );
     }
+    if rows.iter().any(|r| r.successes < r.episodes) {
+        println!("failures by the furthest they got:");
+        for r in rows.iter().filter(|r| r.successes < r.episodes) {
+            let failed = r.episodes - r.successes;
+            let mm = |m: Option<f32>| m.map_or("-".to_string(), |m| format!("{m:.0} mm"));
+            println!(
+                "T{} {:<13} {} | the gripper low: {} of {failed}, median closest {} | a grasp tried: {} of {failed}, median {} off",
+                r.task.number(),
+                r.task.name(),
+                milestone_counts(r).join(" · "),
+                r.failures_low.1,
+                mm(r.failures_low.0),
+                r.failures_closed.1,
+                mm(r.failures_closed.0),
+            );
+        }
+    }
     if let Some(path) = &a.json {
         std::fs::write(path, to_json(&a, &rows, &outcomes))
             .with_context(|| format!("writing {}", path.display()))?;
@@ -161,9 +179,22 @@ pub fn run(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// `name count` for each milestone of `r`'s task that some failure stopped at.
+fn milestone_counts(r: &Summary) -> Vec<String> {
+    r.task
+        .milestones()
+        .iter()
+        .zip(&r.failures_by_milestone)
+        .filter(|(_, n)| **n > 0)
+        .map(|(m, n)| format!("{m} {n}"))
+        .collect()
+}
+
 /// `{"policy": …, "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
-/// "wilson95": [lo, hi], "median_time_s": t, "outcomes": [{"seed": …, "success": …,
-/// "time_to_success_s": …, "seconds": …}]}]}`
+/// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
+/// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
+/// "low_mm": …, "closed_mm": …, "reached": "…"}]}]}` (`low_mm`/`closed_mm`:
+/// `sim::task::Approach`, `null` where the gripper never came low or never closed)
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
     let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
     let tasks: Vec<String> = rows
@@ -174,16 +205,29 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"reached\": \"{}\"}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
-                        o.seconds
+                        o.seconds,
+                        num(o.approach.low_mm),
+                        num(o.approach.closed_mm),
+                        o.task
+                            .milestones()
+                            .get(usize::from(o.reached))
+                            .unwrap_or(&"?")
                     )
                 })
                 .collect();
+            let by_milestone: Vec<String> = r
+                .task
+                .milestones()
+                .iter()
+                .zip(&r.failures_by_milestone)
+                .map(|(m, n)| format!("\"{m}\": {n}"))
+                .collect();
             format!(
-                "{{\"task\": {}, \"name\": \"{}\", \"episodes\": {}, \"successes\": {}, \"wilson95\": [{:.4}, {:.4}], \"median_time_s\": {}, \"outcomes\": [{}]}}",
+                "{{\"task\": {}, \"name\": \"{}\", \"episodes\": {}, \"successes\": {}, \"wilson95\": [{:.4}, {:.4}], \"median_time_s\": {}, \"failures_by_milestone\": {{{}}}, \"outcomes\": [{}]}}",
                 r.task.number(),
                 r.task.name(),
                 r.episodes,
@@ -191,6 +235,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 r.wilson95.0,
                 r.wilson95.1,
                 num(r.median_time_s),
+                by_milestone.join(", "),
                 eps.join(", ")
             )
         })

@@ -21,7 +21,7 @@ use crate::servo::emulator::{Emulator, SimBus};
 use crate::servo::kinematics::{ArmModel, ArmPoints, board_order, forward, home_pulses};
 use crate::sim::demo::Demonstrator;
 use crate::sim::scene::{Object, Scene};
-use crate::sim::task::{Judge, Setup, Task};
+use crate::sim::task::{Approach, Judge, Setup, Task};
 use crate::sim::world::{PHYSICS_HZ, World};
 use crate::sim::{SimCamera, scene};
 
@@ -65,6 +65,11 @@ pub struct Outcome {
     pub seconds: f32,
     /// Control ticks in which the arm was commanded.
     pub commands: u64,
+    /// The furthest milestone the episode reached: an index into
+    /// [`Task::milestones`] (a success: the last).
+    pub reached: u8,
+    /// How near the gripper came to the task's object.
+    pub approach: Approach,
 }
 
 /// A frame of the episode for pictures: simulated time and where the arm and objects were.
@@ -287,7 +292,7 @@ impl Episode {
                     }
                     self.next_tick += demo_period;
                     if demo.finished() {
-                        self.done = Some(outcome(self.task, self.seed, None, t, self.commands));
+                        self.done = Some(self.ended(None, t));
                         s.done = self.done;
                         return Ok(s);
                     }
@@ -318,7 +323,7 @@ impl Episode {
         self.clock.advance(Duration::from_secs(1) / PHYSICS_HZ);
         self.arm = arm_now(&self.model, &self.emulator);
         self.world.step(&self.arm);
-        self.judge.observe(&self.world);
+        self.judge.observe(&self.world, &self.arm);
         let success = self.judge.success(&self.world);
         self.times.steps += 1;
         self.times.physics += start.elapsed();
@@ -330,17 +335,31 @@ impl Episode {
         if success {
             let start = *self.since.get_or_insert(t);
             if t - start >= SETTLE {
-                self.done = Some(outcome(self.task, self.seed, Some(start), t, self.commands));
+                self.done = Some(self.ended(Some(start), t));
             }
         } else {
             self.since = None;
         }
         if self.done.is_none() && t >= self.task.time_limit() {
             let t = self.clock.now() - self.t0;
-            self.done = Some(outcome(self.task, self.seed, None, t, self.commands));
+            self.done = Some(self.ended(None, t));
         }
         s.done = self.done;
         Ok(s)
+    }
+
+    /// How the episode ended at `t`: a success from `at`, or (`None`) a failure.
+    fn ended(&self, at: Option<Duration>, t: Duration) -> Outcome {
+        Outcome {
+            task: self.task,
+            seed: self.seed,
+            success: at.is_some(),
+            time_to_success: at.map(|d| d.as_secs_f32()),
+            seconds: t.as_secs_f32(),
+            commands: self.commands,
+            reached: self.judge.reached(),
+            approach: self.judge.approach(),
+        }
     }
 
     fn refresh_objects(&mut self) {
@@ -384,15 +403,4 @@ pub fn run(
 enum Driver {
     Scripted(Box<Demonstrator>, Box<Arm<Box<dyn ServoBus>>>),
     Bundle(Box<Runtime>),
-}
-
-fn outcome(task: Task, seed: u64, at: Option<Duration>, t: Duration, commands: u64) -> Outcome {
-    Outcome {
-        task,
-        seed,
-        success: at.is_some(),
-        time_to_success: at.map(|d| d.as_secs_f32()),
-        seconds: t.as_secs_f32(),
-        commands,
-    }
 }

@@ -5,7 +5,8 @@
 //! (`sim::task`), run closed loop through the real loop ([`episode`]). Episodes run in
 //! parallel on all cores; every episode's result depends on its task and seed only, so the
 //! summary is the same for any thread count. [`Summary`] gives per task the successes, a
-//! 95 % Wilson score interval and the median time to success.
+//! 95 % Wilson score interval, the median time to success and the failures counted by the
+//! furthest milestone they reached ([`Outcome::reached`], from the task's judge).
 //!
 //! An [`Episode`] can also be stepped by hand, one physics step at a time (`armpilot sim`
 //! shows one that way, `armpilot bench --sim` times one); [`gif`] draws one as an animated
@@ -178,6 +179,29 @@ pub struct Summary {
     pub wilson95: (f64, f64),
     /// Median simulated time to success, s (`None` without successes).
     pub median_time_s: Option<f32>,
+    /// The failures counted by the furthest milestone each reached (one count per
+    /// [`Task::milestones`] entry).
+    pub failures_by_milestone: Vec<usize>,
+    /// Over the failures: the median of the gripper's closest low approach to the task's
+    /// object ([`Approach::low_mm`](crate::sim::task::Approach)), mm, and how many came low.
+    pub failures_low: (Option<f32>, usize),
+    /// Over the failures: the median distance of the closest grasp tried
+    /// ([`Approach::closed_mm`](crate::sim::task::Approach)), mm, and how many tried one.
+    pub failures_closed: (Option<f32>, usize),
+}
+
+/// The median of `v` (sorted here), and how many there are.
+fn median(mut v: Vec<f32>) -> (Option<f32>, usize) {
+    v.sort_by(f32::total_cmp);
+    let n = v.len();
+    let m = (n > 0).then(|| {
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        }
+    });
+    (m, n)
 }
 
 /// The 95 % Wilson score interval for `k` successes in `n` trials.
@@ -199,19 +223,20 @@ pub fn summarize(tasks: &[Task], outcomes: &[Outcome]) -> Vec<Summary> {
         .map(|t| {
             let mine: Vec<&Outcome> = outcomes.iter().filter(|o| o.task == *t).collect();
             let successes = mine.iter().filter(|o| o.success).count();
-            let mut times: Vec<f32> = mine.iter().filter_map(|o| o.time_to_success).collect();
-            times.sort_by(f32::total_cmp);
-            let median_time_s = (!times.is_empty()).then(|| {
-                let n = times.len();
-                if n % 2 == 1 {
-                    times[n / 2]
-                } else {
-                    (times[n / 2 - 1] + times[n / 2]) / 2.0
-                }
-            });
+            let (median_time_s, _) =
+                median(mine.iter().filter_map(|o| o.time_to_success).collect());
+            let failed = || mine.iter().filter(|o| !o.success);
+            let mut failures_by_milestone = vec![0; t.milestones().len()];
+            for o in failed() {
+                let last = failures_by_milestone.len() - 1;
+                failures_by_milestone[usize::from(o.reached).min(last)] += 1;
+            }
             Summary {
                 task: *t,
                 episodes: mine.len(),
+                failures_by_milestone,
+                failures_low: median(failed().filter_map(|o| o.approach.low_mm).collect()),
+                failures_closed: median(failed().filter_map(|o| o.approach.closed_mm).collect()),
                 successes,
                 wilson95: wilson(successes, mine.len()),
                 median_time_s,

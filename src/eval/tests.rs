@@ -39,6 +39,11 @@ fn the_scripted_demonstrators_succeed_on_a_small_seeded_set() {
     assert_eq!(out.len(), 15);
     for o in &out {
         assert!(o.success, "{o:?}");
+        assert_eq!(
+            usize::from(o.reached),
+            o.task.milestones().len() - 1,
+            "a success reached the last milestone: {o:?}"
+        );
         let t = o.time_to_success.unwrap();
         assert!(t > 1.0 && t < o.task.time_limit().as_secs_f32(), "{o:?}");
     }
@@ -48,6 +53,42 @@ fn the_scripted_demonstrators_succeed_on_a_small_seeded_set() {
     assert_eq!(out, again);
     let rows = summarize(&Task::ALL, &out);
     assert!(rows.iter().all(|r| r.episodes == 3 && r.successes == 3));
+    assert!(
+        rows.iter()
+            .all(|r| r.failures_by_milestone.iter().all(|n| *n == 0))
+    );
+}
+
+#[test]
+fn failures_are_counted_by_the_furthest_milestone() {
+    let o = |task, success, reached| Outcome {
+        task,
+        seed: 0,
+        success,
+        time_to_success: success.then_some(5.0),
+        seconds: 10.0,
+        commands: 40,
+        reached,
+        approach: crate::sim::task::Approach {
+            low_mm: Some(f32::from(reached) * 10.0),
+            closed_mm: (reached > 0).then_some(30.0),
+        },
+    };
+    let out = [
+        o(Task::PickPlace, false, 0),
+        o(Task::PickPlace, false, 1),
+        o(Task::PickPlace, false, 1),
+        o(Task::PickPlace, true, 3),
+        o(Task::PickPlace, false, 3),
+        o(Task::TowelRub, false, 2),
+    ];
+    let rows = summarize(&[Task::PickPlace, Task::TowelRub], &out);
+    assert_eq!(rows[0].failures_by_milestone, [1, 2, 0, 1]);
+    // the four failures' closest approaches 0, 10, 10, 30 mm; three tried a grasp
+    assert_eq!(rows[0].failures_low, (Some(10.0), 4));
+    assert_eq!(rows[0].failures_closed, (Some(30.0), 3));
+    assert_eq!(rows[0].successes, 1);
+    assert_eq!(rows[1].failures_by_milestone, [0, 0, 1, 0, 0]);
 }
 
 #[test]
@@ -63,6 +104,10 @@ fn a_policy_that_does_nothing_fails_every_task() {
         "{o:?}"
     );
     assert!(o.commands > 100, "the runtime commanded the arm: {o:?}");
+    assert!(
+        o.reached < 2,
+        "the plate was not pushed half way to the circle: {o:?}"
+    );
 }
 
 #[test]

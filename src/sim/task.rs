@@ -17,7 +17,7 @@
 
 mod judge;
 
-pub use judge::Judge;
+pub use judge::{Approach, Judge};
 
 use super::world::{Kind, Spec};
 use crate::rng::Rng;
@@ -72,6 +72,46 @@ impl Task {
             Task::PushBox => "push_box",
             Task::ClosePliers => "close_pliers",
             Task::TowelRub => "towel_rub",
+        }
+    }
+    /// What an episode of the task can reach on the way to success, in order: the first is
+    /// "nothing", the last the success test holding (if only for a moment: a success must
+    /// hold it while the objects settle). [`Judge::reached`] indexes it; `armpilot eval`
+    /// counts its failures by the furthest they got.
+    pub fn milestones(self) -> &'static [&'static str] {
+        match self {
+            Task::PickPlace => &[
+                "nothing",
+                "took the wrap",
+                "carried it over the plate",
+                "left it in the plate",
+            ],
+            Task::PushPlate => &[
+                "nothing",
+                "moved the plate",
+                "pushed it half way",
+                "pushed it into the circle",
+            ],
+            Task::PushBox => &[
+                "nothing",
+                "moved the box",
+                "pushed it half way",
+                "pushed it into the outline",
+                "turned it to the outline",
+            ],
+            Task::ClosePliers => &[
+                "nothing",
+                "moved the pliers",
+                "closed them",
+                "closed and squared them",
+            ],
+            Task::TowelRub => &[
+                "nothing",
+                "took the towel",
+                "rubbed part of the box",
+                "rubbed all of it",
+                "put the towel back",
+            ],
         }
     }
     /// The paper's time limit for one trial.

@@ -1,7 +1,16 @@
-//! The success tests: [`Judge`] follows an episode's world and says whether the task is done.
+//! The success tests: [`Judge`] follows an episode's world and says whether the task is
+//! done, and how far a failed episode got (its furthest milestone, [`Task::milestones`]).
+//!
+//! [`Task::milestones`]: super::Task::milestones
 
 use super::{CLOSED_RAD, Goal, Setup};
-use crate::sim::world::{Kind, State, World, wrap_angle};
+use crate::servo::kinematics::ArmPoints;
+use crate::sim::world::{GRASP_MM, GRASP_REACH_MM, Kind, Spec, State, World, wrap_angle};
+
+/// An object has moved once its centre is this far from where it started, mm.
+const MOVED_MM: f32 = 10.0;
+/// … or it has turned this far (radians, 5°), or the pliers' halves this far (radians).
+const MOVED_RAD: f32 = 0.087;
 
 /// Points across the box top that the towel must pass over (length × width).
 const RUB_GRID: [usize; 2] = [8, 3];
@@ -31,6 +40,35 @@ impl RubProgress {
 pub struct Judge {
     goal: Goal,
     rub: RubProgress,
+    /// The goal's object as it started (T1: the wrap, T5: the towel).
+    start: Spec,
+    /// Its distance to the target at the start (T2, T3), mm.
+    start_dist: f32,
+    /// The furthest milestone reached so far (an index into `Task::milestones`).
+    reached: u8,
+    /// The goal's object (T1: the wrap, T5: the towel, else what is pushed or closed).
+    object: usize,
+    /// The fingers' opening at the last step, mm.
+    opening: f32,
+    /// Where the gripper came: see [`Approach`].
+    approach: Approach,
+}
+
+/// How near the gripper came to the goal's object (T1: the wrap, T2: the plate, T3: the
+/// box, T4: the pliers, T5: the towel), horizontally, from the point between the
+/// fingertips to the object's centre, mm. `None`: it never did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Approach {
+    /// The least distance while the fingertips were low enough to take or push it (at most
+    /// the grasp's reach above its top).
+    pub low_mm: Option<f32>,
+    /// The least distance at a moment the fingers closed (through the grasp's opening)
+    /// that low: where a grasp was tried.
+    pub closed_mm: Option<f32>,
+}
+
+fn least(a: Option<f32>, d: f32) -> Option<f32> {
+    Some(a.map_or(d, |a| a.min(d)))
 }
 
 /// `p` in the frame of a body at `at` turned by `yaw`.
@@ -61,10 +99,35 @@ fn over_block(b: &State, p: [f32; 2]) -> bool {
 impl Judge {
     /// A judge for `setup`'s goal.
     pub fn new(setup: &Setup) -> Judge {
+        let (object, target) = match setup.goal {
+            Goal::InPlate { wrap, .. } => (wrap, None),
+            Goal::Near { object, at, .. } | Goal::Pose { object, at, .. } => (object, Some(at)),
+            Goal::PliersClosed { object, .. } => (object, None),
+            Goal::Rub { towel, .. } => (towel, None),
+        };
+        let start = setup.objects[object];
         Judge {
             goal: setup.goal,
             rub: RubProgress::default(),
+            start,
+            start_dist: target.map_or(0.0, |t| dist(start.at, t)),
+            reached: 0,
+            object,
+            opening: f32::INFINITY,
+            approach: Approach::default(),
         }
+    }
+
+    /// How near the gripper has come to the goal's object.
+    pub fn approach(&self) -> Approach {
+        self.approach
+    }
+
+    /// The furthest milestone the episode has reached: an index into the task's
+    /// [`Task::milestones`](super::Task::milestones) (the last one: the success test held,
+    /// if only for a moment).
+    pub fn reached(&self) -> u8 {
+        self.reached
     }
 
     /// The rub's progress (task 5; all false for the others).
@@ -72,8 +135,73 @@ impl Judge {
         self.rub
     }
 
-    /// Follow what happens (only task 5 has an order of events to follow).
-    pub fn observe(&mut self, w: &World) {
+    /// Follow what happens in the step that put the arm at `arm`: task 5's order of events,
+    /// every task's milestones, where the gripper came.
+    pub fn observe(&mut self, w: &World, arm: &ArmPoints) {
+        self.follow_rub(w);
+        self.reached = self.reached.max(self.milestone_now(w));
+        let s = w.state(self.object);
+        if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
+            let d = dist([arm.tip[0], arm.tip[1]], s.at);
+            self.approach.low_mm = least(self.approach.low_mm, d);
+            if self.opening >= GRASP_MM && arm.opening_mm < GRASP_MM {
+                self.approach.closed_mm = least(self.approach.closed_mm, d);
+            }
+        }
+        self.opening = arm.opening_mm;
+    }
+
+    /// The milestone the world shows now (see `Task::milestones` for each task's list).
+    fn milestone_now(&self, w: &World) -> u8 {
+        let done = self.success(w);
+        match self.goal {
+            Goal::InPlate { wrap, plate } => {
+                let (a, p) = (w.state(wrap), w.state(plate));
+                let (Kind::Wrap { half }, Kind::Plate { radius }) = (a.kind, p.kind) else {
+                    return 0;
+                };
+                let over = a.held && dist(a.at, p.at) <= radius - half;
+                first_of(&[done, over, a.held])
+            }
+            Goal::Near { object, at, .. } => {
+                let s = w.state(object);
+                let half_way = dist(s.at, at) <= 0.5 * self.start_dist;
+                first_of(&[done, half_way, self.moved(&s)])
+            }
+            Goal::Pose {
+                object,
+                at,
+                yaw,
+                tolerance,
+                ..
+            } => {
+                let s = w.state(object);
+                let q = local(s.at, at, yaw);
+                let placed = q[0].abs() <= tolerance && q[1].abs() <= tolerance;
+                let half_way = dist(s.at, at) <= 0.5 * self.start_dist;
+                first_of(&[done, placed, half_way, self.moved(&s)])
+            }
+            Goal::PliersClosed { object, .. } => {
+                let s = w.state(object);
+                first_of(&[done, s.open <= CLOSED_RAD, self.moved(&s)])
+            }
+            Goal::Rub { .. } => first_of(&[
+                done,
+                self.rub.rubbed,
+                self.rub.covered_count() > 0,
+                self.rub.picked,
+            ]),
+        }
+    }
+
+    /// Whether the goal's object has left its start: moved, turned, or (pliers) closed some.
+    fn moved(&self, s: &State) -> bool {
+        dist(s.at, self.start.at) > MOVED_MM
+            || wrap_angle(s.yaw - self.start.yaw).abs() > MOVED_RAD
+            || (s.open - self.start.open).abs() > MOVED_RAD
+    }
+
+    fn follow_rub(&mut self, w: &World) {
         let Goal::Rub { towel, block } = self.goal else {
             return;
         };
@@ -150,6 +278,15 @@ impl Judge {
             }
         }
     }
+}
+
+/// The milestone of the first test that holds, the tests listed from the last milestone
+/// down (`[done, …, first]`): `len` for the first, 0 when none holds.
+fn first_of(tests: &[bool]) -> u8 {
+    tests
+        .iter()
+        .position(|t| *t)
+        .map_or(0, |i| (tests.len() - i) as u8)
 }
 
 fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {

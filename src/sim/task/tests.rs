@@ -18,6 +18,14 @@ fn judged(task: Task, edit: impl FnOnce(&mut Vec<Spec>)) -> bool {
     Judge::new(&s).success(&w)
 }
 
+/// The milestone a judge of the seed-1 trial sees in a world with its objects edited.
+fn reached(task: Task, edit: impl FnOnce(&mut Vec<Spec>)) -> &'static str {
+    let (_, w) = placed(task, edit);
+    let mut j = Judge::new(&Setup::new(task, 1));
+    j.observe(&w, &arm_at([150.0, 0.0, 200.0], 0.0));
+    task.milestones()[usize::from(j.reached())]
+}
+
 #[test]
 fn setups_are_seeded_and_within_reach() {
     for task in Task::ALL {
@@ -104,8 +112,9 @@ fn drive(w: &mut World, j: &mut Judge, path: &[([f32; 3], f32)]) {
         for k in 1..=120 {
             let f = k as f32 / 120.0;
             let p = [0, 1, 2].map(|i| a[i] + (b[i] - a[i]) * f);
-            w.step(&arm_at(p, open));
-            j.observe(w);
+            let arm = arm_at(p, open);
+            w.step(&arm);
+            j.observe(w, &arm);
         }
     }
 }
@@ -147,15 +156,134 @@ fn towel_rub_in_order() {
                 ([200.0, 0.0, 150.0], 30.0),
             ],
         );
-        (j.rub(), j.success(&w))
+        (j.rub(), j.success(&w), j)
     };
-    let (rub, ok) = run(true, false);
+    let name = |j: &Judge| Task::TowelRub.milestones()[usize::from(j.reached())];
+    let (rub, ok, j) = run(true, false);
     assert!(rub.picked && rub.rubbed && ok, "{rub:?}");
-    let (rub, ok) = run(false, false);
+    assert_eq!(name(&j), "put the towel back");
+    let (rub, ok, j) = run(false, false);
     assert!(
         rub.picked && !rub.rubbed && !ok,
         "only part of the top: {rub:?}"
     );
-    let (rub, ok) = run(true, true);
+    assert_eq!(name(&j), "rubbed part of the box");
+    let (rub, ok, j) = run(true, true);
     assert!(rub.rubbed && !ok, "left on the box");
+    assert_eq!(name(&j), "rubbed all of it");
+}
+
+#[test]
+fn push_milestones_follow_the_object() {
+    let s = Setup::new(Task::PushPlate, 1);
+    let (Goal::Near { at, .. }, start) = (s.goal, s.objects[0].at) else {
+        panic!()
+    };
+    let towards = |f: f32| {
+        move |o: &mut Vec<Spec>| {
+            o[0].at = [0, 1].map(|i| start[i] + (at[i] - start[i]) * f);
+        }
+    };
+    assert_eq!(reached(Task::PushPlate, |_| {}), "nothing");
+    assert_eq!(reached(Task::PushPlate, towards(0.2)), "moved the plate");
+    assert_eq!(reached(Task::PushPlate, towards(0.6)), "pushed it half way");
+    assert_eq!(
+        reached(Task::PushPlate, towards(1.0)),
+        "pushed it into the circle"
+    );
+    let boxed = |dx: f32, yaw_deg: f32| {
+        move |o: &mut Vec<Spec>| {
+            o[0].at = [200.0 + dx, 0.0];
+            o[0].yaw = yaw_deg.to_radians();
+        }
+    };
+    assert_eq!(reached(Task::PushBox, |_| {}), "nothing");
+    assert_eq!(
+        reached(Task::PushBox, boxed(0.0, 30.0)),
+        "pushed it into the outline"
+    );
+    assert_eq!(
+        reached(Task::PushBox, boxed(0.0, 0.0)),
+        "turned it to the outline"
+    );
+    let s = Setup::new(Task::PushBox, 1);
+    let start = s.objects[0].at;
+    let nudged = move |o: &mut Vec<Spec>| o[0].at = [start[0] + 15.0, start[1]];
+    assert_eq!(reached(Task::PushBox, nudged), "moved the box");
+}
+
+#[test]
+fn pliers_milestones() {
+    let open = Setup::new(Task::ClosePliers, 1).objects[0].open;
+    let pl = |o_rad: f32, yaw_deg: f32| {
+        move |o: &mut Vec<Spec>| {
+            o[0].open = o_rad;
+            o[0].yaw = yaw_deg.to_radians();
+        }
+    };
+    assert_eq!(reached(Task::ClosePliers, |_| {}), "nothing");
+    let part = move |o: &mut Vec<Spec>| o[0].open = open - 0.15;
+    assert_eq!(reached(Task::ClosePliers, part), "moved the pliers");
+    assert_eq!(reached(Task::ClosePliers, pl(0.0, 20.0)), "closed them");
+    assert_eq!(
+        reached(Task::ClosePliers, pl(0.0, 0.0)),
+        "closed and squared them"
+    );
+}
+
+#[test]
+fn pick_place_milestones_are_the_furthest_reached() {
+    let edit = |o: &mut Vec<Spec>| {
+        o[0].at = [220.0, -100.0];
+        o[1].at = [220.0, 100.0];
+    };
+    let run = |path: &[([f32; 3], f32)]| {
+        let (s, mut w) = placed(Task::PickPlace, edit);
+        let mut j = Judge::new(&s);
+        drive(&mut w, &mut j, path);
+        let a = j.approach();
+        assert!(
+            a.low_mm.is_some(),
+            "every path comes down to the table: {a:?}"
+        );
+        (
+            Task::PickPlace.milestones()[usize::from(j.reached())],
+            j.success(&w),
+            a.closed_mm.map(|d| d.round()),
+        )
+    };
+    let take = [
+        ([150.0, 0.0, 200.0], 30.0),
+        ([220.0, -100.0, 60.0], 30.0),
+        ([220.0, -100.0, 6.0], 30.0),
+        ([220.0, -100.0, 6.0], 0.0),
+        ([220.0, -100.0, 80.0], 0.0),
+    ];
+    assert_eq!(run(&take[..3]), ("nothing", false, None), "never closed");
+    let beside = [
+        ([150.0, 0.0, 200.0], 30.0),
+        ([220.0, -50.0, 6.0], 30.0),
+        ([220.0, -50.0, 6.0], 0.0),
+        ([220.0, -50.0, 80.0], 0.0),
+    ];
+    assert_eq!(
+        run(&beside),
+        ("nothing", false, Some(50.0)),
+        "closed 5 cm beside it"
+    );
+    let mut dropped = take.to_vec();
+    dropped.extend([([220.0, -100.0, 20.0], 30.0)]);
+    assert_eq!(run(&dropped), ("took the wrap", false, Some(0.0)));
+    let mut over = take.to_vec();
+    over.extend([([220.0, 100.0, 80.0], 0.0), ([220.0, -20.0, 80.0], 0.0)]);
+    over.extend([([220.0, -20.0, 20.0], 30.0)]);
+    assert_eq!(
+        run(&over),
+        ("carried it over the plate", false, Some(0.0)),
+        "dropped beside it"
+    );
+    let mut put = take.to_vec();
+    put.extend([([220.0, 100.0, 80.0], 0.0), ([220.0, 100.0, 30.0], 0.0)]);
+    put.extend([([220.0, 100.0, 30.0], 30.0), ([150.0, 0.0, 150.0], 30.0)]);
+    assert_eq!(run(&put), ("left it in the plate", true, Some(0.0)));
 }
