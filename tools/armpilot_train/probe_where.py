@@ -1,6 +1,12 @@
 """Probe: does the first picture's latent say where the arm will go?
 
     python -m armpilot_train.probe_where RUN/latents.pt DATASET [DATASET ...]
+    python -m armpilot_train.probe_where RUN/state.pt DATASET [DATASET ...]
+    python -m armpilot_train.probe_where BUNDLE_DIR DATASET [DATASET ...]
+
+The second and third forms encode the first pictures with a checkpoint's encoder (a
+VAE-GAN stage in progress: a point on its learning curve, without the latents stage) or a
+bundle's (its encoder.onnx through onnxruntime: any dataset, no run directory needed).
 
 For each task, a ridge regression from the latent of an episode's first tick (before the
 arm has moved, so only the picture can tell where the objects are) to the demonstrator's
@@ -23,46 +29,118 @@ from armpilot_train import data  # noqa: E402
 HORIZONS = (8, 16, 24)  # ticks at 4 Hz: 2, 4, 6 s
 
 
-def rows(lat, seqs):
+def rows(latent, seqs):
     X, Y, T = [], [], []
     for q in seqs:
         if len(q.frames) <= max(HORIZONS):
             continue
-        X.append(lat[q.episode][int(q.frames[0])].numpy())
+        X.append(latent(q.episode, int(q.frames[0])))
         T.append(q.task)
         Y.append(np.concatenate([q.poses[h] for h in HORIZONS]))
     return np.array(X), np.array(Y), np.array(T)
+
+
+def bundle_encoder(bundle, split):
+    """``latent(episode, frame)`` by a bundle's encoder.onnx (input ``image``, NCHW in
+    [-1, 1] as the default manifest's mean and std 0.5 give; output ``mean``)."""
+    import onnxruntime as ort
+    sess = ort.InferenceSession(os.path.join(bundle, "encoder.onnx"), providers=["CPUExecutionProvider"])
+    print(f"the encoder of the bundle {bundle}")
+
+    def latent(e, i):
+        x = data.normalise(split.episodes[e].image(i)[None])
+        return sess.run(["mean"], {"image": x})[0][0]
+    return latent
+
+
+def checkpoint_encoder(saved, split):
+    """``latent(episode, frame)`` by the encoder of the trainer's checkpoint ``saved``."""
+    from armpilot_export.model import ArmPilotNet, Config
+    from armpilot_train.args import CTL_DEFAULTS
+    net = ArmPilotNet(Config(**dict(CTL_DEFAULTS, **saved["config"])))
+    net.load_state_dict(saved["model"])
+    net.eval()
+    print(f"the encoder of a checkpoint: stage {saved['run']['stage']}, {saved['run']['images']} VAE-GAN pictures")
+
+    def latent(e, i):
+        x = torch.from_numpy(data.normalise(split.episodes[e].image(i)[None]))
+        with torch.no_grad():
+            return net.encoder(x)[0][0].numpy()
+    return latent
 
 
 def main(argv):
     if len(argv) < 2:
         raise SystemExit("usage: python -m armpilot_train.probe_where RUN/latents.pt DATASET [DATASET ...]")
     torch.set_num_threads(1)
-    lat = torch.load(argv[0], weights_only=False)["latents"]
     split = data.load(argv[1:], 4.0, 8, 0.2, 0)
-    Xtr, Ytr, Ttr = rows(lat, [c[0] for c in split.train])
-    Xva, Yva, Tva = rows(lat, split.val)
+    saved = {} if os.path.isdir(argv[0]) else torch.load(argv[0], weights_only=False)
+    if os.path.isdir(argv[0]):
+        latent = bundle_encoder(argv[0], split)
+    elif "model" in saved:  # a checkpoint: its encoder, on the first pictures only
+        latent = checkpoint_encoder(saved, split)
+    else:
+        lat = saved["latents"]
+
+        def latent(e, i):
+            return lat[e][i].numpy()
+    Xtr, Ytr, Ttr = rows(latent, [c[0] for c in split.train])
+    Xva, Yva, Tva = rows(latent, split.val)
     print(f"episodes: {len(Xtr)} training, {len(Xva)} validation")
     for task in sorted(set(Ttr)):
         tr, va = Ttr == task, Tva == task
         if not va.any():
             continue
-        mean = Ytr[tr].mean(0)
-        base = 2000 * np.abs(Yva[va] - mean).reshape(-1, len(HORIZONS), 6).mean(0)
-        mu, sd = Xtr[tr].mean(0), Xtr[tr].std(0) + 1e-6
-        A, B = (Xtr[tr] - mu) / sd, (Xva[va] - mu) / sd
-        best = None
-        for lam in (1, 10, 100, 1000, 10000):
-            w = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ (Ytr[tr] - mean))
-            e = 2000 * np.abs(B @ w + mean - Yva[va]).reshape(-1, len(HORIZONS), 6).mean(0)
-            if best is None or e.mean() < best[1].mean():
-                best = (lam, e)
-        lam, e = best
+        base, lam, e = ridge(Xtr[tr], Ytr[tr], Xva[va], Yva[va], len(HORIZONS))
         show = lambda x: " | ".join(f"{h / 4:.0f} s {x[i].mean():5.1f}" for i, h in enumerate(HORIZONS))  # noqa: E731
         print(f"T{task + 1} ({tr.sum()}/{va.sum()} episodes)  per-task mean: {show(base)}   "
               f"latent (ridge {lam}): {show(e)}")
         print(f"    per joint at 4 s: mean {np.round(base[1]).astype(int)}  latent {np.round(e[1]).astype(int)}")
+    # Where the first grasp is (T1: the wrap, T5: the towel): the pose at the first tick the
+    # gripper closes from open, a sharper target than the pose a fixed time ahead.
+    Xtr, Ytr, Ttr = grasp_rows(latent, [c[0] for c in split.train])
+    Xva, Yva, Tva = grasp_rows(latent, split.val)
+    for task in sorted(set(Ttr)):
+        tr, va = Ttr == task, Tva == task
+        if va.sum() < 5:
+            continue
+        base, lam, e = ridge(Xtr[tr], Ytr[tr], Xva[va], Yva[va], 1)
+        # the arm's five joints (the gripper's value at the close is where the threshold fell)
+        print(f"T{task + 1} the pose at the first grasp ({tr.sum()}/{va.sum()} episodes): per-task mean "
+              f"{base[0][:5].mean():5.1f} {np.round(base[0][:5]).astype(int)}  latent (ridge {lam}) "
+              f"{e[0][:5].mean():5.1f} {np.round(e[0][:5]).astype(int)}")
 
+
+def ridge(Xtr, Ytr, Xva, Yva, groups):
+    """The per-task mean's error, the best ridge strength and its error on the validation
+    rows: us, mean absolute, shaped (groups, 6)."""
+    mean = Ytr.mean(0)
+    base = 2000 * np.abs(Yva - mean).reshape(-1, groups, 6).mean(0)
+    mu, sd = Xtr.mean(0), Xtr.std(0) + 1e-6
+    A, B = (Xtr - mu) / sd, (Xva - mu) / sd
+    best = None
+    for lam in (1, 10, 100, 1000, 10000):
+        w = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ (Ytr - mean))
+        e = 2000 * np.abs(B @ w + mean - Yva).reshape(-1, groups, 6).mean(0)
+        if best is None or e.mean() < best[1].mean():
+            best = (lam, e)
+    return base, best[0], best[1]
+
+
+def grasp_rows(latent, seqs, closed=500 / 2000, opened=2000 / 2000):
+    """The first latent and the pose at the first tick the gripper (joint 6) closes below
+    ``closed`` after being above ``opened`` (model units), for the episodes that grasp."""
+    X, Y, T = [], [], []
+    for q in seqs:
+        g = q.poses[:, 5]
+        was_open = np.maximum.accumulate(g > opened)
+        hit = np.nonzero(was_open & (g < closed))[0]
+        if len(hit) == 0:
+            continue
+        X.append(latent(q.episode, int(q.frames[0])))
+        T.append(q.task)
+        Y.append(q.poses[hit[0]])
+    return np.array(X), np.array(Y), np.array(T)
 
 if __name__ == "__main__":
     main(sys.argv[1:])

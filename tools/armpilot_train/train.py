@@ -222,9 +222,13 @@ def main(argv=None) -> None:
         last_ckpt = time.time()
         net.train()
         disc.train()
+        # channels-last convolutions: 1.3x the pictures a second on a 2-core CPU (2.0 against
+        # 2.7 s a batch of 32, docs/results.md); the same function, back to contiguous after
+        for m in (net.encoder, net.generator, disc):
+            m.to(memory_format=torch.channels_last)
         while st["images"] < total:
             pick = rng.integers(0, len(frames.index), bs)
-            x = frames.images([frames.index[i] for i in pick]).to(dev)
+            x = frames.images([frames.index[i] for i in pick]).to(dev).contiguous(memory_format=torch.channels_last)
             mean, logvar = net.encoder(x)
             loss_e, loss_g, stats = vaegan.losses(net, disc, bce, pr, x, mean, logvar, opt_d, cfg.image_size)
             opt_e.zero_grad()
@@ -248,6 +252,8 @@ def main(argv=None) -> None:
                 st["seconds"]["vaegan"] = time.time() - t0
                 checkpoint()
                 last_ckpt = time.time()
+        for m in (net.encoder, net.generator, disc):
+            m.to(memory_format=torch.contiguous_format)
         st["seconds"]["vaegan"] = time.time() - t0
         st["epoch"] = 0
         stage_done("vaegan")
