@@ -153,8 +153,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         for r in rows.iter().filter(|r| r.successes < r.episodes) {
             let failed = r.episodes - r.successes;
             let mm = |m: Option<f32>| m.map_or("-".to_string(), |m| format!("{m:.0} mm"));
+            let speed = |m: Option<f32>| m.map_or("-".to_string(), |m| format!("{m:.0} mm/s"));
             println!(
-                "T{} {:<13} {} | the gripper low: {} of {failed}, median closest {} | a grasp tried: {} of {failed}, median {} off",
+                "T{} {:<13} {} | the gripper low: {} of {failed}, median closest {} | a grasp tried: {} of {failed}, median {} off ({} along the reach, {} across; {} beyond it, {} turned past it) at {} (successes {})",
                 r.task.number(),
                 r.task.name(),
                 milestone_counts(r).join(" · "),
@@ -162,6 +163,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 mm(r.failures_low.0),
                 r.failures_closed.1,
                 mm(r.failures_closed.0),
+                mm(r.failures_closed_offset.0[0]),
+                mm(r.failures_closed_offset.0[1]),
+                r.failures_closed_offset.1[0],
+                r.failures_closed_offset.1[1],
+                speed(r.closed_speed_mm_s[0]),
+                speed(r.closed_speed_mm_s[1]),
             );
         }
     }
@@ -193,8 +200,9 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
 /// `{"policy": …, "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
-/// "low_mm": …, "closed_mm": …, "reached": "…"}]}]}` (`low_mm`/`closed_mm`:
-/// `sim::task::Approach`, `null` where the gripper never came low or never closed)
+/// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_speed_mm_s": …,
+/// "reached": "…"}]}]}`
+/// (`sim::task::Approach`; `null` where the gripper never came low or never closed)
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
     let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
     let tasks: Vec<String> = rows
@@ -205,13 +213,17 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"reached\": \"{}\"}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\"}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
                         o.seconds,
                         num(o.approach.low_mm),
                         num(o.approach.closed_mm),
+                        o.approach
+                            .closed_offset_mm
+                            .map_or("null".to_string(), |[a, c]| format!("[{a:.3}, {c:.3}]")),
+                        num(o.approach.closed_speed_mm_s),
                         o.task
                             .milestones()
                             .get(usize::from(o.reached))

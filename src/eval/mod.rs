@@ -188,6 +188,13 @@ pub struct Summary {
     /// Over the failures: the median distance of the closest grasp tried
     /// ([`Approach::closed_mm`](crate::sim::task::Approach)), mm, and how many tried one.
     pub failures_closed: (Option<f32>, usize),
+    /// Over the failures that tried a grasp: the median size of its offset from the
+    /// object along the reach and across it, mm (`Approach::closed_offset_mm`), and how
+    /// many were beyond the object (further from the base) and how many turned past it.
+    pub failures_closed_offset: ([Option<f32>; 2], [usize; 2]),
+    /// The median speed of the point between the fingertips at the grasp tried, mm/s:
+    /// over the failures, and over the successes.
+    pub closed_speed_mm_s: [Option<f32>; 2],
 }
 
 /// The median of `v` (sorted here), and how many there are.
@@ -226,6 +233,7 @@ pub fn summarize(tasks: &[Task], outcomes: &[Outcome]) -> Vec<Summary> {
             let (median_time_s, _) =
                 median(mine.iter().filter_map(|o| o.time_to_success).collect());
             let failed = || mine.iter().filter(|o| !o.success);
+            let offsets = || failed().filter_map(|o| o.approach.closed_offset_mm);
             let mut failures_by_milestone = vec![0; t.milestones().len()];
             for o in failed() {
                 let last = failures_by_milestone.len() - 1;
@@ -237,6 +245,14 @@ pub fn summarize(tasks: &[Task], outcomes: &[Outcome]) -> Vec<Summary> {
                 failures_by_milestone,
                 failures_low: median(failed().filter_map(|o| o.approach.low_mm).collect()),
                 failures_closed: median(failed().filter_map(|o| o.approach.closed_mm).collect()),
+                failures_closed_offset: (
+                    [0, 1].map(|k| median(offsets().map(|v| v[k].abs()).collect()).0),
+                    [0, 1].map(|k| offsets().filter(|v| v[k] > 0.0).count()),
+                ),
+                closed_speed_mm_s: [false, true].map(|ok| {
+                    let v = mine.iter().filter(|o| o.success == ok);
+                    median(v.filter_map(|o| o.approach.closed_speed_mm_s).collect()).0
+                }),
                 successes,
                 wilson95: wilson(successes, mine.len()),
                 median_time_s,

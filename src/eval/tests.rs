@@ -72,6 +72,8 @@ fn failures_are_counted_by_the_furthest_milestone() {
         approach: crate::sim::task::Approach {
             low_mm: Some(f32::from(reached) * 10.0),
             closed_mm: (reached > 0).then_some(30.0),
+            closed_offset_mm: (reached > 0).then_some([f32::from(reached) * 10.0 - 15.0, -4.0]),
+            closed_speed_mm_s: (reached > 0).then_some(if success { 5.0 } else { 80.0 }),
         },
     };
     let out = [
@@ -87,6 +89,12 @@ fn failures_are_counted_by_the_furthest_milestone() {
     // the four failures' closest approaches 0, 10, 10, 30 mm; three tried a grasp
     assert_eq!(rows[0].failures_low, (Some(10.0), 4));
     assert_eq!(rows[0].failures_closed, (Some(30.0), 3));
+    // along the reach -5, -5, +15 (one beyond), across 4 each, short of it
+    assert_eq!(
+        rows[0].failures_closed_offset,
+        ([Some(5.0), Some(4.0)], [1, 0])
+    );
+    assert_eq!(rows[0].closed_speed_mm_s, [Some(80.0), Some(5.0)]);
     assert_eq!(rows[0].successes, 1);
     assert_eq!(rows[1].failures_by_milestone, [0, 0, 1, 0, 0]);
 }

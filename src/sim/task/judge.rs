@@ -5,7 +5,9 @@
 
 use super::{CLOSED_RAD, Goal, Setup};
 use crate::servo::kinematics::ArmPoints;
-use crate::sim::world::{GRASP_MM, GRASP_REACH_MM, Kind, Spec, State, World, wrap_angle};
+use crate::sim::world::{
+    GRASP_MM, GRASP_REACH_MM, Kind, PHYSICS_HZ, Spec, State, World, wrap_angle,
+};
 
 /// An object has moved once its centre is this far from where it started, mm.
 const MOVED_MM: f32 = 10.0;
@@ -50,6 +52,8 @@ pub struct Judge {
     object: usize,
     /// The fingers' opening at the last step, mm.
     opening: f32,
+    /// The point between the fingertips at the last step, mm.
+    tip: [f32; 3],
     /// Where the gripper came: see [`Approach`].
     approach: Approach,
 }
@@ -65,6 +69,13 @@ pub struct Approach {
     /// The least distance at a moment the fingers closed (through the grasp's opening)
     /// that low: where a grasp was tried.
     pub closed_mm: Option<f32>,
+    /// That grasp's offset from the object's centre, mm: along the reach (the direction
+    /// from the base to the object; positive: beyond it) and across it (positive: the base
+    /// turned past it, further from straight ahead; negative: short of it).
+    pub closed_offset_mm: Option<[f32; 2]>,
+    /// How fast the point between the fingertips moved at that grasp, mm/s (3-D): closing
+    /// on the move or at rest.
+    pub closed_speed_mm_s: Option<f32>,
 }
 
 fn least(a: Option<f32>, d: f32) -> Option<f32> {
@@ -114,6 +125,7 @@ impl Judge {
             reached: 0,
             object,
             opening: f32::INFINITY,
+            tip: [f32::NAN; 3],
             approach: Approach::default(),
         }
     }
@@ -144,11 +156,28 @@ impl Judge {
         if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
             let d = dist([arm.tip[0], arm.tip[1]], s.at);
             self.approach.low_mm = least(self.approach.low_mm, d);
-            if self.opening >= GRASP_MM && arm.opening_mm < GRASP_MM {
-                self.approach.closed_mm = least(self.approach.closed_mm, d);
+            if self.opening >= GRASP_MM
+                && arm.opening_mm < GRASP_MM
+                && self.approach.closed_mm.is_none_or(|c| d < c)
+            {
+                self.approach.closed_mm = Some(d);
+                // u along the reach, v across it, turned away from straight ahead (+x)
+                let r = s.at[0].hypot(s.at[1]).max(1.0);
+                let side = if s.at[1] < 0.0 { -1.0 } else { 1.0 };
+                let (u, v) = (
+                    [s.at[0] / r, s.at[1] / r],
+                    [-side * s.at[1] / r, side * s.at[0] / r],
+                );
+                let off = [arm.tip[0] - s.at[0], arm.tip[1] - s.at[1]];
+                let step = [0, 1, 2].map(|i| arm.tip[i] - self.tip[i]);
+                let speed = step.iter().map(|d| d * d).sum::<f32>().sqrt() * PHYSICS_HZ as f32;
+                self.approach.closed_speed_mm_s = speed.is_finite().then_some(speed);
+                self.approach.closed_offset_mm =
+                    Some([off[0] * u[0] + off[1] * u[1], off[0] * v[0] + off[1] * v[1]]);
             }
         }
         self.opening = arm.opening_mm;
+        self.tip = arm.tip;
     }
 
     /// The milestone the world shows now (see `Task::milestones` for each task's list).

@@ -271,6 +271,18 @@ fn pick_place_milestones_are_the_furthest_reached() {
         ("nothing", false, Some(50.0)),
         "closed 5 cm beside it"
     );
+    // the wrap at (220, -100): the tip 50 mm towards +y is short of it along the reach
+    // (which points away from the base, through -y) and across (the base turned short)
+    let (s, mut w) = placed(Task::PickPlace, edit);
+    let mut j = Judge::new(&s);
+    drive(&mut w, &mut j, &beside);
+    let [along, across] = j.approach().closed_offset_mm.unwrap();
+    let r = 220f32.hypot(100.0);
+    assert!((along - (-50.0 * 100.0 / r)).abs() < 1.0, "{along}");
+    assert!((across - (-50.0 * 220.0 / r)).abs() < 1.0, "{across}");
+    // it closed standing still (the drive closes without moving the tip)
+    let speed = j.approach().closed_speed_mm_s.unwrap();
+    assert!(speed < 1.0, "{speed} mm/s");
     let mut dropped = take.to_vec();
     dropped.extend([([220.0, -100.0, 20.0], 30.0)]);
     assert_eq!(run(&dropped), ("took the wrap", false, Some(0.0)));
