@@ -127,19 +127,24 @@ def ridge(Xtr, Ytr, Xva, Yva, groups):
     return base, best[0], best[1]
 
 
-def grasp_rows(latent, seqs, closed=500 / 2000, opened=2000 / 2000):
-    """The first latent and the pose at the first tick the gripper (joint 6) closes below
-    ``closed`` after being above ``opened`` (model units), for the episodes that grasp."""
+def first_grasp(poses, closed=500 / 2000, opened=2000 / 2000):
+    """The first tick whose pose has the gripper (joint 6) closed below ``closed`` after it
+    was above ``opened`` (model units), or None."""
+    g = poses[:, 5]
+    hit = np.nonzero(np.maximum.accumulate(g > opened) & (g < closed))[0]
+    return int(hit[0]) if len(hit) else None
+
+
+def grasp_rows(latent, seqs):
+    """The first latent and the pose at :func:`first_grasp`, for the episodes that grasp."""
     X, Y, T = [], [], []
     for q in seqs:
-        g = q.poses[:, 5]
-        was_open = np.maximum.accumulate(g > opened)
-        hit = np.nonzero(was_open & (g < closed))[0]
-        if len(hit) == 0:
+        k = first_grasp(q.poses)
+        if k is None:
             continue
         X.append(latent(q.episode, int(q.frames[0])))
         T.append(q.task)
-        Y.append(q.poses[hit[0]])
+        Y.append(q.poses[k])
     return np.array(X), np.array(Y), np.array(T)
 
 if __name__ == "__main__":
