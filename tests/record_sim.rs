@@ -135,6 +135,18 @@ fn rows(dir: &Path, n: u32) -> Vec<(u8, Vec<i64>)> {
         .collect()
 }
 
+/// Where the first run of steps flagged PERTURBED (8) starts, and how long it is.
+fn first_flagged_run(b: &[(u8, Vec<i64>)]) -> (usize, usize) {
+    let first = b
+        .iter()
+        .position(|(f, _)| f & 8 != 0)
+        .expect("a flagged step");
+    (
+        first,
+        b[first..].iter().take_while(|(f, _)| f & 8 != 0).count(),
+    )
+}
+
 /// One trial of T3 on one thread: recorded plainly and disturbed, to compare.
 const ONE_TRIAL: [&str; 8] = [
     "--task",
@@ -265,11 +277,7 @@ fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
         .output()
         .unwrap());
     let b = rows(&d, 0);
-    let first = b
-        .iter()
-        .position(|(f, _)| f & 8 != 0)
-        .expect("a flagged step");
-    let run = b[first..].iter().take_while(|(f, _)| f & 8 != 0).count();
+    let (first, run) = first_flagged_run(&b);
     assert!(
         (44..=46).contains(&first),
         "the first burst at step {first}"
@@ -283,6 +291,60 @@ fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
         first + run + gap == b.len() || (44..=46).contains(&gap),
         "then 1.5 s of the demonstrator: {gap} steps"
     );
+}
+
+#[test]
+fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
+    // T1: the shipped policy drives from the start, the gripper too (flagged), opens the
+    // fingers and comes down to grasp; the demonstrator takes the arm before that close
+    // reaches it and finishes the task. The gripper's pulses: open past 1500 (16 mm of
+    // the 32 between 600 and 2400 us), a grasp below 1275 (12 mm).
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("until");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let mut trial = ONE_TRIAL;
+    trial[1] = "1";
+    let out = ok(record(&d, &trial)
+        .args([
+            "--takeover",
+            bundle.to_str().unwrap(),
+            "--takeover-until-close",
+        ])
+        .output()
+        .unwrap());
+    assert!(out.contains("(1 marked success)"), "{out}");
+    let b = rows(&d, 0);
+    let (first, run) = first_flagged_run(&b);
+    assert!(first <= 8, "the policy from the start: step {first}");
+    assert!(first + run < b.len(), "handed over before the end");
+    assert!(
+        b[first + run..].iter().all(|(f, _)| f & 8 == 0),
+        "the demonstrator to the end"
+    );
+    let gripper: Vec<i64> = b[first..first + run].iter().map(|(_, p)| p[5]).collect();
+    let opened = gripper
+        .iter()
+        .position(|g| *g > 1500)
+        .expect("the policy opened");
+    assert!(
+        gripper[opened..].iter().all(|g| *g >= 1275),
+        "no close of the policy's reached the arm: {gripper:?}"
+    );
+    // The demonstrator takes the arm where the policy left it: the handover step holds
+    // the pose, and the next second moves less than the safety stage's 120 us a step
+    // (the cap a jump back onto the demonstrator's own path would hit).
+    let h = first + run;
+    assert_eq!(b[h].1[..5], b[h - 1].1[..5], "held at the handover");
+    let most = (h..h + 30)
+        .map(|k| {
+            (0..5)
+                .map(|j| (b[k + 1].1[j] - b[k].1[j]).abs())
+                .max()
+                .unwrap()
+        })
+        .max()
+        .unwrap();
+    assert!(most < 100, "a step of {most} us after the handover");
 }
 
 #[test]
@@ -377,6 +439,20 @@ fn record_refuses_takeover_timings_it_cannot_draw_from_naming_the_flag() {
         (
             &["--takeover-gap", "1,2"][..],
             "--takeover-gap: name the bundle",
+        ),
+        (
+            &["--takeover-until-close"][..],
+            "--takeover-until-close: name the bundle",
+        ),
+        (
+            &[
+                tk[0],
+                tk[1],
+                "--takeover-until-close",
+                "--takeover-burst",
+                "2,5",
+            ][..],
+            "--takeover-burst with --takeover-until-close: the policy drives from the start",
         ),
         (
             &[tk[0], tk[1], "--takeover-burst", "5,2"][..],

@@ -69,6 +69,12 @@ pub struct RecordArgs {
     /// [default: 0.5,1.5].
     #[arg(long, value_name = "MIN,MAX", value_parser = parse_range_s, allow_hyphen_values = true)]
     pub takeover_burst: Option<(f32, f32)>,
+    /// `--sim --takeover`: instead of bursts, the policy drives from the episode's start,
+    /// the gripper too, until it first closes the fingers from open; the demonstrator takes
+    /// over before that close reaches the arm (the correction of where it was about to
+    /// grasp) and drives to the end.
+    #[arg(long)]
+    pub takeover_until_close: bool,
     /// On the robot: let this trained bundle drive every recorded episode; move the stick
     /// (or a motion key) to take over, let go for a second to hand back. The policy's
     /// steps are flagged, your corrections are the labels (HG-DAgger).
@@ -106,6 +112,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
         || a.takeover_gripper
         || a.takeover_gap.is_some()
         || a.takeover_burst.is_some()
+        || a.takeover_until_close
         || a.perturb_us != 0.0
     {
         bail!(

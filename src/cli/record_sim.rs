@@ -29,9 +29,23 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             ("--takeover-gripper", a.takeover_gripper),
             ("--takeover-gap", a.takeover_gap.is_some()),
             ("--takeover-burst", a.takeover_burst.is_some()),
+            ("--takeover-until-close", a.takeover_until_close),
         ] {
             if given {
                 bail!("{flag}: name the bundle that takes over with --takeover BUNDLE");
+            }
+        }
+    }
+    if a.takeover_until_close {
+        for (flag, given) in [
+            ("--takeover-gap", a.takeover_gap.is_some()),
+            ("--takeover-burst", a.takeover_burst.is_some()),
+            ("--takeover-gripper", a.takeover_gripper),
+        ] {
+            if given {
+                bail!(
+                    "{flag} with --takeover-until-close: the policy drives from the start (the gripper too) until its first close, so there are no gaps or bursts to set"
+                );
             }
         }
     }
@@ -104,6 +118,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         takeover_how: TakeoverHow {
             gripper: a.takeover_gripper,
             timing,
+            until_close: a.takeover_until_close,
         },
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;

@@ -18,7 +18,9 @@ use crate::runtime::{Devices, Runtime};
 use crate::servo::ServoBus;
 use crate::servo::arm::Arm;
 use crate::servo::emulator::{Emulator, SimBus};
-use crate::servo::kinematics::{ArmModel, ArmPoints, board_order, forward, home_pulses};
+use crate::servo::kinematics::{
+    ArmModel, ArmPoints, board_order, forward, home_pulses, names_order,
+};
 use crate::sim::demo::Demonstrator;
 use crate::sim::scene::{Object, Scene};
 use crate::sim::task::{Approach, Judge, Setup, Task};
@@ -306,6 +308,12 @@ impl Episode {
                         let took =
                             tk.apply(t.as_secs_f32(), frame, arm.last_commanded(), &mut desired)?;
                         self.perturbed |= took;
+                        if tk.handed_over() {
+                            // the demonstrator takes the arm where the policy left it
+                            let now = names_order(&self.board.arm, arm.last_commanded());
+                            demo.resume_from(now);
+                            desired = board_order(&self.board.arm, &now);
+                        }
                     }
                     arm.command(&desired[..self.board.arm.joints.len()], demo_period)?;
                     s.commanded = true;

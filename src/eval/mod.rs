@@ -48,8 +48,9 @@ pub enum EvalError {
     /// A camera frame could not be made the network's input.
     #[error(transparent)]
     Image(#[from] crate::model::image::ImageError),
-    /// The takeover's gaps or bursts cannot be drawn from ([`episode::TakeoverTiming`]).
-    #[error("takeover timing: {0}")]
+    /// The takeover cannot run as asked: its gaps or bursts cannot be drawn from
+    /// ([`episode::TakeoverTiming`]), or the board lacks what it needs.
+    #[error("takeover: {0}")]
     Takeover(String),
     /// An episode's picture (`--gif`) cannot be written.
     #[error("episode picture {path}: {source} (is the --gif directory writable, with space left?)")]

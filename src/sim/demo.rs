@@ -135,6 +135,29 @@ impl Demonstrator {
             .map(|i| self.home[i])
     }
 
+    /// Take the arm back where another driver left it (`pulses`, JOINT_NAMES order): its
+    /// pose becomes the arm's, its plan is dropped, and its next tick plans again from
+    /// there (a correction from where the other driver was, not a jump back onto the
+    /// demonstrator's own path). Once it is homing, it goes on homing.
+    pub fn resume_from(&mut self, pulses: [f32; 6]) {
+        if self.homing {
+            return;
+        }
+        let a = self.model.angles(|ch| {
+            (0..6)
+                .find(|i| self.model.channel(*i) == Some(ch))
+                .map(|i| pulses[i])
+        });
+        let p = crate::servo::kinematics::forward(&a);
+        self.now = Pose {
+            tip: p.tip,
+            roll: a.wrist_rotate,
+            open: p.opening_mm,
+        };
+        self.pulses = pulses;
+        self.queue.clear();
+    }
+
     /// The task it demonstrates.
     pub fn task(&self) -> Task {
         self.task

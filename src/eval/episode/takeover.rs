@@ -22,6 +22,12 @@
 //! any machine.
 //!
 //! [`TakeoverTiming`] sets the gaps and bursts (`record --takeover-gap/--takeover-burst`).
+//! [`TakeoverHow::until_close`] (`record --takeover-until-close`) drives differently: the
+//! policy has the whole arm, gripper included, from the episode's start until it first
+//! closes the fingers from open (its gripper command falls through the grasp's opening),
+//! and the demonstrator takes over *before* that close reaches the arm, for the rest of the
+//! episode — the correction of where the policy was about to grasp (T1's misses land a
+//! centimetre or two beside the wrap, docs/results.md).
 //! The default's short bursts show the way back from the policy's first steps off the
 //! demonstrations; longer ones let it drift as far as it does in an evaluation (to the
 //! wrong object, or hovering over the goal) before the demonstrator takes the arm back.
@@ -32,7 +38,9 @@ use crate::eval::EvalError;
 use crate::model::manifest::MAX_JOINTS;
 use crate::pipeline::{self, Origin, Pipeline, TickError};
 use crate::rng::Rng;
+use crate::servo::kinematics::MAX_OPENING_MM;
 use crate::sim::task::Task;
+use crate::sim::world::{GRASP_MM, RELEASE_MM};
 use std::path::Path;
 
 /// Quiet time between takeovers, seconds (uniform within).
@@ -66,6 +74,9 @@ pub struct TakeoverHow {
     pub gripper: bool,
     /// Its gaps and bursts.
     pub timing: TakeoverTiming,
+    /// Instead of the bursts: the policy drives from the start (the gripper too) until it
+    /// first closes the fingers from open; the demonstrator has the arm from there.
+    pub until_close: bool,
 }
 
 /// The longest gap or burst [`TakeoverTiming::check`] accepts, s (the longest task's limit).
@@ -103,6 +114,13 @@ pub struct Takeover {
     /// Board index of the gripper when it is not taken over.
     gripper: Option<usize>,
     timing: TakeoverTiming,
+    /// `until_close`: the gripper's board index and its pulses at the release and the
+    /// grasp openings (`sim::world::RELEASE_MM`, `GRASP_MM`).
+    close: Option<(usize, f32, f32)>,
+    /// `until_close`: the policy's gripper command has been open.
+    opened: bool,
+    /// `until_close`: handed over, and the driver not yet told ([`Takeover::handed_over`]).
+    handover: bool,
 }
 
 impl Takeover {
@@ -116,15 +134,38 @@ impl Takeover {
         seed: u64,
         how: TakeoverHow,
     ) -> Result<Takeover, EvalError> {
-        let TakeoverHow { gripper, timing } = how;
-        timing.check().map_err(EvalError::Takeover)?;
+        let TakeoverHow {
+            gripper,
+            timing,
+            until_close,
+        } = how;
+        timing
+            .check()
+            .map_err(|e| EvalError::Takeover(format!("timing {e}")))?;
         let mut board = board.clone();
         board.control.seed = seed;
         let mut pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
         pipe.reset(task.index())?;
         let mut rng = Rng::new(seed ^ 0x7A4E_0FE5_0000_DA66);
-        let start = uniform(&mut rng, timing.gap_s);
-        let end = start + uniform(&mut rng, timing.burst_s);
+        let mut start = uniform(&mut rng, timing.gap_s);
+        let mut end = start + uniform(&mut rng, timing.burst_s);
+        let g = board.arm.joint_index("gripper");
+        let close = match g {
+            Some(i) if until_close => {
+                let j = &board.arm.joints[i];
+                let at = |mm: f32| {
+                    f32::from(j.min_us) + mm / MAX_OPENING_MM * f32::from(j.max_us - j.min_us)
+                };
+                (start, end) = (0.0, f32::INFINITY);
+                Some((i, at(RELEASE_MM), at(GRASP_MM)))
+            }
+            _ if until_close => {
+                return Err(EvalError::Takeover(
+                    "until the first close: the board has no joint named \"gripper\" (board.toml [[arm.joints]] name)".into(),
+                ));
+            }
+            _ => None,
+        };
         Ok(Takeover {
             period_s: pipe.settings().period.as_secs_f32(),
             pipe,
@@ -134,8 +175,11 @@ impl Takeover {
             end,
             desired: [0.0; MAX_JOINTS],
             ready: false,
-            gripper: board.arm.joint_index("gripper").filter(|_| !gripper),
+            gripper: g.filter(|_| !gripper && !until_close),
             timing,
+            close,
+            opened: false,
+            handover: false,
         })
     }
 
@@ -154,17 +198,28 @@ impl Takeover {
             && let Some(frame) = frame
         {
             self.tick(frame, commanded)?;
+            if let Some((i, open_above, close_below)) = self.close
+                && t < self.end
+            {
+                let g = self.desired[i];
+                self.opened |= g > open_above;
+                if self.opened && g < close_below {
+                    // handed over before this close reaches the arm; no burst again
+                    (self.start, self.end) = (f32::INFINITY, t);
+                    self.handover = true;
+                }
+            }
             self.next_tick += self.period_s;
             while self.next_tick <= t {
                 self.next_tick += self.period_s;
             }
         }
-        while t >= self.end {
+        while t >= self.end && self.close.is_none() {
             let from = self.end;
             self.start = from + uniform(&mut self.rng, self.timing.gap_s);
             self.end = self.start + uniform(&mut self.rng, self.timing.burst_s);
         }
-        if !self.ready || t < self.start {
+        if !self.ready || t < self.start || t >= self.end {
             return Ok(false);
         }
         for (i, d) in desired.iter_mut().enumerate().take(MAX_JOINTS) {
@@ -173,6 +228,12 @@ impl Takeover {
             }
         }
         Ok(true)
+    }
+
+    /// `until_close`: whether the policy handed the arm over in the last [`apply`](Self::apply)
+    /// (true once): the demonstrator should take it from where it is.
+    pub fn handed_over(&mut self) -> bool {
+        std::mem::take(&mut self.handover)
     }
 
     /// One policy tick, as the runtime's ([`Pipeline::command`]).
