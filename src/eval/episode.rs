@@ -310,9 +310,11 @@ impl Episode {
                         self.perturbed |= took;
                         if tk.handed_over() {
                             // the demonstrator takes the arm where the policy left it
-                            let now = names_order(&self.board.arm, arm.last_commanded());
-                            demo.resume_from(now);
-                            desired = board_order(&self.board.arm, &now);
+                            let held = arm.last_commanded();
+                            demo.resume_from(names_order(&self.board.arm, held));
+                            for (d, p) in desired.iter_mut().zip(held) {
+                                *d = f32::from(*p);
+                            }
                         }
                     }
                     arm.command(&desired[..self.board.arm.joints.len()], demo_period)?;

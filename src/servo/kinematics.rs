@@ -130,6 +130,13 @@ pub(crate) struct Cal {
     pub(crate) max: f32,
 }
 
+impl Cal {
+    /// The gripper's opening at pulse `p`, mm (clamped to `0..=MAX_OPENING_MM`).
+    fn opening_mm(&self, p: f32) -> f32 {
+        ((p - self.min) / (self.max - self.min)).clamp(0.0, 1.0) * MAX_OPENING_MM
+    }
+}
+
 /// The pulse → angle calibration of one arm, from its board config.
 #[derive(Debug, Clone)]
 pub struct ArmModel {
@@ -161,6 +168,11 @@ impl ArmModel {
         self.joints.get(i).copied().flatten().map(|c| c.channel)
     }
 
+    /// The fingers' opening at gripper pulse `p` (µs), mm; 0 without a gripper.
+    pub fn opening_mm(&self, p: f32) -> f32 {
+        self.joints[5].map_or(0.0, |c| c.opening_mm(p))
+    }
+
     /// Angles for the pulses `pulse(channel)` returns (µs).
     pub fn angles(&self, pulse: impl Fn(u8) -> Option<f32>) -> JointAngles {
         // Offset from centre in radians; 0 for a missing joint or a silent channel.
@@ -174,7 +186,7 @@ impl ArmModel {
             let p = pulse(c.channel)
                 .filter(|p| p.is_finite())
                 .unwrap_or(c.centre);
-            ((p - c.min) / (c.max - c.min)).clamp(0.0, 1.0) * MAX_OPENING_MM
+            c.opening_mm(p)
         });
         JointAngles {
             base: CENTRE_POSE.base + d(0),

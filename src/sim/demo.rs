@@ -111,7 +111,9 @@ impl Demonstrator {
 
     fn with_start(mut self) -> Demonstrator {
         // Start from where the home pulses put the tip, moving first to a pose above the table.
-        let a = self.model.angles(|ch| self.home_for_channel(ch));
+        let a = self
+            .model
+            .angles(|ch| self.pulse_for_channel(&self.home, ch));
         let p = crate::servo::kinematics::forward(&a);
         self.now = Pose {
             tip: p.tip,
@@ -129,10 +131,11 @@ impl Demonstrator {
         self
     }
 
-    fn home_for_channel(&self, ch: u8) -> Option<f32> {
+    /// `pulses[i]` (JOINT_NAMES order) of the joint on channel `ch`.
+    fn pulse_for_channel(&self, pulses: &[f32; 6], ch: u8) -> Option<f32> {
         (0..6)
             .find(|i| self.model.channel(*i) == Some(ch))
-            .map(|i| self.home[i])
+            .map(|i| pulses[i])
     }
 
     /// Take the arm back where another driver left it (`pulses`, JOINT_NAMES order): its
@@ -143,11 +146,7 @@ impl Demonstrator {
         if self.homing {
             return;
         }
-        let a = self.model.angles(|ch| {
-            (0..6)
-                .find(|i| self.model.channel(*i) == Some(ch))
-                .map(|i| pulses[i])
-        });
+        let a = self.model.angles(|ch| self.pulse_for_channel(&pulses, ch));
         let p = crate::servo::kinematics::forward(&a);
         self.now = Pose {
             tip: p.tip,

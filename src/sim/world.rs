@@ -156,6 +156,8 @@ pub struct World {
     parts: [(RigidBodyHandle, ColliderHandle); 4],
     held: Option<Held>,
     opening: f32,
+    /// The fingers closed through [`GRASP_MM`] in the last step (a grasp tried).
+    closed: bool,
     steps: u64,
 }
 
@@ -183,6 +185,7 @@ impl World {
             parts,
             held: None,
             opening: arm.opening_mm,
+            closed: false,
             steps: 0,
         };
         w.place_arm(arm, true);
@@ -248,6 +251,7 @@ impl World {
     fn grasp(&mut self, arm: &ArmPoints) {
         let was = self.opening;
         self.opening = arm.opening_mm;
+        self.closed = was >= GRASP_MM && arm.opening_mm < GRASP_MM;
         let gripper_yaw = arm.open_axis[1].atan2(arm.open_axis[0]);
         let tip = Vector::new(m(arm.tip[0]), m(arm.tip[1]));
         if let Some(h) = &mut self.held {
@@ -267,7 +271,7 @@ impl World {
             }
             return;
         }
-        if !(was >= GRASP_MM && arm.opening_mm < GRASP_MM) {
+        if !self.closed {
             return;
         }
         for (i, t) in self.things.iter().enumerate() {
@@ -306,6 +310,12 @@ impl World {
     /// Whether there are no objects.
     pub fn is_empty(&self) -> bool {
         self.things.is_empty()
+    }
+
+    /// Whether the fingers closed through [`GRASP_MM`] in the last step: the moment the
+    /// grasp rule tries to take what is between them.
+    pub fn fingers_closed(&self) -> bool {
+        self.closed
     }
 
     /// The object held now, if any.

@@ -38,7 +38,7 @@ use crate::eval::EvalError;
 use crate::model::manifest::MAX_JOINTS;
 use crate::pipeline::{self, Origin, Pipeline, TickError};
 use crate::rng::Rng;
-use crate::servo::kinematics::MAX_OPENING_MM;
+use crate::servo::kinematics::ArmModel;
 use crate::sim::task::Task;
 use crate::sim::world::{GRASP_MM, RELEASE_MM};
 use std::path::Path;
@@ -114,9 +114,9 @@ pub struct Takeover {
     /// Board index of the gripper when it is not taken over.
     gripper: Option<usize>,
     timing: TakeoverTiming,
-    /// `until_close`: the gripper's board index and its pulses at the release and the
-    /// grasp openings (`sim::world::RELEASE_MM`, `GRASP_MM`).
-    close: Option<(usize, f32, f32)>,
+    /// `until_close`: the gripper's board index and the arm's calibration (its pulse →
+    /// the fingers' opening, against `sim::world::RELEASE_MM` and `GRASP_MM`).
+    close: Option<(usize, ArmModel)>,
     /// `until_close`: the policy's gripper command has been open.
     opened: bool,
     /// `until_close`: handed over, and the driver not yet told ([`Takeover::handed_over`]).
@@ -152,12 +152,8 @@ impl Takeover {
         let g = board.arm.joint_index("gripper");
         let close = match g {
             Some(i) if until_close => {
-                let j = &board.arm.joints[i];
-                let at = |mm: f32| {
-                    f32::from(j.min_us) + mm / MAX_OPENING_MM * f32::from(j.max_us - j.min_us)
-                };
                 (start, end) = (0.0, f32::INFINITY);
-                Some((i, at(RELEASE_MM), at(GRASP_MM)))
+                Some((i, ArmModel::new(&board.arm)))
             }
             _ if until_close => {
                 return Err(EvalError::Takeover(
@@ -198,12 +194,12 @@ impl Takeover {
             && let Some(frame) = frame
         {
             self.tick(frame, commanded)?;
-            if let Some((i, open_above, close_below)) = self.close
+            if let Some((i, model)) = &self.close
                 && t < self.end
             {
-                let g = self.desired[i];
-                self.opened |= g > open_above;
-                if self.opened && g < close_below {
+                let mm = model.opening_mm(self.desired[*i]);
+                self.opened |= mm > RELEASE_MM;
+                if self.opened && mm < GRASP_MM {
                     // handed over before this close reaches the arm; no burst again
                     (self.start, self.end) = (f32::INFINITY, t);
                     self.handover = true;

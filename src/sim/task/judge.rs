@@ -5,9 +5,7 @@
 
 use super::{CLOSED_RAD, Goal, Setup};
 use crate::servo::kinematics::ArmPoints;
-use crate::sim::world::{
-    GRASP_MM, GRASP_REACH_MM, Kind, PHYSICS_HZ, Spec, State, World, wrap_angle,
-};
+use crate::sim::world::{GRASP_REACH_MM, Kind, PHYSICS_HZ, Spec, State, World, wrap_angle};
 
 /// An object has moved once its centre is this far from where it started, mm.
 const MOVED_MM: f32 = 10.0;
@@ -50,8 +48,6 @@ pub struct Judge {
     reached: u8,
     /// The goal's object (T1: the wrap, T5: the towel, else what is pushed or closed).
     object: usize,
-    /// The fingers' opening at the last step, mm.
-    opening: f32,
     /// The point between the fingertips at the last step, mm.
     tip: [f32; 3],
     /// Where the gripper came: see [`Approach`].
@@ -124,7 +120,6 @@ impl Judge {
             start_dist: target.map_or(0.0, |t| dist(start.at, t)),
             reached: 0,
             object,
-            opening: f32::INFINITY,
             tip: [f32::NAN; 3],
             approach: Approach::default(),
         }
@@ -156,10 +151,7 @@ impl Judge {
         if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
             let d = dist([arm.tip[0], arm.tip[1]], s.at);
             self.approach.low_mm = least(self.approach.low_mm, d);
-            if self.opening >= GRASP_MM
-                && arm.opening_mm < GRASP_MM
-                && self.approach.closed_mm.is_none_or(|c| d < c)
-            {
+            if w.fingers_closed() && self.approach.closed_mm.is_none_or(|c| d < c) {
                 self.approach.closed_mm = Some(d);
                 // u along the reach, v across it, turned away from straight ahead (+x)
                 let r = s.at[0].hypot(s.at[1]).max(1.0);
@@ -176,7 +168,6 @@ impl Judge {
                     Some([off[0] * u[0] + off[1] * u[1], off[0] * v[0] + off[1] * v[1]]);
             }
         }
-        self.opening = arm.opening_mm;
         self.tip = arm.tip;
     }
 
