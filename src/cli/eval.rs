@@ -200,11 +200,12 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
 /// `{"policy": …, "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
-/// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_speed_mm_s": …,
-/// "reached": "…"}]}]}`
+/// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_object_mm": [x, y],
+/// "closed_speed_mm_s": …, "reached": "…"}]}]}`
 /// (`sim::task::Approach`; `null` where the gripper never came low or never closed)
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
     let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
+    let pair = |[a, b]: [f32; 2]| format!("[{a:.3}, {b:.3}]");
     let tasks: Vec<String> = rows
         .iter()
         .map(|r| {
@@ -213,7 +214,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\"}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\"}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
@@ -222,7 +223,8 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                         num(o.approach.closed_mm),
                         o.approach
                             .closed_offset_mm
-                            .map_or("null".to_string(), |[a, c]| format!("[{a:.3}, {c:.3}]")),
+                            .map_or("null".to_string(), pair),
+                        o.approach.closed_object_mm.map_or("null".to_string(), pair),
                         num(o.approach.closed_speed_mm_s),
                         o.task
                             .milestones()

@@ -73,6 +73,7 @@ fn failures_are_counted_by_the_furthest_milestone() {
             low_mm: Some(f32::from(reached) * 10.0),
             closed_mm: (reached > 0).then_some(30.0),
             closed_offset_mm: (reached > 0).then_some([f32::from(reached) * 10.0 - 15.0, -4.0]),
+            closed_object_mm: (reached > 0).then_some([220.0, -100.0]),
             closed_speed_mm_s: (reached > 0).then_some(if success { 5.0 } else { 80.0 }),
         },
     };

@@ -69,6 +69,9 @@ pub struct Approach {
     /// from the base to the object; positive: beyond it) and across it (positive: the base
     /// turned past it, further from straight ahead; negative: short of it).
     pub closed_offset_mm: Option<[f32; 2]>,
+    /// Where the object's centre was at that grasp, mm, in the arm's frame (x straight
+    /// ahead, y to the left): with the offset, where the fingertips were.
+    pub closed_object_mm: Option<[f32; 2]>,
     /// How fast the point between the fingertips moved at that grasp, mm/s (3-D): closing
     /// on the move or at rest.
     pub closed_speed_mm_s: Option<f32>,
@@ -166,6 +169,7 @@ impl Judge {
                 self.approach.closed_speed_mm_s = speed.is_finite().then_some(speed);
                 self.approach.closed_offset_mm =
                     Some([off[0] * u[0] + off[1] * u[1], off[0] * v[0] + off[1] * v[1]]);
+                self.approach.closed_object_mm = Some(s.at);
             }
         }
         self.tip = arm.tip;

@@ -280,6 +280,12 @@ fn pick_place_milestones_are_the_furthest_reached() {
     let r = 220f32.hypot(100.0);
     assert!((along - (-50.0 * 100.0 / r)).abs() < 1.0, "{along}");
     assert!((across - (-50.0 * 220.0 / r)).abs() < 1.0, "{across}");
+    // the wrap had not moved: it was where it was placed
+    let [x, y] = j.approach().closed_object_mm.unwrap();
+    assert!(
+        (x - 220.0).abs() < 1.0 && (y + 100.0).abs() < 1.0,
+        "({x}, {y})"
+    );
     // it closed standing still (the drive closes without moving the tip)
     let speed = j.approach().closed_speed_mm_s.unwrap();
     assert!(speed < 1.0, "{speed} mm/s");
