@@ -1,6 +1,6 @@
 """Where the grasps went: does the policy follow the object's place, or the average place?
 
-    python -m armpilot_train.grasp_gain EVAL.json [EVAL.json ...] [--task 1]
+    python -m armpilot_train.grasp_gain EVAL.json [EVAL.json ...] [--task 1] [--camera X,Y]
 
 Reads `armpilot eval --json` files (their per-episode `closed_object_mm`, where the object
 was at the closest grasp tried, and `closed_offset_mm`, the fingertips' offset from it
@@ -9,9 +9,10 @@ each side of the table (the objects are never straight ahead), a least-squares l
 the object's place to the fingertips' in polar terms: the azimuth (degrees, from straight
 ahead) and the reach (mm from the base). A gain of 1 follows the object; a gain of 0 goes
 to the same place whatever the picture shows (the policy's mean); between them, the
-policy reads the object's place from the picture only in part, and misses the objects far
-from the side's average — short of them or past them, whichever side of the average they
-lie (docs/results.md, twenty-third session).
+policy reads the object's place from the picture only in part. Last, the grasps' mean
+error along the camera's line of sight (from the camera's place over the table, `--camera`,
+to the object; positive: away from the camera) and across it: the one direction a single
+camera sees worst (docs/results.md, twenty-third session).
 """
 import argparse
 import json
@@ -19,6 +20,9 @@ import math
 import sys
 
 import numpy as np
+
+# The simulated webcam's place over the table, mm (x, y of WEBCAM_EYE, src/sim/render.rs).
+CAMERA_XY = (590.0, -330.0)
 
 
 def grasps(docs, task):
@@ -76,11 +80,30 @@ def gains(rows):
     return out
 
 
+def line_of_sight(rows, camera=CAMERA_XY):
+    """The grasps' errors (fingertips − object, mm) along the horizontal line from the
+    camera to each object (positive: away from the camera) and across it: (mean, sd) each."""
+    s, x, y, tx, ty = rows.T
+    d = np.stack([x - camera[0], y - camera[1]], 1)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    e = np.stack([tx - x, ty - y], 1)
+    away = (e * d).sum(1)
+    across = e[:, 1] * d[:, 0] - e[:, 0] * d[:, 1]
+    return (float(away.mean()), float(away.std())), (float(across.mean()), float(across.std()))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("json", nargs="+", help="armpilot eval --json files")
     p.add_argument("--task", type=int, default=1, help="task number (default 1: the wrap)")
+    p.add_argument("--camera", default=",".join(str(c) for c in CAMERA_XY), metavar="X,Y",
+                   help="the camera's place over the table, mm (default: the simulated webcam's)")
     a = p.parse_args(argv)
+    try:
+        camera = tuple(float(c) for c in a.camera.split(","))
+        assert len(camera) == 2
+    except (ValueError, AssertionError):
+        sys.exit(f"--camera {a.camera}: expected X,Y in mm (e.g. 590,-330)")
     docs = []
     for f in a.json:
         try:
@@ -98,6 +121,9 @@ def main(argv=None):
               f"azimuth gain {g['azimuth_gain']:.2f} (objects' sd {g['azimuth_sd_deg']:.1f} deg, "
               f"mean miss {g['azimuth_error_deg']:.1f})  reach gain {g['reach_gain']:.2f} "
               f"(sd {g['reach_sd_mm']:.1f} mm, mean miss {g['reach_error_mm']:.1f})")
+    (am, asd), (cm, csd) = line_of_sight(rows, camera)
+    print(f"  along the camera's line of sight: {am:+.1f} mm away from it (sd {asd:.1f}), "
+          f"{cm:+.1f} mm across it (sd {csd:.1f})")
 
 
 if __name__ == "__main__":

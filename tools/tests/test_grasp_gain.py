@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_train.grasp_gain import gains, grasps, main  # noqa: E402
+from armpilot_train.grasp_gain import gains, grasps, line_of_sight, main  # noqa: E402
 
 
 def outcome(obj, tip, success):
@@ -58,6 +58,23 @@ def test_the_gains_are_how_far_the_grasps_follow_the_object(gain):
         assert np.allclose(rows[:, 1:3], rows[:, 3:5], atol=1e-6)  # on the object
 
 
+def test_the_line_of_sight_error_is_measured_from_the_camera():
+    cam = (600.0, -300.0)
+    out = []
+    for obj in (polar(-40, 220), polar(-20, 250), polar(20, 200), polar(45, 240)):
+        d = np.array([obj[0] - cam[0], obj[1] - cam[1]])
+        d /= np.linalg.norm(d)
+        tip = (obj[0] + 15 * d[0] - 4 * d[1], obj[1] + 15 * d[1] + 4 * d[0])  # 15 away, 4 across
+        out.append(outcome(obj, tip, False))
+    rows = grasps([{"tasks": [{"task": 1, "outcomes": out}]}], 1)
+    (away, away_sd), (across, across_sd) = line_of_sight(rows, cam)
+    assert away == pytest.approx(15, abs=1e-6) and away_sd == pytest.approx(0, abs=1e-6)
+    assert across == pytest.approx(4, abs=1e-6) and across_sd == pytest.approx(0, abs=1e-6)
+    # from a camera on the other side, the same grasps are not all away from it
+    (away2, sd2), _ = line_of_sight(rows, (600.0, 300.0))
+    assert sd2 > 1
+
+
 def test_bad_files_are_named(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{ not json")
@@ -72,4 +89,8 @@ def test_bad_files_are_named(tmp_path, capsys):
     good = tmp_path / "good.json"
     good.write_text(json.dumps(doc(0.5)))
     main([str(good)])
-    assert "24 grasps tried, 6 successes" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "24 grasps tried, 6 successes" in printed and "line of sight" in printed
+    with pytest.raises(SystemExit) as e:
+        main([str(good), "--camera", "590"])
+    assert "--camera 590: expected X,Y" in str(e.value)
