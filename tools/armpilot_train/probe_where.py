@@ -127,11 +127,14 @@ def ridge(Xtr, Ytr, Xva, Yva, groups):
     return base, best[0], best[1]
 
 
-def first_grasp(poses, closed=500 / 2000, opened=2000 / 2000):
-    """The first tick whose pose has the gripper (joint 6) closed below ``closed`` after it
-    was above ``opened`` (model units), or None."""
+def first_grasp(poses, opened=0.5, closed=1.0):
+    """The first tick whose pose has the gripper (joint 6) closed, its model value above
+    ``closed``, after it was open, below ``opened``; or None. The models' gripper value
+    falls as the fingers open: y = (2400 − pulse)/1400 on the AL5D's calibration, 1.29 shut
+    at 600 µs and 0.08 wide open at 2288 µs (the manifest's ``pulse_offset`` and
+    ``pulse_scale``)."""
     g = poses[:, 5]
-    hit = np.nonzero(np.maximum.accumulate(g > opened) & (g < closed))[0]
+    hit = np.nonzero(np.maximum.accumulate(g < opened) & (g > closed))[0]
     return int(hit[0]) if len(hit) else None
 
 

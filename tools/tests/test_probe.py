@@ -18,15 +18,17 @@ def seq(episode, task, gripper):
 
 
 def test_the_first_grasp_is_the_first_close_after_an_open():
+    # the models' gripper value: 1.29 shut, 0.08 wide open (it falls as the fingers open)
     seqs = [
-        seq(0, 0, [0.65, 0.1, 1.2, 1.2, 0.2, 0.1, 1.3]),  # closed at the start: not a grasp
-        seq(1, 0, [0.65, 1.2, 1.2, 1.2, 0.8]),  # opens, never closes
-        seq(2, 4, [0.65, 1.3, 0.5, 0.1, 1.3, 0.1]),  # closes at tick 3
+        seq(0, 0, [0.65, 1.29, 1.29, 1.2, 1.29]),  # shut from the start, never opened
+        seq(1, 0, [0.65, 1.29, 0.4, 0.08, 0.08, 0.6]),  # opens, never closes again
+        seq(2, 4, [0.65, 1.29, 0.6, 0.3, 0.08, 0.9, 1.2, 1.29]),  # open at tick 3, shut at 6
+        seq(3, 0, [0.65, 0.2, 1.1, 0.08]),  # opens at once, shut at tick 2
     ]
     X, Y, T = grasp_rows(lambda e, i: np.array([e, i], np.float32), seqs)
-    assert T.tolist() == [0, 4]
-    assert np.allclose(Y[:, 0], [0.04, 0.03])  # ticks 4 and 3
-    assert X.tolist() == [[0, 0], [2, 0]]  # each from the episode's first picture
+    assert T.tolist() == [4, 0]
+    assert np.allclose(Y[:, 0], [0.06, 0.02])  # ticks 6 and 2
+    assert X.tolist() == [[2, 0], [3, 0]]  # each from the episode's first picture
 
 
 def test_the_ridge_finds_a_linear_target():
