@@ -154,6 +154,10 @@ def parse(argv=None) -> argparse.Namespace:
                         "controller read back from the ONNX files (checked against onnxruntime), "
                         "the latents of --data computed with its encoder, then --ctl-epochs of the "
                         "controller; the model arguments must be the bundle's (from_bundle.py)")
+    p.add_argument("--encoder-from", metavar="STATE",
+                   help="with --init-bundle: the encoder (and generator) of this run's state.pt "
+                        "instead of the bundle's, the bundle's controller mapped onto its latent "
+                        "by a ridge fit on pictures of --data (transplant.py)")
     a = p.parse_args(argv)
 
     pr = dict(PRESETS[a.preset])
@@ -185,6 +189,9 @@ def parse(argv=None) -> argparse.Namespace:
     if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
         raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
                          "or --no-vaegan (resume the run it started with --resume alone)")
+    if a.encoder_from and not a.init_bundle:
+        raise SystemExit("--encoder-from moves a bundle's controller onto another encoder: it needs "
+                         "--init-bundle DIR")
     if not (0.0 <= a.distill_weight <= 100.0):
         raise SystemExit(f"--distill-weight {a.distill_weight}: expected 0..=100")
     if a.pose_residual and not a.pose_input:

@@ -40,7 +40,8 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
 
 ``--init-from STATE`` starts from another run's weights; ``--init-bundle DIR`` from an
 exported bundle's (``from_bundle.py``: the encoder and controller read back from the ONNX
-files and checked against onnxruntime), at the latents stage.
+files and checked against onnxruntime), at the latents stage; with ``--encoder-from STATE``
+the bundle's controller on another run's encoder (``transplant.py``).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import from_bundle, joint, vaegan  # noqa: E402
+from . import from_bundle, joint, transplant, vaegan  # noqa: E402
 from .distill import Distiller  # noqa: E402
 from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
 
@@ -204,6 +205,12 @@ def main(argv=None) -> None:
     frames = Frames(split)
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
+    if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
+        st["transplant"] = transplant.run(net, a.encoder_from, frames, a.seed, dev)
+        log(f"the bundle's controller moved onto the encoder of {a.encoder_from} "
+            f"({st['transplant']['pictures']} pictures: the new latent explains "
+            f"R² {st['transplant']['r2']:.3f} of the bundle's)")
+        checkpoint()
     rng = np.random.default_rng(a.seed + st["images"] + 1000 * st["epoch"])
     bce = torch.nn.BCEWithLogitsLoss()
 

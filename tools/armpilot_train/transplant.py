@@ -1,0 +1,95 @@
+"""A bundle's controller on another encoder (``--init-bundle DIR --encoder-from STATE``).
+
+A new encoder (a longer VAE-GAN, say) has a latent space of its own: a controller trained
+on the bundle's latents reads it as noise, and one trained from the start costs hours on a
+CPU (docs/results.md). This starts from the bundle's controller instead, with the latent's
+columns of every LSTM layer's gate weights mapped onto the new latent:
+
+1. ``pictures`` pictures of the training data (drawn evenly with the run's seed) through
+   both encoders (the bundle's and the checkpoint's, each in evaluation mode, the mean);
+2. a ridge regression ``z_old ≈ M^T z_new`` (no intercept: the gates have no bias to take
+   one; fitted on four fifths, its R² reported on the rest);
+3. each layer's latent columns ``W[:, :latent]`` become ``W[:, :latent] @ M^T``, so the
+   controller starts as the bundle's would on the part of its latent the new one explains;
+4. the encoder (and the generator, for the recon grids and the joint stage) become the
+   checkpoint's.
+
+The controller stage then trains as usual on the new encoder's latents (the latents stage
+encodes every episode again; a ``--latents-from`` must be of the same encoder).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from armpilot_export.model import ArmPilotNet
+
+RIDGE = 1e-3  # times the mean squared latent value, per dimension
+
+
+def _encode(encoder, frames, pairs, dev) -> np.ndarray:
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(pairs), 256):
+            x = frames.images(pairs[i:i + 256]).to(dev)
+            out.append(encoder(x)[0].cpu().numpy().astype(np.float64))
+    return np.concatenate(out)
+
+
+def fit(z_new: np.ndarray, z_old: np.ndarray, held_out: float = 0.2) -> tuple[np.ndarray, float]:
+    """``M`` with ``z_old ≈ z_new @ M`` (ridge, no intercept) and the held-out R² (1 − the
+    residual's sum of squares over the old latents' about their mean), fitted on the rest;
+    then refitted on all rows."""
+    n = len(z_new)
+    k = max(1, int(n * (1 - held_out)))
+
+    def solve(a, b):
+        lam = RIDGE * float((a * a).mean()) * len(a)
+        return np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ b)
+
+    r2 = float("nan")
+    if k < n:
+        m = solve(z_new[:k], z_old[:k])
+        res = z_old[k:] - z_new[k:] @ m
+        tot = z_old[k:] - z_old[k:].mean(0)
+        r2 = 1.0 - float((res * res).sum() / max((tot * tot).sum(), 1e-12))
+    return solve(z_new, z_old), r2
+
+
+def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int = 4096) -> dict:
+    """Move ``net`` (filled from a bundle) onto the encoder of the checkpoint ``state_path``
+    (see the module docs); returns what was done, for the run's state."""
+    try:
+        saved = torch.load(state_path, map_location=dev, weights_only=False)
+        model = saved["model"]
+    except Exception as e:  # missing, not a pickle, not torch's, no weights: all the same to the user
+        raise SystemExit(f"--encoder-from {state_path}: not a training checkpoint (state.pt) ({e})")
+    enc = {k[len("encoder."):]: v for k, v in model.items() if k.startswith("encoder.")}
+    gen = {k[len("generator."):]: v for k, v in model.items() if k.startswith("generator.")}
+    new = type(net.encoder)(net.cfg).to(dev)
+    try:
+        new.load_state_dict(enc)
+        if gen:
+            net.generator.load_state_dict(gen)
+    except RuntimeError as e:
+        raise SystemExit(f"--encoder-from {state_path}: its encoder is not this preset's "
+                         f"(--preset differs?): {str(e).splitlines()[0]}")
+    net.encoder.eval()
+    new.eval()
+    rng = np.random.default_rng(seed)
+    take = rng.choice(len(frames.index), size=min(pictures, len(frames.index)), replace=False)
+    pairs = [frames.index[i] for i in sorted(take)]
+    order = rng.permutation(len(pairs))  # the held-out fifth from all over the data
+    z_old = _encode(net.encoder, frames, pairs, dev)[order]
+    z_new = _encode(new, frames, pairs, dev)[order]
+    m, r2 = fit(z_new, z_old)
+    lat = net.cfg.latent_size
+    mt = torch.from_numpy(m.T).to(dtype=torch.float32, device=dev)
+    with torch.no_grad():
+        for cell in net.controller.cells:
+            w = cell.linear.weight
+            w[:, :lat] = w[:, :lat] @ mt
+    net.encoder.load_state_dict(new.state_dict())
+    return {"encoder_from": state_path, "pictures": len(pairs), "r2": r2,
+            "vaegan_images": saved.get("run", {}).get("images")}

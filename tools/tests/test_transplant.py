@@ -1,0 +1,110 @@
+"""A bundle's controller moved onto another encoder (``--init-bundle DIR --encoder-from
+STATE``, armpilot_train.transplant): the map's fit, and a run that starts from it.
+
+The run tests need the Rust recorder (ARMPILOT_BIN, as test_train.py)."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_train.train import main  # noqa: E402
+from armpilot_train.transplant import fit  # noqa: E402
+
+BIN = os.environ.get("ARMPILOT_BIN")
+MODEL = ["--preset", "tiny", "--threads", "1", "--pose-input", "--pose-residual", "--mu-scale-us", "40",
+         "--pose-gain", "10", "--motion-input", "--val", "0.5", "--armpilot", BIN or "armpilot"]
+
+
+def test_the_map_is_the_linear_part_the_new_latent_shares():
+    rng = np.random.default_rng(0)
+    z_new = rng.normal(size=(600, 16))
+    m_true = rng.normal(size=(16, 16))
+    m, r2 = fit(z_new, z_new @ m_true + 0.01 * rng.normal(size=(600, 16)))
+    assert np.abs(m - m_true).max() < 0.05 and r2 > 0.99
+    _, r2 = fit(z_new, rng.normal(size=(600, 16)))  # nothing in common
+    assert r2 < 0.1
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two tiny runs (their bundles and checkpoints) on a tiny dataset, with other seeds."""
+    if not BIN:
+        pytest.skip("ARMPILOT_BIN not set")
+    root = tmp_path_factory.mktemp("tp")
+    data = str(root / "demos")
+    subprocess.run([BIN, "record", "--sim", "--task", "1", "--episodes", "2", "--seed", "9", "--out", data],
+                   check=True, capture_output=True)
+    for seed in ("0", "1"):
+        main(["--data", data, "--out", str(root / f"run{seed}"), "--seed", seed] + MODEL)
+    return data, root
+
+
+def controller_out(bundle, latent):
+    import onnxruntime as ort
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    ctx = ort.InferenceSession(os.path.join(bundle, "context.onnx"), opts)
+    inp = ctx.get_inputs()[0]  # the features; the graph reads their latent block
+    x = np.zeros((1, inp.shape[1]), np.float32)
+    x[0, :latent.shape[1]] = latent
+    return ctx.run(None, {inp.name: x})[0]
+
+
+def test_a_controller_moved_onto_its_own_encoder_is_unchanged_and_onto_another_starts_near(runs, tmp_path):
+    data, root = runs
+    src = str(root / "run0" / "bundle")
+    same = str(tmp_path / "same")
+    main(["--data", data, "--out", same, "--init-bundle", src, "--encoder-from",
+          str(root / "run0" / "state.pt"), "--ctl-epochs", "0"] + MODEL)
+    st = torch.load(os.path.join(same, "state.pt"), weights_only=False)["run"]
+    assert st["transplant"]["r2"] > 0.999, st["transplant"]
+    r = subprocess.run([BIN, "check", os.path.join(same, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    # on the latents the pictures give (the map is fitted there, not on every vector)
+    lat = torch.load(os.path.join(same, "latents.pt"), weights_only=False)["latents"][0]
+    for i in (0, len(lat) // 2, len(lat) - 1):
+        z = lat[i:i + 1].numpy().astype(np.float32)
+        a, b = controller_out(src, z), controller_out(os.path.join(same, "bundle"), z)
+        assert np.abs(a - b).max() < 1e-2 * np.abs(a).max()  # the identity, up to the ridge
+    # onto the other run's encoder: its latents are not the bundle's, the map explains part
+    other = str(tmp_path / "other")
+    main(["--data", data, "--out", other, "--init-bundle", src, "--encoder-from",
+          str(root / "run1" / "state.pt"), "--ctl-epochs", "0"] + MODEL)
+    t = torch.load(os.path.join(other, "state.pt"), weights_only=False)["run"]["transplant"]
+    assert t["r2"] < st["transplant"]["r2"] and t["encoder_from"].endswith("run1/state.pt")
+    # the moved controller on the new latents computes nearer what the bundle's did on its
+    # own than the bundle's does on the new latents unmapped
+    old = torch.load(os.path.join(same, "latents.pt"), weights_only=False)["latents"][0]
+    new = torch.load(os.path.join(other, "latents.pt"), weights_only=False)["latents"][0]
+    err_mapped, err_raw = 0.0, 0.0
+    for i in range(0, len(old), max(1, len(old) // 8)):
+        zo, zn = (v[i:i + 1].numpy().astype(np.float32) for v in (old, new))
+        want = controller_out(src, zo)
+        err_mapped += np.abs(controller_out(os.path.join(other, "bundle"), zn) - want).mean()
+        err_raw += np.abs(controller_out(src, zn) - want).mean()
+    assert err_mapped < 0.5 * err_raw, (err_mapped, err_raw)
+    import onnxruntime as ort
+    img = np.random.default_rng(1).uniform(-1, 1, (1, 3, 128, 128)).astype(np.float32)
+    enc = [ort.InferenceSession(os.path.join(d, "encoder.onnx")).run(None, {"image": img})[0]
+           for d in (str(root / "run1" / "bundle"), os.path.join(other, "bundle"))]
+    assert np.abs(enc[0] - enc[1]).max() < 1e-4  # the bundle now has run1's encoder
+
+
+def test_bad_transplants_are_refused_naming_what(runs, tmp_path):
+    data, root = runs
+    src = str(root / "run0" / "bundle")
+    with pytest.raises(SystemExit) as e:
+        main(["--data", data, "--out", str(tmp_path / "a"), "--encoder-from",
+              str(root / "run1" / "state.pt")] + MODEL)
+    assert "--encoder-from" in str(e.value) and "--init-bundle" in str(e.value)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit) as e:
+        main(["--data", data, "--out", str(tmp_path / "b"), "--init-bundle", src, "--encoder-from",
+              str(junk)] + MODEL)
+    assert "junk.pt: not a training checkpoint" in str(e.value)
