@@ -95,7 +95,17 @@ fn the_pool_runs_part_of_the_encoder() {
     let img = image(n, 3);
     let mut latent = vec![0.0; b.encoder.latent_len()];
     b.encoder.encode(&img, &mut latent).unwrap();
-    let (threads, before) = cpu_ticks_of("armpilot-model");
+    // A worker names itself once it first runs, which on a loaded machine may be after
+    // the encode above returned: give the pool up to 20 s to show both names.
+    let mut seen = cpu_ticks_of("armpilot-model");
+    for _ in 0..2000 {
+        if seen.0 == 2 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+        seen = cpu_ticks_of("armpilot-model");
+    }
+    let (threads, before) = seen;
     assert_eq!(
         threads, 2,
         "the pool's two workers are named armpilot-model-N"
