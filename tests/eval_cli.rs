@@ -37,6 +37,7 @@ fn eval_prints_a_row_per_task_and_writes_json() {
         "\"episodes\": 2",
         "\"successes\": 2",
         "\"outcomes\": [{\"seed\": ",
+        "\"reached\": \"pushed it into the circle\", \"reached_at_s\": ",
     ] {
         assert!(text.contains(want), "{want} in {text}");
     }

@@ -155,7 +155,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             let mm = |m: Option<f32>| m.map_or("-".to_string(), |m| format!("{m:.0} mm"));
             let speed = |m: Option<f32>| m.map_or("-".to_string(), |m| format!("{m:.0} mm/s"));
             println!(
-                "T{} {:<13} {} | the gripper low: {} of {failed}, median closest {} | a grasp tried: {} of {failed}, median {} off ({} along the reach, {} across; {} beyond it, {} turned past it) at {} (successes {})",
+                "T{} {:<13} {} | the gripper low: {} of {failed}, median closest {} | a grasp tried: {} of {failed}, median {} off ({} along the reach, {} across; {} beyond it, {} turned past it) at {} (successes {}) | stuck at the furthest: {} of {failed}, median {} before the end",
                 r.task.number(),
                 r.task.name(),
                 milestone_counts(r).join(" · "),
@@ -169,6 +169,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
                 r.failures_closed_offset.1[1],
                 speed(r.closed_speed_mm_s[0]),
                 speed(r.closed_speed_mm_s[1]),
+                r.failures_stuck_s.1,
+                r.failures_stuck_s
+                    .0
+                    .map_or("-".to_string(), |t| format!("{t:.0} s")),
             );
         }
     }
@@ -201,8 +205,9 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
 /// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_object_mm": [x, y],
-/// "closed_speed_mm_s": …, "reached": "…"}]}]}`
-/// (`sim::task::Approach`; `null` where the gripper never came low or never closed)
+/// "closed_speed_mm_s": …, "reached": "…", "reached_at_s": …}]}]}`
+/// (`sim::task::Approach`; `null` where the gripper never came low or never closed;
+/// `reached_at_s`: when the furthest milestone was first reached, `null` for "nothing")
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
     let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
     let pair = |[a, b]: [f32; 2]| format!("[{a:.3}, {b:.3}]");
@@ -214,7 +219,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\"}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\", \"reached_at_s\": {}}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
@@ -229,7 +234,8 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                         o.task
                             .milestones()
                             .get(usize::from(o.reached))
-                            .unwrap_or(&"?")
+                            .unwrap_or(&"?"),
+                        num(o.reached_at),
                     )
                 })
                 .collect();

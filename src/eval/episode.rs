@@ -70,6 +70,9 @@ pub struct Outcome {
     /// The furthest milestone the episode reached: an index into
     /// [`Task::milestones`] (a success: the last).
     pub reached: u8,
+    /// When it first reached [`reached`](Self::reached), seconds from the start (`None`:
+    /// it reached nothing).
+    pub reached_at: Option<f32>,
     /// How near the gripper came to the task's object.
     pub approach: Approach,
 }
@@ -368,6 +371,7 @@ impl Episode {
             seconds: t.as_secs_f32(),
             commands: self.commands,
             reached: self.judge.reached(),
+            reached_at: self.judge.reached_at_s(),
             approach: self.judge.approach(),
         }
     }

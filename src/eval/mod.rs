@@ -6,7 +6,9 @@
 //! parallel on all cores; every episode's result depends on its task and seed only, so the
 //! summary is the same for any thread count. [`Summary`] gives per task the successes, a
 //! 95 % Wilson score interval, the median time to success and the failures counted by the
-//! furthest milestone they reached ([`Outcome::reached`], from the task's judge).
+//! furthest milestone they reached ([`Outcome::reached`], from the task's judge), with how
+//! long they then sat there before the time limit ([`Outcome::reached_at`]): stuck early,
+//! or still on the way.
 //!
 //! An [`Episode`] can also be stepped by hand, one physics step at a time (`armpilot sim`
 //! shows one that way, `armpilot bench --sim` times one); [`gif`] draws one as an animated
@@ -196,6 +198,10 @@ pub struct Summary {
     /// The median speed of the point between the fingertips at the grasp tried, mm/s:
     /// over the failures, and over the successes.
     pub closed_speed_mm_s: [Option<f32>; 2],
+    /// Over the failures that reached some milestone: the median time from first reaching
+    /// their furthest to the end of the trial, s, and how many. Near the time limit: the
+    /// policy ran out of time; near the whole limit: it got stuck early.
+    pub failures_stuck_s: (Option<f32>, usize),
 }
 
 /// The median of `v` (sorted here), and how many there are.
@@ -254,6 +260,11 @@ pub fn summarize(tasks: &[Task], outcomes: &[Outcome]) -> Vec<Summary> {
                     let v = mine.iter().filter(|o| o.success == ok);
                     median(v.filter_map(|o| o.approach.closed_speed_mm_s).collect()).0
                 }),
+                failures_stuck_s: median(
+                    failed()
+                        .filter_map(|o| o.reached_at.map(|at| o.seconds - at))
+                        .collect(),
+                ),
                 successes,
                 wilson95: wilson(successes, mine.len()),
                 median_time_s,

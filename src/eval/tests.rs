@@ -46,6 +46,10 @@ fn the_scripted_demonstrators_succeed_on_a_small_seeded_set() {
         );
         let t = o.time_to_success.unwrap();
         assert!(t > 1.0 && t < o.task.time_limit().as_secs_f32(), "{o:?}");
+        // The success test first held when the last milestone was first reached, at or
+        // before the moment it began to hold for good.
+        let at = o.reached_at.unwrap();
+        assert!(at > 1.0 && at <= t + 1e-3, "{o:?}");
     }
     // The same seeds on one thread give the same outcomes.
     let one = Plan { threads: 1, ..plan };
@@ -69,6 +73,7 @@ fn failures_are_counted_by_the_furthest_milestone() {
         seconds: 10.0,
         commands: 40,
         reached,
+        reached_at: (reached > 0).then_some(f32::from(reached) * 2.0),
         approach: crate::sim::task::Approach {
             low_mm: Some(f32::from(reached) * 10.0),
             closed_mm: (reached > 0).then_some(30.0),
@@ -97,6 +102,9 @@ fn failures_are_counted_by_the_furthest_milestone() {
     );
     assert_eq!(rows[0].closed_speed_mm_s, [Some(80.0), Some(5.0)]);
     assert_eq!(rows[0].successes, 1);
+    // the failures reached their furthest at -, 2, 2, 6 s of 10: stuck 8, 8, 4 s
+    assert_eq!(rows[0].failures_stuck_s, (Some(8.0), 3));
+    assert_eq!(rows[1].failures_stuck_s, (Some(6.0), 1));
     assert_eq!(rows[1].failures_by_milestone, [0, 0, 1, 0, 0]);
 }
 

@@ -46,6 +46,9 @@ pub struct Judge {
     start_dist: f32,
     /// The furthest milestone reached so far (an index into `Task::milestones`).
     reached: u8,
+    /// Physics steps observed, and the step (from 0) at which `reached` was first reached.
+    steps: u32,
+    reached_step: u32,
     /// The goal's object (T1: the wrap, T5: the towel, else what is pushed or closed).
     object: usize,
     /// The point between the fingertips at the last step, mm.
@@ -122,6 +125,8 @@ impl Judge {
             start,
             start_dist: target.map_or(0.0, |t| dist(start.at, t)),
             reached: 0,
+            steps: 0,
+            reached_step: 0,
             object,
             tip: [f32::NAN; 3],
             approach: Approach::default(),
@@ -140,6 +145,13 @@ impl Judge {
         self.reached
     }
 
+    /// When the episode first reached [`reached`](Self::reached), seconds from its start
+    /// (`None` while it has reached nothing). A failure that got there early spent the rest
+    /// of its time stuck there: no faster policy would have passed it.
+    pub fn reached_at_s(&self) -> Option<f32> {
+        (self.reached > 0).then(|| self.reached_step as f32 / PHYSICS_HZ as f32)
+    }
+
     /// The rub's progress (task 5; all false for the others).
     pub fn rub(&self) -> RubProgress {
         self.rub
@@ -149,7 +161,13 @@ impl Judge {
     /// every task's milestones, where the gripper came.
     pub fn observe(&mut self, w: &World, arm: &ArmPoints) {
         self.follow_rub(w);
-        self.reached = self.reached.max(self.milestone_now(w));
+        // Stamped as the episode stamps a success: at the start of the step that showed it.
+        let now = self.milestone_now(w);
+        if now > self.reached {
+            self.reached = now;
+            self.reached_step = self.steps;
+        }
+        self.steps = self.steps.saturating_add(1);
         let s = w.state(self.object);
         if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
             let d = dist([arm.tip[0], arm.tip[1]], s.at);
