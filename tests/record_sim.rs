@@ -293,23 +293,19 @@ fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
     );
 }
 
-#[test]
-fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
-    // T1: the shipped policy drives from the start, the gripper too (flagged), opens the
-    // fingers and comes down to grasp; the demonstrator takes the arm before that close
-    // reaches it and finishes the task. The gripper's pulses: open past 1500 (16 mm of
-    // the 32 between 600 and 2400 us), a grasp below 1275 (12 mm).
+/// One trial of task `task` with the shipped policy taking over as `how` says and handing
+/// over once: it succeeds, the policy drives from the start, the demonstrator from the
+/// handover to the end, from where the policy left the arm. The steps and the handover's
+/// `(first, run)` of flagged steps.
+fn handed_over_once(task: &str, how: &[&str]) -> (Vec<(u8, Vec<i64>)>, usize, usize) {
     let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().join("until");
+    let d = tmp.path().join("once");
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let mut trial = ONE_TRIAL;
-    trial[1] = "1";
+    trial[1] = task;
     let out = ok(record(&d, &trial)
-        .args([
-            "--takeover",
-            bundle.to_str().unwrap(),
-            "--takeover-until-close",
-        ])
+        .args(["--takeover", bundle.to_str().unwrap()])
+        .args(how)
         .output()
         .unwrap());
     assert!(out.contains("(1 marked success)"), "{out}");
@@ -321,6 +317,18 @@ fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
         b[first + run..].iter().all(|(f, _)| f & 8 == 0),
         "the demonstrator to the end"
     );
+    let h = first + run;
+    assert_eq!(b[h].1[..5], b[h - 1].1[..5], "held at the handover");
+    (b, first, run)
+}
+
+#[test]
+fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
+    // T1: the shipped policy drives from the start, the gripper too (flagged), opens the
+    // fingers and comes down to grasp; the demonstrator takes the arm before that close
+    // reaches it and finishes the task. The gripper's pulses: open past 1500 (16 mm of
+    // the 32 between 600 and 2400 us), a grasp below 1275 (12 mm).
+    let (b, first, run) = handed_over_once("1", &["--takeover-until-close"]);
     let gripper: Vec<i64> = b[first..first + run].iter().map(|(_, p)| p[5]).collect();
     let opened = gripper
         .iter()
@@ -331,10 +339,9 @@ fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
         "no close of the policy's reached the arm: {gripper:?}"
     );
     // The demonstrator takes the arm where the policy left it: the handover step holds
-    // the pose, and the next second moves less than the safety stage's 120 us a step
-    // (the cap a jump back onto the demonstrator's own path would hit).
+    // the pose (above), and the next second moves less than the safety stage's 120 us a
+    // step (the cap a jump back onto the demonstrator's own path would hit).
     let h = first + run;
-    assert_eq!(b[h].1[..5], b[h - 1].1[..5], "held at the handover");
     let most = (h..h + 30)
         .map(|k| {
             (0..5)
@@ -345,6 +352,20 @@ fn record_sim_takeover_until_close_hands_over_before_the_policys_first_grasp() {
         .max()
         .unwrap();
     assert!(most < 100, "a step of {most} us after the handover");
+}
+
+#[test]
+fn record_sim_takeover_until_stuck_hands_over_once_the_trial_stops_getting_anywhere() {
+    // T2, 2 s: the shipped policy drives from the start (flagged) and reaches no
+    // milestone in its first two seconds (the plate is 10-20 cm away), so the
+    // demonstrator takes the arm at 2 s (the 60th step at 30 Hz), from where it is, and
+    // pushes the plate in; no burst after that.
+    let (_, first, run) = handed_over_once("2", &["--takeover-until-stuck", "2"]);
+    assert!(
+        (59..=61).contains(&(first + run)),
+        "handed over at 2 s: step {}",
+        first + run
+    );
 }
 
 #[test]
@@ -453,6 +474,38 @@ fn record_refuses_takeover_timings_it_cannot_draw_from_naming_the_flag() {
                 "2,5",
             ][..],
             "--takeover-burst with --takeover-until-close: the policy drives from the start",
+        ),
+        (
+            &["--takeover-until-stuck", "5"][..],
+            "--takeover-until-stuck: name the bundle",
+        ),
+        (
+            &[
+                tk[0],
+                tk[1],
+                "--takeover-until-stuck",
+                "5",
+                "--takeover-gripper",
+            ][..],
+            "--takeover-gripper with --takeover-until-stuck: the policy drives from the start",
+        ),
+        (
+            &[
+                tk[0],
+                tk[1],
+                "--takeover-until-stuck",
+                "5",
+                "--takeover-until-close",
+            ][..],
+            "--takeover-until-close with --takeover-until-stuck: choose one",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-until-stuck", "0.1"][..],
+            "--takeover-until-stuck: until stuck for 0.1 s: expected 0.5 to 120 s",
+        ),
+        (
+            &[tk[0], tk[1], "--takeover-until-stuck", "NaN"][..],
+            "--takeover-until-stuck: until stuck for NaN s: expected",
         ),
         (
             &[tk[0], tk[1], "--takeover-burst", "5,2"][..],

@@ -75,6 +75,12 @@ pub struct RecordArgs {
     /// grasp) and drives to the end.
     #[arg(long)]
     pub takeover_until_close: bool,
+    /// `--sim --takeover`: instead of bursts, the policy drives from the episode's start,
+    /// the gripper too, until the trial has made no progress for SECONDS (its furthest
+    /// milestone unchanged, as `armpilot eval` counts them); the demonstrator takes over
+    /// from there and drives to the end (the way on from where the policy gets stuck).
+    #[arg(long, value_name = "SECONDS")]
+    pub takeover_until_stuck: Option<f32>,
     /// On the robot: let this trained bundle drive every recorded episode; move the stick
     /// (or a motion key) to take over, let go for a second to hand back. The policy's
     /// steps are flagged, your corrections are the labels (HG-DAgger).
@@ -113,6 +119,7 @@ pub fn record(a: RecordArgs) -> Result<()> {
         || a.takeover_gap.is_some()
         || a.takeover_burst.is_some()
         || a.takeover_until_close
+        || a.takeover_until_stuck.is_some()
         || a.perturb_us != 0.0
     {
         bail!(

@@ -30,13 +30,28 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             ("--takeover-gap", a.takeover_gap.is_some()),
             ("--takeover-burst", a.takeover_burst.is_some()),
             ("--takeover-until-close", a.takeover_until_close),
+            ("--takeover-until-stuck", a.takeover_until_stuck.is_some()),
         ] {
             if given {
                 bail!("{flag}: name the bundle that takes over with --takeover BUNDLE");
             }
         }
     }
-    if a.takeover_until_close {
+    for (once, given, until) in [
+        (
+            "--takeover-until-close",
+            a.takeover_until_close,
+            "its first close",
+        ),
+        (
+            "--takeover-until-stuck",
+            a.takeover_until_stuck.is_some(),
+            "it gets stuck",
+        ),
+    ] {
+        if !given {
+            continue;
+        }
         for (flag, given) in [
             ("--takeover-gap", a.takeover_gap.is_some()),
             ("--takeover-burst", a.takeover_burst.is_some()),
@@ -44,10 +59,15 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         ] {
             if given {
                 bail!(
-                    "{flag} with --takeover-until-close: the policy drives from the start (the gripper too) until its first close, so there are no gaps or bursts to set"
+                    "{flag} with {once}: the policy drives from the start (the gripper too) until {until}, so there are no gaps or bursts to set"
                 );
             }
         }
+    }
+    if a.takeover_until_close && a.takeover_until_stuck.is_some() {
+        bail!(
+            "--takeover-until-close with --takeover-until-stuck: choose one (both hand the arm over once)"
+        );
     }
     let defaults = TakeoverTiming::default();
     let timing = TakeoverTiming {
@@ -56,6 +76,15 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
     };
     if let Err(e) = timing.check() {
         bail!("--takeover-{e}");
+    }
+    let how = TakeoverHow {
+        gripper: a.takeover_gripper,
+        timing,
+        until_close: a.takeover_until_close,
+        until_stuck_s: a.takeover_until_stuck,
+    };
+    if let (Some(_), Err(e)) = (a.takeover_until_stuck, how.check()) {
+        bail!("--takeover-until-stuck: {e}");
     }
     if let Some(dir) = &a.takeover {
         // Refused here, naming the bundle, rather than in the first episode's worker.
@@ -115,11 +144,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         threads,
         perturb_us: a.perturb_us,
         takeover: a.takeover.as_deref(),
-        takeover_how: TakeoverHow {
-            gripper: a.takeover_gripper,
-            timing,
-            until_close: a.takeover_until_close,
-        },
+        takeover_how: how,
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

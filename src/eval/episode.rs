@@ -308,6 +308,7 @@ impl Episode {
                             .as_ref()
                             .map(|(_, b)| b)
                             .filter(|b| b.meta.is_some());
+                        tk.progress(t.as_secs_f32(), self.judge.reached());
                         let took =
                             tk.apply(t.as_secs_f32(), frame, arm.last_commanded(), &mut desired)?;
                         self.perturbed |= took;

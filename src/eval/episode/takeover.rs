@@ -28,6 +28,14 @@
 //! and the demonstrator takes over *before* that close reaches the arm, for the rest of the
 //! episode — the correction of where the policy was about to grasp (T1's misses land a
 //! centimetre or two beside the wrap, docs/results.md).
+//! [`TakeoverHow::until_stuck_s`] (`record --takeover-until-stuck S`) likewise gives the
+//! policy the whole arm from the start, until the trial has made no progress for `S`
+//! seconds — its furthest milestone ([`crate::sim::task::Task::milestones`], followed by
+//! the episode's judge and passed in through [`Takeover::progress`]) unchanged since the
+//! start or since the last one it reached — and the demonstrator takes over from there:
+//! the way on from where an evaluation's failures sit out the rest of the time limit (the
+//! default's T2 and T4 failures reach their furthest in the first ten seconds and stay
+//! there for fifty, docs/results.md).
 //! The default's short bursts show the way back from the policy's first steps off the
 //! demonstrations; longer ones let it drift as far as it does in an evaluation (to the
 //! wrong object, or hovering over the goal) before the demonstrator takes the arm back.
@@ -77,6 +85,31 @@ pub struct TakeoverHow {
     /// Instead of the bursts: the policy drives from the start (the gripper too) until it
     /// first closes the fingers from open; the demonstrator has the arm from there.
     pub until_close: bool,
+    /// Instead of the bursts: the policy drives from the start (the gripper too) until
+    /// the trial's furthest milestone has not changed for this many seconds; the
+    /// demonstrator has the arm from there. Within `MIN_STUCK_S..=MAX_SPAN_S`.
+    pub until_stuck_s: Option<f32>,
+}
+
+/// The shortest `until_stuck_s` [`TakeoverHow::check`] accepts, s.
+pub const MIN_STUCK_S: f32 = 0.5;
+
+impl TakeoverHow {
+    /// Whether the ways of driving go together and their numbers can be used: the timing
+    /// ([`TakeoverTiming::check`]), at most one of `until_close` and `until_stuck_s`, and
+    /// `until_stuck_s` finite within `MIN_STUCK_S..=MAX_SPAN_S`. The error names what.
+    pub fn check(&self) -> Result<(), String> {
+        self.timing.check().map_err(|e| format!("timing {e}"))?;
+        match self.until_stuck_s {
+            Some(_) if self.until_close => {
+                Err("until the first close and until stuck: choose one".into())
+            }
+            Some(s) if !(MIN_STUCK_S..=MAX_SPAN_S).contains(&s) => Err(format!(
+                "until stuck for {s} s: expected {MIN_STUCK_S} to {MAX_SPAN_S} s"
+            )),
+            _ => Ok(()),
+        }
+    }
 }
 
 /// The longest gap or burst [`TakeoverTiming::check`] accepts, s (the longest task's limit).
@@ -119,8 +152,15 @@ pub struct Takeover {
     close: Option<(usize, ArmModel)>,
     /// `until_close`: the policy's gripper command has been open.
     opened: bool,
-    /// `until_close`: handed over, and the driver not yet told ([`Takeover::handed_over`]).
+    /// `until_close` or `until_stuck_s`: handed over, and the driver not yet told
+    /// ([`Takeover::handed_over`]).
     handover: bool,
+    /// `until_stuck_s`: how long without progress hands over, s.
+    stuck_s: Option<f32>,
+    /// The furthest milestone [`Takeover::progress`] has seen, and since when, s.
+    best: (u8, f32),
+    /// The policy drives once, from the start, then hands over (no bursts).
+    once: bool,
 }
 
 impl Takeover {
@@ -134,14 +174,13 @@ impl Takeover {
         seed: u64,
         how: TakeoverHow,
     ) -> Result<Takeover, EvalError> {
+        how.check().map_err(EvalError::Takeover)?;
         let TakeoverHow {
             gripper,
             timing,
             until_close,
+            until_stuck_s,
         } = how;
-        timing
-            .check()
-            .map_err(|e| EvalError::Takeover(format!("timing {e}")))?;
         let mut board = board.clone();
         board.control.seed = seed;
         let mut pipe = pipeline::prepare(&board, dir, Origin::CommandLine)?;
@@ -162,6 +201,10 @@ impl Takeover {
             }
             _ => None,
         };
+        let once = until_close || until_stuck_s.is_some();
+        if until_stuck_s.is_some() {
+            (start, end) = (0.0, f32::INFINITY);
+        }
         Ok(Takeover {
             period_s: pipe.settings().period.as_secs_f32(),
             pipe,
@@ -171,12 +214,24 @@ impl Takeover {
             end,
             desired: [0.0; MAX_JOINTS],
             ready: false,
-            gripper: g.filter(|_| !gripper && !until_close),
+            gripper: g.filter(|_| !gripper && !once),
             timing,
             close,
             opened: false,
             handover: false,
+            stuck_s: until_stuck_s,
+            best: (0, 0.0),
+            once,
         })
+    }
+
+    /// `until_stuck_s`: the trial has reached milestone `reached` at `t` s (the furthest so
+    /// far, from the episode's judge); call before [`apply`](Self::apply) with the same
+    /// `t`. A no-op for the other ways of driving.
+    pub fn progress(&mut self, t: f32, reached: u8) {
+        if reached > self.best.0 {
+            self.best = (reached, t);
+        }
     }
 
     /// At `t` seconds into the episode, with the camera's newest `frame` and the pulses
@@ -210,7 +265,15 @@ impl Takeover {
                 self.next_tick += self.period_s;
             }
         }
-        while t >= self.end && self.close.is_none() {
+        if let Some(s) = self.stuck_s
+            && t < self.end
+            && t - self.best.1 >= s
+        {
+            // handed over where the policy stopped getting anywhere; no burst again
+            (self.start, self.end) = (f32::INFINITY, t);
+            self.handover = true;
+        }
+        while t >= self.end && !self.once {
             let from = self.end;
             self.start = from + uniform(&mut self.rng, self.timing.gap_s);
             self.end = self.start + uniform(&mut self.rng, self.timing.burst_s);
@@ -226,7 +289,7 @@ impl Takeover {
         Ok(true)
     }
 
-    /// `until_close`: whether the policy handed the arm over in the last [`apply`](Self::apply)
+    /// `until_close`, `until_stuck_s`: whether the policy handed the arm over in the last [`apply`](Self::apply)
     /// (true once): the demonstrator should take it from where it is.
     pub fn handed_over(&mut self) -> bool {
         std::mem::take(&mut self.handover)
@@ -263,6 +326,31 @@ mod tests {
             burst_s: (2.0, MAX_SPAN_S),
         };
         assert_eq!(long.check(), Ok(()));
+    }
+
+    #[test]
+    fn one_way_of_handing_over_and_a_stuck_time_in_range() {
+        let how = |until_close, until_stuck_s| TakeoverHow {
+            until_close,
+            until_stuck_s,
+            ..TakeoverHow::default()
+        };
+        assert_eq!(how(false, None).check(), Ok(()));
+        assert_eq!(how(true, None).check(), Ok(()));
+        assert_eq!(how(false, Some(MIN_STUCK_S)).check(), Ok(()));
+        assert_eq!(how(false, Some(MAX_SPAN_S)).check(), Ok(()));
+        let e = how(true, Some(5.0)).check().unwrap_err();
+        assert!(e.contains("choose one"), "{e}");
+        for bad in [0.4, -1.0, MAX_SPAN_S + 1.0, f32::NAN, f32::INFINITY] {
+            let e = how(false, Some(bad)).check().unwrap_err();
+            assert!(
+                e.starts_with(&format!("until stuck for {bad} s: expected")),
+                "{e}"
+            );
+        }
+        let mut t = how(false, Some(2.0));
+        t.timing.burst_s = (0.0, 1.0);
+        assert!(t.check().unwrap_err().starts_with("timing burst 0,1"));
     }
 
     #[test]
