@@ -199,8 +199,8 @@ pub struct Summary {
     /// over the failures, and over the successes.
     pub closed_speed_mm_s: [Option<f32>; 2],
     /// Over the failures that reached some milestone: the median time from first reaching
-    /// their furthest to the end of the trial, s, and how many. Near the time limit: the
-    /// policy ran out of time; near the whole limit: it got stuck early.
+    /// their furthest to the end of the trial, s, and how many. Near zero: still on the way
+    /// when the time ran out; near the whole limit: stuck early.
     pub failures_stuck_s: (Option<f32>, usize),
 }
 

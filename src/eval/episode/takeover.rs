@@ -227,7 +227,7 @@ impl Takeover {
 
     /// `until_stuck_s`: the trial has reached milestone `reached` at `t` s (the furthest so
     /// far, from the episode's judge); call before [`apply`](Self::apply) with the same
-    /// `t`. A no-op for the other ways of driving.
+    /// `t`. Only `until_stuck_s` acts on it.
     pub fn progress(&mut self, t: f32, reached: u8) {
         if reached > self.best.0 {
             self.best = (reached, t);
