@@ -44,6 +44,14 @@ class Split:
     train: list           # per training episode, its offset copies (lists of Sequence)
     val: list             # per validation episode, its first copy (Sequence)
 
+    def val_windows(self, window: int) -> list:
+        """The validation set as the loss sees it: every validation episode whole, cut into
+        consecutive windows of ``window`` ticks (``tile``). Not just each episode's first
+        window: a takeover round's episodes may start with seconds of the policy's own,
+        flagged, steps (``--takeover-until-stuck``), where no target is the
+        demonstrator's."""
+        return [w for s in self.val for w in tile(s, window)]
+
     def epoch(self, rng, window: int = 0, per_episode: int = 1) -> list:
         """One pass: every training episode ``per_episode`` times, each at a random offset
         copy; with ``window`` > 0, a window of that many ticks of it — from the start half
@@ -70,6 +78,18 @@ def cut(s: Sequence, window: int, rng=None) -> Sequence:
     fut = None if s.futures is None else s.futures[start:end]
     return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end],
                     s.valid[start:end], fut)
+
+
+def tile(s: Sequence, window: int) -> list:
+    """All of ``s`` as consecutive windows of ``window`` ticks, the last one shorter where
+    the length is not a multiple (all of it, one window, when ``window`` is 0)."""
+    n = len(s.frames)
+    if window <= 0 or n <= window:
+        return [s]
+    return [Sequence(s.episode, s.task, s.frames[a:a + window], s.targets[a:a + window],
+                     s.poses[a:a + window], s.valid[a:a + window],
+                     None if s.futures is None else s.futures[a:a + window])
+            for a in range(0, n, window)]
 
 
 def futures_of(poses: np.ndarray, horizons) -> np.ndarray | None:

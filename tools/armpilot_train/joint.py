@@ -60,8 +60,9 @@ def freeze_batchnorm(encoder) -> None:
 
 
 def validate(j, seqs):
-    """Validation NLL and the heaviest component's error (µs) on each validation episode's
-    first window, pictures through the live encoder (no gradient)."""
+    """Validation NLL and the heaviest component's error (µs) on the windows ``seqs``
+    (``Split.val_windows``), pictures through the live encoder (no gradient); NaN where no
+    step of them is the demonstrator's."""
     if not seqs:
         return float("nan"), float("nan")
     net, cfg, pr = j.net, j.cfg, j.pr
@@ -80,7 +81,9 @@ def validate(j, seqs):
             best = mu.gather(-1, al.argmax(-1, keepdim=True)).squeeze(-1)
             err += ((best - y).abs() * m).sum().item()
             n += m.sum().item()
-    return tot / max(n, 1), 2000.0 * err / max(n, 1)
+    if n == 0:
+        return float("nan"), float("nan")
+    return tot / n, 2000.0 * err / n
 
 
 def step(j, cuts, gen) -> dict:
@@ -151,10 +154,10 @@ def run(j, st, split, rng, epochs: int, checkpoint) -> None:
             run_nll = out["nll"] if k == 0 else 0.95 * run_nll + 0.05 * out["nll"]
             bar.show(min(i + j.batch, len(order)), f"nll {run_nll:.3f}")
         st["joint_epoch"] = e + 1
-        val, val_us = validate(j, split.val)
+        val, val_us = validate(j, split.val_windows(j.pr["window"]))
         st["history"].append({"stage": "joint", "epoch": e + 1, "train_nll": run_nll, "val_nll": val,
                               "val_mode_error_us": val_us, **{k: v for k, v in out.items() if k != "nll"}})
-        log(f"joint epoch {e + 1}: train nll {run_nll:.3f}, validation nll {val:.3f} (first windows), "
+        log(f"joint epoch {e + 1}: train nll {run_nll:.3f}, validation nll {val:.3f} (whole episodes), "
             f"mode error {val_us:.0f} us")
         st["seconds"]["joint"] = time.time() - t0
         checkpoint()

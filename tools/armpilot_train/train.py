@@ -24,8 +24,9 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    random one of its offset copies, as a window of ``window`` ticks (the paper's 50; from
    the episode's start half of the time, the LSTM starting from zero;
    ``--windows-per-episode`` draws several an epoch); validation NLL, the heaviest
-   component's and the mixture mean's errors (µs) per epoch on the first window of the
-   held-out episodes. ``--sigma-floor-us`` bounds the mixture's sigma in the loss, so that
+   component's and the mixture mean's errors (µs) per epoch on the held-out episodes
+   whole, cut into consecutive windows (``Split.val_windows``; NaN where no step of them
+   is the demonstrator's). ``--sigma-floor-us`` bounds the mixture's sigma in the loss, so that
    the ticks where a joint holds exactly still cannot buy an unbounded likelihood.
    ``--future-ticks``: a training-only head (``nets.FutureHead``, not exported) on the
    LSTM's state predicts the pose those ticks ahead, its L1 loss added to the MDN's.
@@ -300,12 +301,16 @@ def main(argv=None) -> None:
     seq = SeqController(net.controller, mu_scale)
     task_vector = a.single_task is None
 
+    val_windows = split.val_windows(pr["window"])
+
     def evaluate(seqs):
         """Validation NLL, and the mean abs errors of the heaviest component's mu and of the
         mixture's mean in microseconds (pulse = 2000 y; teacher forced): figures a roboticist
-        can read; with --future-ticks also the future head's error (us)."""
+        can read; with --future-ticks also the future head's error (us). NaN where the
+        windows hold no demonstrator's target."""
+        nan4 = float("nan"), float("nan"), float("nan"), float("nan")
         if not seqs:
-            return float("nan"), float("nan"), float("nan"), float("nan")
+            return nan4
         net.controller.eval()
         tot, err, err_mean, err_fut, n = 0.0, 0.0, 0.0, 0.0, 0
         with torch.no_grad():
@@ -324,8 +329,10 @@ def main(argv=None) -> None:
                 mean = (torch.softmax(al, -1) * mu).sum(-1)
                 err_mean += ((mean - y).abs() * m).sum().item()
                 n += m.sum().item()
-        return (tot / max(n, 1), 2000.0 * err / max(n, 1), 2000.0 * err_mean / max(n, 1),
-                err_fut / max(n, 1) if fut is not None else float("nan"))
+        if n == 0:
+            return nan4
+        return (tot / n, 2000.0 * err / n, 2000.0 * err_mean / n,
+                err_fut / n if fut is not None else float("nan"))
 
     def copy_baseline(seqs):
         """The mode error's yardstick: predict each command as the tick's pose (stand
@@ -335,13 +342,15 @@ def main(argv=None) -> None:
             w = data.cut(q, pr["window"])
             err += float((np.abs(w.targets - w.poses) * w.valid[:, None]).sum())
             n += int(w.valid.sum()) * w.targets.shape[1]
-        return 2000.0 * err / max(n, 1)
+        return 2000.0 * err / n if n else float("nan")
 
     if st["stage"] == "controller":
-        log(f"validation: standing still (each command = the tick's pose) errs "
-            f"{copy_baseline(split.val):.1f} us a joint")
+        log(f"validation: {len(val_windows)} windows, every held-out episode whole; standing "
+            f"still (each command = the tick's pose) errs {copy_baseline(val_windows):.1f} us a joint"
+            + ("" if sum(int(w.valid.sum()) for w in val_windows) else
+               " (nan: no demonstrator's target in them, every step the policy's or pushed)"))
         if fut is not None:
-            still = np.mean([np.abs(data.cut(q, pr["window"]).futures).mean() for q in split.val])
+            still = np.mean([np.abs(w.futures).mean() for w in val_windows])
             log(f"validation: the future head's yardstick (the arm stays where it is) errs "
                 f"{2000.0 * still:.1f} us a joint and horizon ({a.future_ticks} ticks)")
         t0 = time.time() - st["seconds"].get("controller", 0.0)
@@ -386,7 +395,7 @@ def main(argv=None) -> None:
                 run = loss.item() if k == 0 else 0.95 * run + 0.05 * loss.item()
                 bar.show(min(i + bs, len(order)), f"nll {run:.3f}")
             st["epoch"] += 1
-            val, val_us, val_mean_us, val_fut_us = evaluate(split.val)
+            val, val_us, val_mean_us, val_fut_us = evaluate(val_windows)
             st["history"].append({"stage": "controller", "epoch": st["epoch"], "train_nll": run,
                                   "val_nll": val, "val_mode_error_us": val_us,
                                   "val_mean_error_us": val_mean_us, "val_future_error_us": val_fut_us})

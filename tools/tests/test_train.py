@@ -145,6 +145,21 @@ def test_an_epoch_draws_windows_per_episode():
     assert len({int(w.frames[0]) for w in windows}) > 1  # not all from the start
 
 
+def test_validation_sees_every_tick_of_an_episode_that_starts_with_the_policy():
+    # A --takeover-until-stuck episode: the policy's own (flagged, never a target) steps for
+    # the first 10 ticks, the demonstrator's after; 21 ticks, windows of 8.
+    valid = np.arange(21) >= 10
+    s = data.Sequence(0, 0, np.arange(21), np.zeros((21, 6), np.float32), np.zeros((21, 6), np.float32),
+                      valid)
+    assert not data.cut(s, 8).valid.any()  # the first window alone measures nothing
+    split = data.Split([None], [], [s, s])
+    windows = split.val_windows(8)
+    assert [len(w.frames) for w in windows] == [8, 8, 5] * 2
+    assert np.concatenate([w.frames for w in windows[:3]]).tolist() == list(range(21))
+    assert sum(int(w.valid.sum()) for w in windows) == 2 * 11
+    assert [len(w.frames) for w in split.val_windows(0)] == [21, 21]
+
+
 @pytest.mark.parametrize("bad,why", [
     (["--motion-input"], "need --pose-input"),
     (["--pose-input", "--pose-gain", "0"], "--pose-gain 0.0"),
