@@ -65,6 +65,10 @@ pub struct Demonstrator {
     state: plans::State,
     home: [f32; 6],
     pulses: [f32; 6],
+    /// Pulses the arm was left at minus the demonstrator's own for the same pose (its
+    /// inverse kinematics may reach the tip another way), added to its commands and
+    /// shrinking to zero at [`CATCH_UP_SPEED`] after [`Demonstrator::resume_from`].
+    offset: [f32; 6],
     homing: bool,
     finished: bool,
     /// Ticks whose pose the inverse kinematics could not reach (the arm held).
@@ -76,6 +80,10 @@ const ROLL_SPEED: f32 = 1.2;
 const FINGER_SPEED: f32 = 30.0;
 /// Pulse speed of the final return home, µs/s.
 const HOME_SPEED: f32 = 500.0;
+/// How fast, µs/s a joint, a demonstrator that took the arm back moves from the joints it
+/// was left at onto its own way of holding the same pose (about 0.25 s for the wrist's
+/// 120 µs of a typical handover).
+const CATCH_UP_SPEED: f32 = 500.0;
 
 impl Demonstrator {
     /// A demonstrator for `task` drawn from `seed`; the arm is at `pulses` (JOINT_NAMES
@@ -102,6 +110,7 @@ impl Demonstrator {
             state,
             home: pulses,
             pulses,
+            offset: [0.0; 6],
             homing: false,
             finished: false,
             unreachable: 0,
@@ -141,7 +150,10 @@ impl Demonstrator {
     /// Take the arm back where another driver left it (`pulses`, JOINT_NAMES order): its
     /// pose becomes the arm's, its plan is dropped, and its next tick plans again from
     /// there (a correction from where the other driver was, not a jump back onto the
-    /// demonstrator's own path). Once it is homing, it goes on homing.
+    /// demonstrator's own path). Where the other driver held the same tip another way
+    /// (the wrist's pitch: the demonstrator points the gripper as steeply down as it can),
+    /// the commands start at the arm's joints and move onto its own at
+    /// [`CATCH_UP_SPEED`], not in one step. Once it is homing, it goes on homing.
     pub fn resume_from(&mut self, pulses: [f32; 6]) {
         if self.homing {
             return;
@@ -154,6 +166,10 @@ impl Demonstrator {
             open: p.opening_mm,
         };
         self.pulses = pulses;
+        self.offset = match self.solve(&self.now) {
+            Some(own) => std::array::from_fn(|i| pulses[i] - own[i]),
+            None => [0.0; 6],
+        };
         self.queue.clear();
     }
 
@@ -190,7 +206,11 @@ impl Demonstrator {
         }
         self.advance(dt);
         if let Some(p) = self.solve(&self.now) {
-            self.pulses = p;
+            let step = CATCH_UP_SPEED * dt;
+            for ((o, out), own) in self.offset.iter_mut().zip(&mut self.pulses).zip(p) {
+                *o -= o.clamp(-step, step);
+                *out = own + *o;
+            }
         } else {
             self.unreachable += 1;
         }
