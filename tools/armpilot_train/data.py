@@ -74,7 +74,11 @@ def cut(s: Sequence, window: int, rng=None) -> Sequence:
     start = 0
     if rng is not None and rng.random() < 0.5:
         start = int(rng.integers(0, n - window + 1))
-    end = start + window
+    return _ticks(s, start, start + window)
+
+
+def _ticks(s: Sequence, start: int, end: int) -> Sequence:
+    """Ticks ``start..end`` of ``s``."""
     fut = None if s.futures is None else s.futures[start:end]
     return Sequence(s.episode, s.task, s.frames[start:end], s.targets[start:end], s.poses[start:end],
                     s.valid[start:end], fut)
@@ -86,10 +90,7 @@ def tile(s: Sequence, window: int) -> list:
     n = len(s.frames)
     if window <= 0 or n <= window:
         return [s]
-    return [Sequence(s.episode, s.task, s.frames[a:a + window], s.targets[a:a + window],
-                     s.poses[a:a + window], s.valid[a:a + window],
-                     None if s.futures is None else s.futures[a:a + window])
-            for a in range(0, n, window)]
+    return [_ticks(s, a, a + window) for a in range(0, n, window)]
 
 
 def futures_of(poses: np.ndarray, horizons) -> np.ndarray | None:

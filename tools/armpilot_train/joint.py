@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from .batches import batch_of
-from .data import Sequence, cut
+from .data import Sequence
 from . import vaegan
 from .nets import mdn_nll
 from .util import Progress, log
@@ -65,12 +65,12 @@ def validate(j, seqs):
     step of them is the demonstrator's."""
     if not seqs:
         return float("nan"), float("nan")
-    net, cfg, pr = j.net, j.cfg, j.pr
+    net, cfg = j.net, j.cfg
     net.eval()
     tot = err = n = 0.0
     with torch.no_grad():
         for i in range(0, len(seqs), j.batch):
-            cuts = [cut(q, pr["window"]) for q in seqs[i:i + j.batch]]
+            cuts = seqs[i:i + j.batch]
             x, local = _windows_as_batch(cuts, j.frames, j.dev)
             lat = _latents_of(net.encoder(x)[0], cuts)
             xb, y, m = batch_of(local, lat, cfg, j.task_vector)

@@ -315,7 +315,7 @@ def main(argv=None) -> None:
         tot, err, err_mean, err_fut, n = 0.0, 0.0, 0.0, 0.0, 0
         with torch.no_grad():
             for i in range(0, len(seqs), pr["ctl_batch"]):
-                cut = [data.cut(q, pr["window"]) for q in seqs[i:i + pr["ctl_batch"]]]
+                cut = seqs[i:i + pr["ctl_batch"]]  # windows already (Split.val_windows)
                 x, y, m = batch_of(cut, latents, cfg, task_vector)
                 x = x.to(dev)
                 h = seq.hidden(x)
@@ -338,8 +338,7 @@ def main(argv=None) -> None:
         """The mode error's yardstick: predict each command as the tick's pose (stand
         still), mean abs error in microseconds over the same windows and ticks."""
         err, n = 0.0, 0
-        for q in seqs:
-            w = data.cut(q, pr["window"])
+        for w in seqs:
             err += float((np.abs(w.targets - w.poses) * w.valid[:, None]).sum())
             n += int(w.valid.sum()) * w.targets.shape[1]
         return 2000.0 * err / n if n else float("nan")
