@@ -86,9 +86,37 @@ pub struct RecordArgs {
     /// steps are flagged, your corrections are the labels (HG-DAgger).
     #[arg(long, value_name = "BUNDLE")]
     pub assist: Option<PathBuf>,
+    /// `--sim`: crop the stored pictures to `X0,Y0,X1,Y1` (fractions of the 640×480
+    /// camera frame) before the resize to 128×128, as a board's `camera.crop` does on the
+    /// robot: more pixels on the table, none on the wall. The crop is the dataset's (a
+    /// bundle trained on it carries it in its manifest); a `--takeover` bundle still sees
+    /// the frame its own manifest crops.
+    #[arg(long, value_name = "X0,Y0,X1,Y1", value_parser = parse_crop)]
+    pub crop: Option<[f32; 4]>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,
+}
+
+/// `X0,Y0,X1,Y1`: four fractions of the camera frame, checked as every crop is
+/// ([`armpilot::frame::crop_is_valid`]).
+fn parse_crop(s: &str) -> Result<[f32; 4], String> {
+    let bad = || {
+        format!(
+            "{s:?}: expected X0,Y0,X1,Y1, {}, e.g. 0,0.25,0.78125,0.875",
+            armpilot::frame::CROP_EXPECTED
+        )
+    };
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f32>().ok().filter(|v| v.is_finite()))
+        .collect::<Option<_>>()
+        .ok_or_else(bad)?;
+    let c: [f32; 4] = v.try_into().map_err(|_| bad())?;
+    if !armpilot::frame::crop_is_valid(c) {
+        return Err(bad());
+    }
+    Ok(c)
 }
 
 /// `MIN,MAX` seconds: two finite numbers (their order and bounds are checked with the rest
@@ -124,6 +152,12 @@ pub fn record(a: RecordArgs) -> Result<()> {
     {
         bail!(
             "--takeover (and its --takeover-* options) and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
+        );
+    }
+    if let Some(c) = a.crop {
+        bail!(
+            "--crop {c:?} is for --sim: on the robot the board's camera.crop ({}) crops the pictures",
+            a.config.display()
         );
     }
     let text = std::fs::read_to_string(&a.config).with_context(|| {

@@ -110,7 +110,11 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
     let board = sim_board_config()?;
     let sha = hex::encode(sha2::Sha256::digest(SIM_TOML.as_bytes()));
     let names: Vec<&str> = Task::ALL.iter().map(|t| t.name()).collect();
-    let meta = dataset_meta(&board, &names, armpilot::eval::episode::DEMO_HZ, sha);
+    // The crop is the stored pictures' alone: the board the episodes run on (and any
+    // takeover bundle's pipeline) keeps its own.
+    let mut stored = board.clone();
+    stored.camera.crop = a.crop.or(board.camera.crop);
+    let meta = dataset_meta(&stored, &names, armpilot::eval::episode::DEMO_HZ, sha);
     let ds = Dataset::create_or_append(&a.out, meta)?;
     let before = ds.episodes()?.len();
     let threads = a
@@ -145,6 +149,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         perturb_us: a.perturb_us,
         takeover: a.takeover.as_deref(),
         takeover_how: how,
+        crop: stored.camera.crop,
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

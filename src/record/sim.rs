@@ -40,11 +40,17 @@ pub struct SimPlan<'a> {
     pub takeover: Option<&'a Path>,
     /// How the takeover runs: the gripper too, and its gaps and bursts.
     pub takeover_how: TakeoverHow,
+    /// The stored pictures' crop (fractions of the camera frame; `None`: the board's
+    /// `camera.crop`, or the whole frame). The dataset's meta must say the same
+    /// ([`crate::record::dataset_meta`] of a board with this crop).
+    pub crop: Option<[f32; 4]>,
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
 /// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
-/// bundle `takeover` (if any) as `how` says.
+/// bundle `takeover` (if any) as `how` says; the pictures cropped to `crop` (or as the
+/// board's camera crops them).
+#[allow(clippy::too_many_arguments)]
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
@@ -53,6 +59,7 @@ pub fn record_episode(
     perturb_us: f32,
     takeover: Option<&Path>,
     how: TakeoverHow,
+    crop: Option<[f32; 4]>,
 ) -> Result<EpisodeMeta, RecordError> {
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
@@ -68,7 +75,8 @@ pub fn record_episode(
         (false, true) => "sim-scripted-takeover",
         (true, true) => "sim-scripted-perturbed-takeover",
     };
-    let spec = image_spec(board);
+    let mut spec = image_spec(board);
+    spec.crop = crop.unwrap_or(spec.crop);
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
     let mut rgb = vec![0u8; pre.output_len()];
     let mut w = ds.begin(index, task.number() as u8, source, Some(seed))?;
@@ -137,6 +145,7 @@ pub fn record_all(
                         plan.perturb_us,
                         plan.takeover,
                         plan.takeover_how,
+                        plan.crop,
                     );
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),

@@ -23,6 +23,7 @@ import torch
 
 from .hoist import CONTEXT_FILE, CONTEXT_NAME, ContextGraph, HoistedStep, OrtController, cfg_mask, context_size
 from .model import JOINTS, TASKS, ArmPilotNet, Config, EncoderMean, init_seeded
+from .preprocess import network_input
 
 OPSET = 17
 IMAGE_MEAN = (0.5, 0.5, 0.5)
@@ -284,16 +285,13 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: OrtController,
         gold.add(f"rollout.final.{o}", s)
 
     # raw: an 8-bit RGB frame (RAW_IMAGE_FILE, RAW_SCALE x the input size) through the
-    # manifest's preprocessing — crop [0,0,1,1], area average (here an exact box of
-    # RAW_SCALE^2 pixels), channel order, mean/std, layout — then the encoder, then the
-    # first controller step of task ROLLOUT_TASK from a zero state with the features in
-    # the manifest's order. The runtime redoes all of it with its own code (`check`).
+    # manifest's preprocessing — the crop (cfg.crop, the training pictures'), area average
+    # (the runtime's fixed-point arithmetic, preprocess.py; with the whole frame an exact
+    # box of RAW_SCALE^2 pixels), channel order, mean/std, layout — then the encoder, then
+    # the first controller step of task ROLLOUT_TASK from a zero state with the features
+    # in the manifest's order. The runtime redoes all of it with its own code (`check`).
     raw = synthetic_image(cfg.image_size * RAW_SCALE)
-    n = cfg.image_size
-    boxed = raw.astype(np.float64).reshape(n, RAW_SCALE, n, RAW_SCALE, 3).mean(axis=(1, 3))
-    x = boxed / 255.0
-    x = (x - np.asarray(IMAGE_MEAN)) / np.asarray(IMAGE_STD)
-    img = np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
+    img = network_input(raw, cfg.crop, cfg.image_size, IMAGE_MEAN, IMAGE_STD)
     (mean,) = enc.run(["mean"], {"image": img})
     task = np.zeros((1, cfg.num_tasks), np.float32)
     task[0, ROLLOUT_TASK] = 1.0
@@ -351,7 +349,7 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden, version: i
     L.append('layout = "nchw"')
     L.append(f"mean = {toml_floats(IMAGE_MEAN)}  # value = (pixel/255 - mean)/std")
     L.append(f"std = {toml_floats(IMAGE_STD)}")
-    L.append("crop = [0.0, 0.0, 1.0, 1.0]  # fractions x0, y0, x1, y1 of the raw frame")
+    L.append(f"crop = {toml_floats(cfg.crop)}  # fractions x0, y0, x1, y1 of the raw frame (the training pictures')")
     L.append("")
     L.append("[encoder]")
     L.append(f'file = "{ENCODER_FILE}"')

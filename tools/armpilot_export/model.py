@@ -65,6 +65,10 @@ class Config:
     # joint, holds its state for the others and picks joint j's mixture by the joint
     # one-hot; there is no prev_joint block.
     autoregressive: bool = True
+    # The crop of the camera frame the training pictures were taken from (x0, y0, x1, y1
+    # fractions; the dataset's image.crop): the bundle's manifest says it, so the runtime
+    # crops the camera's frames the same way. Not part of the network's weights.
+    crop: tuple = (0.0, 0.0, 1.0, 1.0)
 
     @property
     def feature_blocks(self) -> list:

@@ -1,5 +1,5 @@
 """The trainer's command line: presets, arguments, and their checks (done before anything
-is read or written)."""
+is written; of the data only the first dataset's ``dataset.json`` is read, for its crop)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_dataset import Dataset  # noqa: E402
 from armpilot_export.model import Config  # noqa: E402
 
+WHOLE = (0.0, 0.0, 1.0, 1.0)  # the crop of a dataset (or a checkpoint) that says none
 STAGES = ["vaegan", "latents", "controller", "joint", "export"]
 
 PRESETS = {
@@ -33,6 +35,21 @@ PRESETS = {
 # The controller's config fields, with what a checkpoint written before them means.
 CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
                 "motion_input": False, "motion_gain": 50.0, "autoregressive": True}
+
+
+def data_crop(path: str) -> tuple:
+    """The crop of the camera frame a dataset's pictures were taken from (its dataset.json
+    ``image.crop``; the whole frame if it has none). Datasets trained together share it
+    (``data.load`` refuses any whose ``image`` differs)."""
+    try:
+        crop = Dataset(path).meta.get("image", {}).get("crop", list(WHOLE))
+    except Exception as e:  # missing, unreadable, not a dataset: the same to the user
+        raise SystemExit(f"--data {path}: not a readable armpilot dataset ({e})")
+    if (not isinstance(crop, list) or len(crop) != 4
+            or not all(isinstance(v, (int, float)) for v in crop)):
+        raise SystemExit(f"--data {path}: dataset.json image.crop {crop!r}: expected four fractions "
+                         "[x0, y0, x1, y1]")
+    return tuple(float(v) for v in crop)
 
 
 def parse(argv=None) -> argparse.Namespace:
@@ -158,6 +175,11 @@ def parse(argv=None) -> argparse.Namespace:
                    help="with --init-bundle: the encoder (and generator) of this run's state.pt "
                         "instead of the bundle's, the bundle's controller mapped onto its latent "
                         "by a ridge fit on pictures of --data (transplant.py)")
+    p.add_argument("--twin-data", nargs="+", metavar="DATASET",
+                   help="with --encoder-from, when --data's pictures are cropped otherwise than the "
+                        "bundle's: the same episodes recorded with the bundle's crop (the same "
+                        "record commands and seeds, another --crop), whose pictures the bundle's "
+                        "encoder reads in the ridge fit, frame for frame beside --data's")
     a = p.parse_args(argv)
 
     pr = dict(PRESETS[a.preset])
@@ -189,6 +211,11 @@ def parse(argv=None) -> argparse.Namespace:
     if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
         raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
                          "or --no-vaegan (resume the run it started with --resume alone)")
+    if a.twin_data and not a.encoder_from:
+        raise SystemExit("--twin-data pairs the pictures of a transplant: it needs --encoder-from STATE")
+    if a.twin_data and len(a.twin_data) != len(a.data):
+        raise SystemExit(f"--twin-data: {len(a.twin_data)} datasets for --data's {len(a.data)}: "
+                         "expected one twin for each, in the same order")
     if a.encoder_from and not a.init_bundle:
         raise SystemExit("--encoder-from moves a bundle's controller onto another encoder: it needs "
                          "--init-bundle DIR")
@@ -223,6 +250,6 @@ def parse(argv=None) -> argparse.Namespace:
     cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
                  pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
                  motion_input=a.motion_input, dropout=a.dropout,
-                 autoregressive=not a.no_autoregressive)
+                 autoregressive=not a.no_autoregressive, crop=data_crop(a.data[0]))
     a.pr, a.cfg, a.mu_scale, a.floor = pr, cfg, mu_scale, floor
     return a

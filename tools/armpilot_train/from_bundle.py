@@ -30,6 +30,21 @@ from armpilot_export.model import ArmPilotNet  # noqa: E402
 from .nets import fold_mu_scale  # noqa: E402
 
 
+def crop_of(bundle: str) -> tuple:
+    """The crop of the camera frame the bundle's encoder reads (its manifest's
+    ``image.crop``; the whole frame if it says none)."""
+    import tomllib
+    path = os.path.join(bundle, "manifest.toml")
+    try:
+        with open(path, "rb") as f:
+            crop = tomllib.load(f).get("image", {}).get("crop", [0.0, 0.0, 1.0, 1.0])
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise SystemExit(f"--init-bundle: {path}: cannot read the manifest ({e})")
+    if not isinstance(crop, list) or len(crop) != 4:
+        raise SystemExit(f"--init-bundle: {path}: image.crop {crop!r}: expected [x0, y0, x1, y1]")
+    return tuple(float(v) for v in crop)
+
+
 def _inits(path: str) -> dict:
     import onnx
     from onnx import numpy_helper

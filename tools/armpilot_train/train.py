@@ -63,7 +63,7 @@ from armpilot_export.export import export_bundle  # noqa: E402
 from armpilot_export.model import ArmPilotNet, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
-from .args import CTL_DEFAULTS, STAGES, parse  # noqa: E402
+from .args import CTL_DEFAULTS, STAGES, WHOLE, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
@@ -99,7 +99,11 @@ def main(argv=None) -> None:
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
-        saved = dict(CTL_DEFAULTS, **(s.get("config") or {}))
+        saved = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
+        saved["crop"] = tuple(saved["crop"])
+        if tuple(saved["crop"]) != cfg.crop:
+            raise SystemExit(f"--resume: {ckpt} was trained on pictures cropped to {list(saved['crop'])}, "
+                             f"--data's are cropped to {list(cfg.crop)}")
         if {k: v for k, v in saved.items() if k != "dropout"} != \
                 {k: v for k, v in asdict(cfg).items() if k != "dropout"}:
             raise SystemExit(f"--resume: {ckpt} was trained with model config {s.get('config')}, "
@@ -130,6 +134,12 @@ def main(argv=None) -> None:
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
     elif a.init_bundle:
+        theirs = from_bundle.crop_of(a.init_bundle)
+        if theirs != cfg.crop and not a.encoder_from:
+            raise SystemExit(f"--init-bundle {a.init_bundle}: its encoder reads pictures cropped to "
+                             f"{list(theirs)}, --data's are cropped to {list(cfg.crop)}: record with "
+                             "its crop, or move its controller onto an encoder of these pictures "
+                             "(--encoder-from STATE --twin-data DATASETS)")
         from_bundle.load(net, a.init_bundle, mu_scale)
         st = {"stage": "latents", "images": 0, "epoch": 0, "history": [], "seconds": {},
               "init_bundle": os.path.abspath(a.init_bundle)}
@@ -140,8 +150,13 @@ def main(argv=None) -> None:
             f"against onnxruntime){'; latents from ' + a.latents_from if a.latents_from else ''}")
     elif a.init_from:
         s = torch.load(a.init_from, map_location=dev, weights_only=False)
-        theirs = dict(CTL_DEFAULTS, **(s.get("config") or {}))
+        theirs = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
+        theirs["crop"] = tuple(theirs["crop"])
         mine = asdict(cfg)
+        if theirs["crop"] != cfg.crop:
+            raise SystemExit(f"--init-from {a.init_from}: its VAE-GAN learnt pictures cropped to "
+                             f"{list(theirs['crop'])}, --data's are cropped to {list(cfg.crop)}: train "
+                             "a new encoder on them (no --init-from), or record with the same --crop")
         ctl_keys = tuple(CTL_DEFAULTS)
         if {k: v for k, v in theirs.items() if k not in ctl_keys + ("dropout",)} != \
                 {k: v for k, v in mine.items() if k not in ctl_keys + ("dropout",)}:
@@ -207,7 +222,17 @@ def main(argv=None) -> None:
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
     if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
-        st["transplant"] = transplant.run(net, a.encoder_from, frames, a.seed, dev)
+        twin = None
+        theirs = from_bundle.crop_of(a.init_bundle)
+        if a.twin_data:
+            twin = transplant.twin_frames(a.twin_data, split, theirs,
+                                          lambda paths: data.load(paths, a.rate, a.offsets, a.val, a.seed,
+                                                                  only_task=only, horizons=a.horizons))
+        elif theirs != cfg.crop:
+            raise SystemExit(f"--encoder-from: the bundle's encoder reads pictures cropped to {list(theirs)}, "
+                             f"--data's are cropped to {list(cfg.crop)}: give --twin-data, the same "
+                             "episodes recorded with the bundle's crop")
+        st["transplant"] = transplant.run(net, a.encoder_from, frames, a.seed, dev, twin=twin)
         log(f"the bundle's controller moved onto the encoder of {a.encoder_from} "
             f"({st['transplant']['pictures']} pictures: the new latent explains "
             f"R² {st['transplant']['r2']:.3f} of the bundle's)")

@@ -7,6 +7,11 @@ columns of every LSTM layer's gate weights mapped onto the new latent:
 
 1. ``pictures`` pictures of the training data (drawn evenly with the run's seed) through
    both encoders (the bundle's and the checkpoint's, each in evaluation mode, the mean);
+   when the new encoder reads another crop of the camera frame than the bundle's (a
+   dataset recorded with ``--crop``), the bundle's encoder reads the same frames of a
+   *twin* dataset instead — the same episodes recorded again with the bundle's crop
+   (``--twin-data``; the simulator's recordings are the same trial for trial, only the
+   stored pictures differ), checked episode by episode (task, seed, frames);
 2. a ridge regression ``z_old ≈ M^T z_new`` (no intercept: the gates have no bias to take
    one; fitted on four fifths, its R² reported on the rest);
 3. each layer's latent columns ``W[:, :latent]`` become ``W[:, :latent] @ M^T``, so the
@@ -57,7 +62,32 @@ def fit(z_new: np.ndarray, z_old: np.ndarray, held_out: float = 0.2) -> tuple[np
     return solve(z_new, z_old), r2
 
 
-def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int = 4096) -> dict:
+def twin_frames(paths, split, crop: tuple, load):
+    """The pictures of ``paths`` (``load(paths)``: a split made as the run's) beside the
+    run's ``split``, frame for frame: the same episodes in the same order (task, seed and
+    length each), their pictures cropped to ``crop``; anything else is an error naming the
+    twin."""
+    from .args import data_crop
+    from .util import Frames
+    got = data_crop(paths[0])
+    if got != tuple(crop):
+        raise SystemExit(f"--twin-data {paths[0]}: its pictures are cropped to {list(got)}, the "
+                         f"bundle's encoder reads {list(crop)}: record the twin with the bundle's crop")
+    other = load(paths)
+    if len(other.episodes) != len(split.episodes):
+        raise SystemExit(f"--twin-data {' '.join(paths)}: {len(other.episodes)} episodes to train on, "
+                         f"--data has {len(split.episodes)}: expected the same recordings")
+    for mine, theirs in zip(split.episodes, other.episodes):
+        a = (mine.meta.get("task"), mine.meta.get("seed"), len(mine))
+        b = (theirs.meta.get("task"), theirs.meta.get("seed"), len(theirs))
+        if a != b:
+            raise SystemExit(f"--twin-data: episode {theirs.path} (task, seed, frames) {b} stands beside "
+                             f"{mine.path}'s {a}: expected the same recordings with another crop")
+    return Frames(other)
+
+
+def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int = 4096,
+        twin=None) -> dict:
     """Move ``net`` (filled from a bundle) onto the encoder of the checkpoint ``state_path``
     (see the module docs); returns what was done, for the run's state."""
     try:
@@ -65,6 +95,10 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
         model = saved["model"]
     except Exception as e:  # missing, not a pickle, not torch's, no weights: all the same to the user
         raise SystemExit(f"--encoder-from {state_path}: not a training checkpoint (state.pt) ({e})")
+    crop = tuple((saved.get("config") or {}).get("crop", (0.0, 0.0, 1.0, 1.0)))
+    if crop != tuple(net.cfg.crop):
+        raise SystemExit(f"--encoder-from {state_path}: its encoder learnt pictures cropped to "
+                         f"{list(crop)}, --data's are cropped to {list(net.cfg.crop)}")
     enc = {k[len("encoder."):]: v for k, v in model.items() if k.startswith("encoder.")}
     gen = {k[len("generator."):]: v for k, v in model.items() if k.startswith("generator.")}
     new = type(net.encoder)(net.cfg).to(dev)
@@ -81,7 +115,7 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
     take = rng.choice(len(frames.index), size=min(pictures, len(frames.index)), replace=False)
     pairs = [frames.index[i] for i in sorted(take)]
     order = rng.permutation(len(pairs))  # the held-out fifth from all over the data
-    z_old = _encode(net.encoder, frames, pairs, dev)[order]
+    z_old = _encode(net.encoder, frames if twin is None else twin, pairs, dev)[order]
     z_new = _encode(new, frames, pairs, dev)[order]
     m, r2 = fit(z_new, z_old)
     lat = net.cfg.latent_size
@@ -91,5 +125,5 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
             w = cell.linear.weight
             w[:, :lat] = w[:, :lat] @ mt
     net.encoder.load_state_dict(new.state_dict())
-    return {"encoder_from": state_path, "pictures": len(pairs), "r2": r2,
+    return {"encoder_from": state_path, "pictures": len(pairs), "r2": r2, "twin": twin is not None,
             "vaegan_images": saved.get("run", {}).get("images")}

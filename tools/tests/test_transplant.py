@@ -108,3 +108,56 @@ def test_bad_transplants_are_refused_naming_what(runs, tmp_path):
         main(["--data", data, "--out", str(tmp_path / "b"), "--init-bundle", src, "--encoder-from",
               str(junk)] + MODEL)
     assert "junk.pt: not a training checkpoint" in str(e.value)
+
+
+CROP = "0.0625,0.275,0.7625,0.8417"
+
+
+def test_onto_an_encoder_of_cropped_pictures_through_a_twin_recording(runs, tmp_path):
+    """The bundle reads the whole frame, the new encoder a crop: the ridge pairs each
+    cropped picture with the same frame of the uncropped twin (the same recording), and the
+    moved bundle says the crop and passes `check`."""
+    data, root = runs
+    src = str(root / "run0" / "bundle")
+    cropped = str(tmp_path / "demos-c")
+    subprocess.run([BIN, "record", "--sim", "--task", "1", "--episodes", "2", "--seed", "9", "--out", cropped,
+                    "--crop", CROP], check=True, capture_output=True)
+    main(["--data", cropped, "--out", str(tmp_path / "runc"), "--seed", "0"] + MODEL)
+    enc = str(tmp_path / "runc" / "state.pt")
+    with pytest.raises(SystemExit) as e:  # the bundle's encoder would read pictures it never saw
+        main(["--data", cropped, "--out", str(tmp_path / "x"), "--init-bundle", src, "--encoder-from", enc,
+              "--ctl-epochs", "0"] + MODEL)
+    assert "--twin-data" in str(e.value) and "cropped to" in str(e.value)
+    with pytest.raises(SystemExit) as e:  # nor can it start on them without a new encoder
+        main(["--data", cropped, "--out", str(tmp_path / "y"), "--init-bundle", src, "--ctl-epochs", "0"] + MODEL)
+    assert "cropped to" in str(e.value) and "--encoder-from" in str(e.value)
+    moved = str(tmp_path / "moved")
+    main(["--data", cropped, "--out", moved, "--init-bundle", src, "--encoder-from", enc,
+          "--twin-data", data, "--ctl-epochs", "0"] + MODEL)
+    t = torch.load(os.path.join(moved, "state.pt"), weights_only=False)["run"]["transplant"]
+    assert t["twin"] and np.isfinite(t["r2"]), t
+    import tomllib
+    with open(os.path.join(moved, "bundle", "manifest.toml"), "rb") as f:
+        assert tomllib.load(f)["image"]["crop"] == [float(v) for v in CROP.split(",")]
+    r = subprocess.run([BIN, "check", os.path.join(moved, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    # a twin that is another recording (other seeds), or itself cropped, is refused
+    other = str(tmp_path / "demos-8")
+    subprocess.run([BIN, "record", "--sim", "--task", "1", "--episodes", "2", "--seed", "8", "--out", other],
+                   check=True, capture_output=True)
+    with pytest.raises(SystemExit) as e:
+        main(["--data", cropped, "--out", str(tmp_path / "z"), "--init-bundle", src, "--encoder-from", enc,
+              "--twin-data", other, "--ctl-epochs", "0"] + MODEL)
+    assert "--twin-data" in str(e.value) and "expected the same recordings" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(["--data", cropped, "--out", str(tmp_path / "w"), "--init-bundle", src, "--encoder-from", enc,
+              "--twin-data", cropped, "--ctl-epochs", "0"] + MODEL)
+    assert "--twin-data" in str(e.value) and "record the twin with the bundle's crop" in str(e.value)
+    with pytest.raises(SystemExit) as e:  # and an uncropped run's encoder cannot go with cropped data
+        main(["--data", cropped, "--out", str(tmp_path / "v"), "--init-bundle", src, "--encoder-from",
+              str(root / "run1" / "state.pt"), "--twin-data", data, "--ctl-epochs", "0"] + MODEL)
+    assert "its encoder learnt pictures cropped to [0.0, 0.0, 1.0, 1.0]" in str(e.value)
+    with pytest.raises(SystemExit) as e:  # nor start from its VAE-GAN
+        main(["--data", cropped, "--out", str(tmp_path / "u"), "--init-from", str(root / "run1" / "state.pt"),
+              "--ctl-epochs", "0"] + MODEL)
+    assert "its VAE-GAN learnt pictures cropped to [0.0, 0.0, 1.0, 1.0]" in str(e.value)
