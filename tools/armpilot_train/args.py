@@ -180,6 +180,10 @@ def parse(argv=None) -> argparse.Namespace:
                         "bundle's: the same episodes recorded with the bundle's crop (the same "
                         "record commands and seeds, another --crop), whose pictures the bundle's "
                         "encoder reads in the ridge fit, frame for frame beside --data's")
+    p.add_argument("--twin-latents-from", metavar="LATENTS",
+                   help="with --twin-data and --distill-weight: the bundle's latents of the twin's "
+                        "pictures from this latents.pt (a run of the bundle on the twin datasets) "
+                        "instead of encoding them again")
     a = p.parse_args(argv)
 
     pr = dict(PRESETS[a.preset])
@@ -211,6 +215,9 @@ def parse(argv=None) -> argparse.Namespace:
     if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
         raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
                          "or --no-vaegan (resume the run it started with --resume alone)")
+    if a.twin_latents_from and not (a.twin_data and a.distill_weight > 0):
+        raise SystemExit("--twin-latents-from is the teacher's view of --twin-data: it needs --twin-data "
+                         "and --distill-weight")
     if a.twin_data and not a.encoder_from:
         raise SystemExit("--twin-data pairs the pictures of a transplant: it needs --encoder-from STATE")
     if a.twin_data and len(a.twin_data) != len(a.data):

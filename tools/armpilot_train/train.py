@@ -232,6 +232,22 @@ def main(argv=None) -> None:
             raise SystemExit(f"--encoder-from: the bundle's encoder reads pictures cropped to {list(theirs)}, "
                              f"--data's are cropped to {list(cfg.crop)}: give --twin-data, the same "
                              "episodes recorded with the bundle's crop")
+        if twin is not None and a.distill_weight > 0:
+            # the teacher: the bundle as it is now, reading its own encoder's latents of the
+            # twin's frames (transplant.py); saved before the map changes the controller
+            save(os.path.join(a.out, "teacher.pt"), net.controller.state_dict())
+            if a.twin_latents_from:
+                tl = aligned_latents(torch.load(a.twin_latents_from, weights_only=False), twin.split,
+                                     lambda: twin.split.episodes)
+                if any(len(z) != len(ep) for z, ep in zip(tl, twin.split.episodes)):
+                    raise SystemExit(f"--twin-latents-from {a.twin_latents_from}: its latents do not "
+                                     "match the twin's frames (another recording?)")
+            else:
+                tl = transplant.encode_all(net.encoder, twin, dev)
+            save(os.path.join(a.out, "twin_latents.pt"),
+                 {"latents": tl, "episodes": [episode_key(ep) for ep in twin.split.episodes]})
+            st["twin_teacher"] = True
+            log("the teacher: the bundle's controller on its own encoder's latents of --twin-data")
         st["transplant"] = transplant.run(net, a.encoder_from, frames, a.seed, dev, twin=twin)
         log(f"the bundle's controller moved onto the encoder of {a.encoder_from} "
             f"({st['transplant']['pictures']} pictures: the new latent explains "
@@ -385,8 +401,11 @@ def main(argv=None) -> None:
             lat_noise = a.latent_noise * spread
             log(f"latent noise: {a.latent_noise} x each dimension's spread (median "
                 f"{spread.median().item():.3f})")
+        twin_lat = None
+        if st.get("twin_teacher"):
+            twin_lat = torch.load(os.path.join(a.out, "twin_latents.pt"), weights_only=False)["latents"]
         dist = (Distiller(net.controller, mu_scale, a.distill_weight, os.path.join(a.out, "teacher.pt"),
-                          fresh=st["epoch"] == 0) if a.distill_weight > 0 else None)
+                          fresh=st["epoch"] == 0 and twin_lat is None) if a.distill_weight > 0 else None)
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"], a.windows_per_episode)
@@ -405,7 +424,8 @@ def main(argv=None) -> None:
                 loss = mdn_nll(mu, sr, al, y.to(dev), m, floor)
                 total = loss
                 if dist is not None:
-                    total = total + dist.weight * dist.loss(x, batch, mu, sr, al, floor, gen)
+                    xt = x if twin_lat is None else transplant.teacher_view(x, batch, twin_lat, cfg, task_vector)
+                    total = total + dist.weight * dist.loss(xt, batch, mu, sr, al, floor, gen)
                 if fut is not None:
                     aux, _ = fut.loss(seq.per_step(h), futures_batch(batch, m.shape[1]).to(dev), m)
                     total = total + a.future_weight * aux

@@ -21,6 +21,12 @@ columns of every LSTM layer's gate weights mapped onto the new latent:
 
 The controller stage then trains as usual on the new encoder's latents (the latents stage
 encodes every episode again; a ``--latents-from`` must be of the same encoder).
+
+With a twin and ``--distill-weight``, the teacher is the bundle as it was (its controller
+before step 3) reading its own encoder's latents of the twin's frames (:func:`encode_all`,
+or ``--twin-latents-from``), not the moved controller: the student on the new view is
+pulled towards what the shipped policy does on the view it learnt, at the same moment of
+the same trial, rather than towards the map's approximation of it.
 """
 
 from __future__ import annotations
@@ -60,6 +66,29 @@ def fit(z_new: np.ndarray, z_old: np.ndarray, held_out: float = 0.2) -> tuple[np
         tot = z_old[k:] - z_old[k:].mean(0)
         r2 = 1.0 - float((res * res).sum() / max((tot * tot).sum(), 1e-12))
     return solve(z_new, z_old), r2
+
+
+def encode_all(encoder, frames, dev) -> list:
+    """Every picture of ``frames``' episodes through ``encoder`` (evaluation mode, the
+    mean): one [frames, latent] tensor an episode, in the split's order."""
+    encoder.eval()
+    out = []
+    with torch.no_grad():
+        for e, ep in enumerate(frames.split.episodes):
+            zs = [encoder(frames.images([(e, k) for k in range(i, min(i + 256, len(ep)))]).to(dev))[0].cpu()
+                  for i in range(0, len(ep), 256)]
+            out.append(torch.cat(zs))
+    return out
+
+
+def teacher_view(x, seqs, twin_latents, cfg, task_vector) -> torch.Tensor:
+    """The batch ``x`` with its latent block replaced by the twin's latents of the same
+    frames (the teacher's input; the rest — task, pose, joints — is the same)."""
+    from .batches import batch_of
+    xt = x.clone()
+    lat = cfg.latent_size
+    xt[..., :lat] = batch_of(seqs, twin_latents, cfg, task_vector)[0][..., :lat].to(x.device)
+    return xt
 
 
 def twin_frames(paths, split, crop: tuple, load):

@@ -141,6 +141,23 @@ def test_onto_an_encoder_of_cropped_pictures_through_a_twin_recording(runs, tmp_
         assert tomllib.load(f)["image"]["crop"] == [float(v) for v in CROP.split(",")]
     r = subprocess.run([BIN, "check", os.path.join(moved, "bundle")], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+    # distilled, the teacher is the bundle as it was, on its own latents of the twin's frames
+    taught = str(tmp_path / "taught")
+    main(["--data", cropped, "--out", taught, "--init-bundle", src, "--encoder-from", enc,
+          "--twin-data", data, "--ctl-epochs", "1", "--distill-weight", "1"] + MODEL)
+    st = torch.load(os.path.join(taught, "state.pt"), weights_only=False)
+    assert st["run"]["twin_teacher"] and st["run"]["epoch"] == 1
+    teacher = torch.load(os.path.join(taught, "teacher.pt"), weights_only=True)
+    first = torch.load(str(root / "run0" / "state.pt"), weights_only=False)["model"]
+    w = "cells.0.linear.weight"
+    assert torch.allclose(teacher[w], first["controller." + w], atol=1e-5)  # not the moved one
+    assert not torch.allclose(teacher[w], st["model"]["controller." + w], atol=1e-3)
+    tl = torch.load(os.path.join(taught, "twin_latents.pt"), weights_only=False)["latents"]
+    mine = torch.load(os.path.join(root / "run0", "latents.pt"), weights_only=False)["latents"]
+    assert len(tl) == len(mine) and all(torch.allclose(a, b, atol=1e-4) for a, b in zip(tl, mine))
+    with pytest.raises(SystemExit) as e:
+        main(["--data", cropped, "--out", str(tmp_path / "t"), "--twin-latents-from", "x.pt"] + MODEL)
+    assert "--twin-latents-from" in str(e.value) and "--twin-data" in str(e.value)
     # a twin that is another recording (other seeds), or itself cropped, is refused
     other = str(tmp_path / "demos-8")
     subprocess.run([BIN, "record", "--sim", "--task", "1", "--episodes", "2", "--seed", "8", "--out", other],
