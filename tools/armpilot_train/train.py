@@ -134,13 +134,13 @@ def main(argv=None) -> None:
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
     elif a.init_bundle:
+        from_bundle.load(net, a.init_bundle, mu_scale)
         theirs = from_bundle.crop_of(a.init_bundle)
         if theirs != cfg.crop and not a.encoder_from:
             raise SystemExit(f"--init-bundle {a.init_bundle}: its encoder reads pictures cropped to "
                              f"{list(theirs)}, --data's are cropped to {list(cfg.crop)}: record with "
                              "its crop, or move its controller onto an encoder of these pictures "
                              "(--encoder-from STATE --twin-data DATASETS)")
-        from_bundle.load(net, a.init_bundle, mu_scale)
         st = {"stage": "latents", "images": 0, "epoch": 0, "history": [], "seconds": {},
               "init_bundle": os.path.abspath(a.init_bundle)}
         if a.latents_from:  # the latents stage encodes only the episodes it lacks
