@@ -101,7 +101,7 @@ def main(argv=None) -> None:
         s = torch.load(ckpt, map_location=dev, weights_only=False)
         saved = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
         saved["crop"] = tuple(saved["crop"])
-        if tuple(saved["crop"]) != cfg.crop:
+        if saved["crop"] != cfg.crop:
             raise SystemExit(f"--resume: {ckpt} was trained on pictures cropped to {list(saved['crop'])}, "
                              f"--data's are cropped to {list(cfg.crop)}")
         if {k: v for k, v in saved.items() if k != "dropout"} != \

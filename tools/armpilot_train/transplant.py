@@ -124,7 +124,8 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
         model = saved["model"]
     except Exception as e:  # missing, not a pickle, not torch's, no weights: all the same to the user
         raise SystemExit(f"--encoder-from {state_path}: not a training checkpoint (state.pt) ({e})")
-    crop = tuple((saved.get("config") or {}).get("crop", (0.0, 0.0, 1.0, 1.0)))
+    from .args import WHOLE
+    crop = tuple((saved.get("config") or {}).get("crop", WHOLE))
     if crop != tuple(net.cfg.crop):
         raise SystemExit(f"--encoder-from {state_path}: its encoder learnt pictures cropped to "
                          f"{list(crop)}, --data's are cropped to {list(net.cfg.crop)}")
