@@ -28,7 +28,7 @@ from .preprocess import network_input
 OPSET = 17
 IMAGE_MEAN = (0.5, 0.5, 0.5)
 IMAGE_STD = (0.5, 0.5, 0.5)
-GOLDEN_TOLERANCE = 1e-4
+GOLDEN_TOLERANCE = 1e-4  # relative above 1: times the largest latent value (golden_tolerance)
 PARITY_LIMIT = 1e-5  # torch vs onnxruntime (relative above 1), checked at export time
 ROLLOUT_TICKS = 4
 ROLLOUT_TASK = 1
@@ -184,6 +184,15 @@ class Golden:
 
     def bytes(self) -> bytes:
         return b"".join(c.tobytes() for c in self.chunks)
+
+    def tolerance(self) -> float:
+        """The manifest's ``golden.tolerance``: ``GOLDEN_TOLERANCE`` relative above 1, times
+        the largest absolute latent value of the encoder's cases — float32's rounding grows
+        with the values (an encoder trained with ``--where-weight`` has latents of tens),
+        and a wrong channel order or crop moves a latent by its spread, far more."""
+        big = max((float(np.abs(c).max()) for (name, _, _), c in zip(self.tensors, self.chunks)
+                   if name.endswith(".mean") and c.size), default=1.0)
+        return GOLDEN_TOLERANCE * max(1.0, big)
 
 
 def ort_session(path: Path) -> ort.InferenceSession:
@@ -398,7 +407,7 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden, version: i
     L.append("")
     L.append("[golden]")
     L.append(f'file = "{GOLDEN_FILE}"')
-    L.append(f"tolerance = {GOLDEN_TOLERANCE!r}")
+    L.append(f"tolerance = {gold.tolerance()!r}")
     L.append(f'raw_image = "{RAW_IMAGE_FILE}"  # raw.0.*: this frame through the runtime\'s preprocessing')
     L.append(f"raw_task = {ROLLOUT_TASK}")
     L.append("tensors = [")

@@ -74,7 +74,9 @@ def io_shapes(values) -> list[tuple[str, list[int]]]:
     return [(v.name, [d.dim_value for d in v.type.tensor_type.shape.dim]) for v in values]
 
 
-def check_bundle(d: Path, cfg: Config = Config(), version: int = 3) -> dict:
+def check_bundle(d: Path, cfg: Config = Config(), version: int = 3, fresh: bool = True) -> dict:
+    """Every field, file and golden case of the bundle ``d``; ``fresh``: exported by this
+    exporter now (not a committed bundle of an earlier one)."""
     m = tomllib.loads((d / "manifest.toml").read_text())
     check_keys(m, "")
     for t in ["model", "image", "encoder", "controller", "mdn", "control", "golden"]:
@@ -148,6 +150,10 @@ def check_bundle(d: Path, cfg: Config = Config(), version: int = 3) -> dict:
 
     # replay through onnxruntime
     tol = m["golden"]["tolerance"]
+    # relative above 1: the largest latent value of the encoder's cases scales it (bundles
+    # exported before that say 1e-4, which is never looser)
+    big = max(float(np.abs(v).max()) for k, v in G.items() if k.endswith(".mean"))
+    assert tol == pytest.approx(1e-4 * max(1.0, big), rel=1e-6) or (fresh is False and tol == 1e-4)
     es = ort.InferenceSession(str(d / "encoder.onnx"), providers=["CPUExecutionProvider"])
     cs = open_controller(d)  # the context first (format 3), as the runtime runs it
     outs = ["mu", "sigma_raw", "alpha_logits"] + [s["output"] for s in st]
@@ -254,8 +260,8 @@ def test_committed_bundles():
     trained = Config(pose_input="pose" in m["controller"]["features"],
                      motion_input=any(s["input"] == "motion" for s in m["controller"]["state"]))
     assert trained.pose_input and trained.motion_input
-    check_bundle(DEFAULT_BUNDLE, trained)
-    check_bundle(SEEDED_BUNDLE)
+    check_bundle(DEFAULT_BUNDLE, trained, fresh=False)
+    check_bundle(SEEDED_BUNDLE, fresh=False)
 
 
 def test_install_refuses_a_head_whose_samples_overflow(tmp_path):
