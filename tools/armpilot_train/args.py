@@ -125,6 +125,12 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--future-weight", type=float, default=0.5,
                    help="with --future-ticks: its weight beside the MDN loss (its error is in "
                         "units of 40 us)")
+    p.add_argument("--where-weight", type=float, default=0.0, metavar="W",
+                   help="the VAE-GAN stage: a training-only head reads the demonstrator's pose "
+                        "--where-seconds later from each training picture's latent, W x its L1 "
+                        "(units of 40 us) added to the encoder's loss (where.py). 0: off")
+    p.add_argument("--where-seconds", default="2,4,8", metavar="S1,S2",
+                   help="with --where-weight: the horizons, seconds")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
                    help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
                         "last tick's) / mean: the starts, stops and turns a policy copying its last "
@@ -250,6 +256,15 @@ def parse(argv=None) -> argparse.Namespace:
         raise SystemExit(f"--future-ticks {a.future_ticks!r}: expected distinct ticks 1..=1000")
     if not (0.0 < a.future_weight <= 100.0):
         raise SystemExit(f"--future-weight {a.future_weight}: expected more than 0, at most 100")
+    try:
+        a.where_seconds = tuple(float(x) for x in a.where_seconds.split(",") if x.strip())
+    except ValueError:
+        raise SystemExit(f"--where-seconds {a.where_seconds!r}: expected seconds like 2,4,8") from None
+    if not a.where_seconds or any(not (0.0 < x <= 60.0) for x in a.where_seconds):
+        raise SystemExit(f"--where-seconds {','.join(map(str, a.where_seconds)) or '(none)'}: "
+                         "expected one or more horizons of more than 0, at most 60 s")
+    if not (0.0 <= a.where_weight <= 100.0):
+        raise SystemExit(f"--where-weight {a.where_weight}: expected 0..=100")
     if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
         raise SystemExit("--motion-input and --pose-gain need --pose-input")
     if not (0.0 < a.pose_gain <= 100.0):

@@ -9,7 +9,9 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    discriminator's third conv), generator loss feature MSE - discriminator loss,
    discriminator loss the mean of three cross-entropies (real, reconstruction, prior
    sample); Adam 1e-4, beta1 0.5, weight decay 1e-5 (one step: ``vaegan.py``, shared with
-   the joint stage). A reconstruction grid PNG per epoch.
+   the joint stage). A reconstruction grid PNG per epoch. ``--where-weight`` adds a
+   training-only loss on the encoder: the demonstrator's later pose read from each
+   training picture's latent (``where.py``).
    The sim-cpu preset adds a pixel MSE term (weight ``pixel``), weights the feature and
    GAN terms down (``feat`` 0.1, ``gan`` 0.01: Larsen et al.'s gamma), trains at 5e-4 and
    skips discriminator updates while its loss is under ``d_floor``: with the small budget
@@ -39,7 +41,7 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
 5. ``export``: the bundle through tools/armpilot_export (golden vectors), then
    ``armpilot check`` on it when the binary is found.
 
-``--init-from STATE`` starts from another run's weights; ``--init-bundle DIR`` from an
+``--init-from STATE`` starts from another run's weights (``init_from.py``); ``--init-bundle DIR`` from an
 exported bundle's (``from_bundle.py``: the encoder and controller read back from the ONNX
 files and checked against onnxruntime), at the latents stage; with ``--encoder-from STATE``
 the bundle's controller on another run's encoder (``transplant.py``).
@@ -65,12 +67,13 @@ from armpilot_export.model import ArmPilotNet, init_seeded  # noqa: E402
 from . import data  # noqa: E402
 from .args import CTL_DEFAULTS, STAGES, WHOLE, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
-from .batches import batch_of, futures_batch, keyframe_weights, latent_spread, widen_for_pose  # noqa: E402
+from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import from_bundle, joint, transplant, vaegan  # noqa: E402
+from . import from_bundle, init_from, joint, transplant, vaegan, where  # noqa: E402
 from .distill import Distiller  # noqa: E402
-from .util import Frames, Progress, aligned_latents, episode_key, log, save, save_grid  # noqa: E402
+from .util import (Frames, Progress, aligned_latents, encode_episode, episode_key, log, save,  # noqa: E402
+                   save_grid)
 
 
 def main(argv=None) -> None:
@@ -97,6 +100,7 @@ def main(argv=None) -> None:
         fut = FutureHead(cfg.lstm_layers * cfg.lstm_cells, cfg.num_joints, a.horizons).to(dev)
         opt_a = torch.optim.Adam(fut.parameters(), lr=pr["lr"])
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
+    where_saved = None
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
         saved = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
@@ -130,6 +134,7 @@ def main(argv=None) -> None:
             fut.load_state_dict(s["aux"])
             opt_a.load_state_dict(s["opt_a"])
         torch.set_rng_state(s["torch_rng"])
+        where_saved = s.get("where")
         log(f"resumed {ckpt}: stage {st['stage']}, {st['images']} images, epoch {st['epoch']}")
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
@@ -149,51 +154,8 @@ def main(argv=None) -> None:
         log(f"initialised the encoder and controller from the bundle {a.init_bundle} (checked "
             f"against onnxruntime){'; latents from ' + a.latents_from if a.latents_from else ''}")
     elif a.init_from:
-        s = torch.load(a.init_from, map_location=dev, weights_only=False)
-        theirs = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
-        theirs["crop"] = tuple(theirs["crop"])
-        mine = asdict(cfg)
-        if theirs["crop"] != cfg.crop:
-            raise SystemExit(f"--init-from {a.init_from}: its VAE-GAN learnt pictures cropped to "
-                             f"{list(theirs['crop'])}, --data's are cropped to {list(cfg.crop)}: train "
-                             "a new encoder on them (no --init-from), or record with the same --crop")
-        ctl_keys = tuple(CTL_DEFAULTS)
-        if {k: v for k, v in theirs.items() if k not in ctl_keys + ("dropout",)} != \
-                {k: v for k, v in mine.items() if k not in ctl_keys + ("dropout",)}:
-            raise SystemExit(f"--init-from {a.init_from}: its model config {s.get('config')} is not "
-                             f"this preset's {mine}")
-        widen = cfg.pose_input and not theirs["pose_input"]
-        if theirs["pose_input"] and not cfg.pose_input:
-            raise SystemExit(f"--init-from {a.init_from}: its controller takes a pose block; "
-                             "add --pose-input")
-        fresh = any(mine[k] != theirs[k] for k in ctl_keys if k != "pose_input") or \
-            s["run"].get("mu_scale", 1.0) != mu_scale
-        model, opt_state = s["model"], s["opt_c"]
-        if fresh:  # means of another kind: keep the seeded controller
-            model = {k: v for k, v in model.items() if not k.startswith("controller.")}
-            model.update({f"controller.{k}": v for k, v in net.controller.state_dict().items()})
-            widen = False
-        if widen:
-            model, opt_state = widen_for_pose(model, opt_state, net, cfg)
-        net.load_state_dict(model)
-        disc.load_state_dict(s["disc"])
-        for o, k in ((opt_e, "opt_e"), (opt_g, "opt_g"), (opt_d, "opt_d")):
-            o.load_state_dict(s[k])
-        if not fresh and s["run"].get("optimizer", "rmsprop") == a.optimizer:
-            opt_c.load_state_dict(opt_state)
-        st = {"stage": "latents", "images": s["run"]["images"], "epoch": 0, "history": [],
-              "seconds": {}, "init_from": os.path.abspath(a.init_from)}
-        what = "VAE-GAN (a new controller: its inputs or means differ)" if fresh else \
-            ("VAE-GAN and controller (its input widened by a pose block whose weights start "
-                "at zero: the same network until training uses the pose)") if widen else \
-            "VAE-GAN and controller"
-        if a.latents_from:
-            shutil.copyfile(a.latents_from, os.path.join(a.out, "latents.pt"))
-            st["stage"] = "controller"
-            log(f"initialised the {what} from {a.init_from}; latents from {a.latents_from}")
-        else:
-            log(f"initialised the {what} from {a.init_from} (stage {s['run']['stage']}, controller "
-                f"epoch {s['run']['epoch']}); recomputing the latents")
+        st = init_from.start(a, net, disc, {"opt_e": opt_e, "opt_g": opt_g, "opt_d": opt_d, "opt_c": opt_c},
+                             mu_scale, dev)
 
     if a.resume and st.get("no_vaegan", False) != a.no_vaegan:
         raise SystemExit(f"--resume: {ckpt} was {'' if st.get('no_vaegan') else 'not '}a --no-vaegan run")
@@ -214,44 +176,24 @@ def main(argv=None) -> None:
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
                     "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_c": opt_c.state_dict(),
                     "run": st, "torch_rng": torch.get_rng_state(), "config": asdict(cfg),
-                    **({"aux": fut.state_dict(), "opt_a": opt_a.state_dict()} if fut else {})})
+                    **({"aux": fut.state_dict(), "opt_a": opt_a.state_dict()} if fut else {}),
+                    **({"where": wh.state()} if wh else {})})
 
     only = a.single_task - 1 if a.single_task else None
     split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
+    wh = None
+    if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
+        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight,
+                         pr["vae_lr"], dev)
+        if where_saved:
+            wh.load(where_saved)
+        st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds)}
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
     if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
-        twin = None
-        theirs = from_bundle.crop_of(a.init_bundle)
-        if a.twin_data:
-            twin = transplant.twin_frames(a.twin_data, split, theirs,
-                                          lambda paths: data.load(paths, a.rate, a.offsets, a.val, a.seed,
-                                                                  only_task=only, horizons=a.horizons))
-        elif theirs != cfg.crop:
-            raise SystemExit(f"--encoder-from: the bundle's encoder reads pictures cropped to {list(theirs)}, "
-                             f"--data's are cropped to {list(cfg.crop)}: give --twin-data, the same "
-                             "episodes recorded with the bundle's crop")
-        if twin is not None and a.distill_weight > 0:
-            # the teacher: the bundle as it is now, reading its own encoder's latents of the
-            # twin's frames (transplant.py); saved before the map changes the controller
-            save(os.path.join(a.out, "teacher.pt"), net.controller.state_dict())
-            if a.twin_latents_from:
-                tl = aligned_latents(torch.load(a.twin_latents_from, weights_only=False), twin.split,
-                                     lambda: twin.split.episodes)
-                if any(len(z) != len(ep) for z, ep in zip(tl, twin.split.episodes)):
-                    raise SystemExit(f"--twin-latents-from {a.twin_latents_from}: its latents do not "
-                                     "match the twin's frames (another recording?)")
-            else:
-                tl = transplant.encode_all(net.encoder, twin, dev)
-            save(os.path.join(a.out, "twin_latents.pt"),
-                 {"latents": tl, "episodes": [episode_key(ep) for ep in twin.split.episodes]})
-            st["twin_teacher"] = True
-            log("the teacher: the bundle's controller on its own encoder's latents of --twin-data")
-        st["transplant"] = transplant.run(net, a.encoder_from, frames, a.seed, dev, twin=twin)
-        log(f"the bundle's controller moved onto the encoder of {a.encoder_from} "
-            f"({st['transplant']['pictures']} pictures: the new latent explains "
-            f"R² {st['transplant']['r2']:.3f} of the bundle's)")
+        transplant.start(a, net, split, frames, st, dev, lambda paths: data.load(
+            paths, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons))
         checkpoint()
     rng = np.random.default_rng(a.seed + st["images"] + 1000 * st["epoch"])
     bce = torch.nn.BCEWithLogitsLoss()
@@ -276,20 +218,28 @@ def main(argv=None) -> None:
         for m in (net.encoder, net.generator, disc):
             m.to(memory_format=torch.channels_last)
         while st["images"] < total:
-            pick = rng.integers(0, len(frames.index), bs)
-            x = frames.images([frames.index[i] for i in pick]).to(dev).contiguous(memory_format=torch.channels_last)
+            pairs = [frames.index[i] for i in rng.integers(0, len(frames.index), bs)]
+            x = frames.images(pairs).to(dev).contiguous(memory_format=torch.channels_last)
             mean, logvar = net.encoder(x)
             loss_e, loss_g, stats = vaegan.losses(net, disc, bce, pr, x, mean, logvar, opt_d, cfg.image_size)
+            params = list(net.encoder.parameters())
+            if wh is not None:
+                lw, stats["where_us"] = wh.loss(mean, pairs)
+                loss_e = loss_e + lw
+                params += list(wh.head.parameters())
+                wh.opt.zero_grad()
             opt_e.zero_grad()
             opt_g.zero_grad()
-            loss_e.backward(retain_graph=True, inputs=list(net.encoder.parameters()))
+            loss_e.backward(retain_graph=True, inputs=params)
             loss_g.backward(inputs=list(net.generator.parameters()))
             opt_e.step()
             opt_g.step()
+            if wh is not None:
+                wh.opt.step()
             before = st["images"]
             st["images"] += bs
             info = (f"D {stats['loss_d']:.3f} feat {stats['feature_mse']:.4f} pix {stats['pixel_mse']:.4f} "
-                    f"G {stats['gan']:.3f}")
+                    f"G {stats['gan']:.3f}" + (f" where {stats['where_us']:.0f} us" if wh else ""))
             st["history"].append({"stage": "vaegan", "images": st["images"], **stats})
             bar.show(st["images"], info)
             if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:
@@ -324,11 +274,7 @@ def main(argv=None) -> None:
                     lat.append(have[episode_key(ep)])
                     st["latents_reused"] = st.get("latents_reused", 0) + 1
                     continue
-                out = []
-                for i in range(0, len(ep), 256):
-                    x = frames.images([(e, k) for k in range(i, min(i + 256, len(ep)))]).to(dev)
-                    out.append(net.encoder(x)[0].cpu())
-                lat.append(torch.cat(out))
+                lat.append(encode_episode(net.encoder, frames, e, dev))
                 bar.show(e + 1, "")
         save(lat_path, {"latents": lat, "episodes": [episode_key(ep) for ep in split.episodes]})
         st["seconds"]["latents"] = time.time() - t0

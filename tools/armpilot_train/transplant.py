@@ -31,10 +31,15 @@ the same trial, rather than towards the map's approximation of it.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import torch
 
 from armpilot_export.model import ArmPilotNet
+
+from . import from_bundle
+from .util import aligned_latents, encode_episode, episode_key, log, save
 
 RIDGE = 1e-3  # times the mean squared latent value, per dimension
 
@@ -72,13 +77,8 @@ def encode_all(encoder, frames, dev) -> list:
     """Every picture of ``frames``' episodes through ``encoder`` (evaluation mode, the
     mean): one [frames, latent] tensor an episode, in the split's order."""
     encoder.eval()
-    out = []
     with torch.no_grad():
-        for e, ep in enumerate(frames.split.episodes):
-            zs = [encoder(frames.images([(e, k) for k in range(i, min(i + 256, len(ep)))]).to(dev))[0].cpu()
-                  for i in range(0, len(ep), 256)]
-            out.append(torch.cat(zs))
-    return out
+        return [encode_episode(encoder, frames, e, dev) for e in range(len(frames.split.episodes))]
 
 
 def teacher_view(x, seqs, twin_latents, cfg, task_vector) -> torch.Tensor:
@@ -157,3 +157,38 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
     net.encoder.load_state_dict(new.state_dict())
     return {"encoder_from": state_path, "pictures": len(pairs), "r2": r2, "twin": twin is not None,
             "vaegan_images": saved.get("run", {}).get("images")}
+
+
+def start(a, net: ArmPilotNet, split, frames, st: dict, dev, load) -> None:
+    """The run's transplant, once (``--encoder-from``; ``a`` the parsed arguments,
+    ``load(paths)`` a split made as the run's): the twin checked, with ``--distill-weight``
+    the teacher and its latents of the twin saved in the run directory (``teacher.pt``,
+    ``twin_latents.pt``), then :func:`run`; what was done goes into ``st``."""
+    twin = None
+    theirs = from_bundle.crop_of(a.init_bundle)
+    if a.twin_data:
+        twin = twin_frames(a.twin_data, split, theirs, load)
+    elif theirs != tuple(net.cfg.crop):
+        raise SystemExit(f"--encoder-from: the bundle's encoder reads pictures cropped to {list(theirs)}, "
+                         f"--data's are cropped to {list(net.cfg.crop)}: give --twin-data, the same "
+                         "episodes recorded with the bundle's crop")
+    if twin is not None and a.distill_weight > 0:
+        # the teacher: the bundle as it is now, reading its own encoder's latents of the
+        # twin's frames; saved before the map changes the controller
+        save(os.path.join(a.out, "teacher.pt"), net.controller.state_dict())
+        if a.twin_latents_from:
+            tl = aligned_latents(torch.load(a.twin_latents_from, weights_only=False), twin.split,
+                                 lambda: twin.split.episodes)
+            if any(len(z) != len(ep) for z, ep in zip(tl, twin.split.episodes)):
+                raise SystemExit(f"--twin-latents-from {a.twin_latents_from}: its latents do not "
+                                 "match the twin's frames (another recording?)")
+        else:
+            tl = encode_all(net.encoder, twin, dev)
+        save(os.path.join(a.out, "twin_latents.pt"),
+             {"latents": tl, "episodes": [episode_key(ep) for ep in twin.split.episodes]})
+        st["twin_teacher"] = True
+        log("the teacher: the bundle's controller on its own encoder's latents of --twin-data")
+    st["transplant"] = run(net, a.encoder_from, frames, a.seed, dev, twin=twin)
+    log(f"the bundle's controller moved onto the encoder of {a.encoder_from} "
+        f"({st['transplant']['pictures']} pictures: the new latent explains "
+        f"R² {st['transplant']['r2']:.3f} of the bundle's)")

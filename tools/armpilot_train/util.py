@@ -50,6 +50,14 @@ class Frames:
         return torch.from_numpy(data.normalise(arr))
 
 
+def encode_episode(encoder, frames: Frames, e: int, dev) -> torch.Tensor:
+    """Every picture of episode ``e`` of ``frames`` through ``encoder`` (the mean, 256 at a
+    time; the caller sets the mode and ``no_grad``): [frames, latent] on the CPU."""
+    n = len(frames.split.episodes[e])
+    return torch.cat([encoder(frames.images([(e, k) for k in range(i, min(i + 256, n))]).to(dev))[0].cpu()
+                      for i in range(0, n, 256)])
+
+
 def save_grid(path: str, real: torch.Tensor, recon: torch.Tensor, n: int = 8) -> None:
     """Inputs on the top row, reconstructions below (the paper's figure)."""
     n = min(n, real.shape[0])

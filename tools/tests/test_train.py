@@ -170,6 +170,10 @@ def test_validation_sees_every_tick_of_an_episode_that_starts_with_the_policy():
     (["--future-ticks", "4,4"], "expected distinct ticks"),
     (["--future-ticks", "0"], "expected distinct ticks 1..=1000"),
     (["--future-ticks", "4", "--future-weight", "0"], "--future-weight 0.0"),
+    (["--where-seconds", "2,x"], "expected seconds like 2,4,8"),
+    (["--where-seconds", "0"], "more than 0, at most 60 s"),
+    (["--where-seconds", ","], "--where-seconds (none)"),
+    (["--where-weight", "-1"], "--where-weight -1.0: expected 0..=100"),
 ])
 def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad, why):
     out = tmp_path / "run"
@@ -613,7 +617,7 @@ def test_pushed_commands_are_inputs_but_never_targets():
 
 
 def test_widening_a_controller_for_a_pose_block_keeps_what_it_computes():
-    from armpilot_train.train import widen_for_pose
+    from armpilot_train.batches import widen_for_pose
     old = init_seeded(ArmPilotNet(TINY), 1)
     cfg = Config(conv_channels=TINY.conv_channels, pose_input=True)
     new = ArmPilotNet(cfg)

@@ -1,0 +1,84 @@
+"""The "where" loss: the VAE-GAN's encoder asked where the demonstrator will take the arm.
+
+``--where-weight W`` (the VAE-GAN stage only; training only, never exported). A VAE-GAN
+learns what makes a picture look right; a 40 mm wrap or the pliers' handles are a few
+pixels of it, and at this machine's sizes the reconstructions blur them (docs/results.md),
+so the latent holds their place loosely — the size of T1's misses. This adds a linear
+head from each picture's latent (the encoder's mean, as the controller reads it) to the
+demonstrator's commanded pose ``--where-seconds`` later (2, 4 and 8 s by default; past
+the episode's end, its last command), with its L1 loss in units of 40 us, W times, on the
+encoder's loss. Where the demonstrator goes in the next seconds is where the task's
+objects are, so the encoder is rewarded for putting them in the latent, linearly.
+
+Only the training episodes' pictures carry the loss (the trainer's split; the validation
+episodes stay unseen by it, so ``probe_where`` on them stays honest); the rest of each
+batch trains the VAE-GAN as before. The head has an Adam of its own and is checkpointed
+with the run (``where`` in ``state.pt``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+UNIT = 0.02  # model units (40 us)
+
+
+class WhereHead(nn.Module):
+    """A linear map of the latent, standardised over its dimensions (a layer norm without
+    weights), to ``len(seconds)`` poses of ``joints`` joints, in ``UNIT``s. Standardised,
+    because a linear head on the raw latent is served as well by a latent scaled up: the
+    KL term is too weak to stop it, and the first run's latents grew from under 1 to
+    tens (docs/results.md, thirtieth session)."""
+
+    def __init__(self, latent: int, joints: int, seconds):
+        super().__init__()
+        self.seconds = tuple(seconds)
+        self.lin = nn.Linear(latent, joints * len(self.seconds))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.lin(nn.functional.layer_norm(z, z.shape[-1:]))
+
+
+def labels(split, seconds) -> tuple[list, np.ndarray]:
+    """Per episode of ``split``, the commanded pose ``seconds`` later of each of its steps,
+    (steps, len(seconds) * J) float32 in model units; and which episodes train (bool per
+    episode)."""
+    out = []
+    for ep in split.episodes:
+        t = np.asarray(ep.t_s, dtype=np.float64)
+        y = np.asarray(ep.y, dtype=np.float32)
+        cols = [y[np.minimum(np.searchsorted(t, t + s - 1e-9), len(t) - 1)] for s in seconds]
+        out.append(np.concatenate(cols, axis=1))
+    train = np.zeros(len(split.episodes), dtype=bool)
+    for copies in split.train:
+        train[copies[0].episode] = True
+    return out, train
+
+
+class Where:
+    """The head, its optimiser and the labels of one run."""
+
+    def __init__(self, split, latent: int, joints: int, seconds, weight: float, lr: float, dev):
+        self.weight, self.dev = weight, dev
+        self.table, self.train = labels(split, seconds)
+        self.head = WhereHead(latent, joints, seconds).to(dev)
+        self.opt = torch.optim.Adam(self.head.parameters(), lr)
+
+    def state(self) -> dict:
+        return {"head": self.head.state_dict(), "opt": self.opt.state_dict()}
+
+    def load(self, s: dict) -> None:
+        self.head.load_state_dict(s["head"])
+        self.opt.load_state_dict(s["opt"])
+
+    def loss(self, mean: torch.Tensor, pairs) -> tuple[torch.Tensor, float]:
+        """W x the head's mean L1 (in ``UNIT``s) over the pictures of training episodes among
+        ``pairs`` (episode, step), and that error in microseconds (NaN when none)."""
+        keep = [k for k, (e, _) in enumerate(pairs) if self.train[e]]
+        if not keep:
+            return mean.sum() * 0.0, float("nan")
+        y = torch.from_numpy(np.stack([self.table[pairs[k][0]][pairs[k][1]] for k in keep])).to(self.dev)
+        err = (self.head(mean[keep]) - y / UNIT).abs().mean()
+        return self.weight * err, 2000.0 * UNIT * err.item()

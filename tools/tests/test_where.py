@@ -1,0 +1,119 @@
+"""The VAE-GAN stage's "where" loss (``--where-weight``, armpilot_train.where): its labels
+are the demonstrator's later commands, only training episodes carry it, it teaches the
+encoder, and a run checkpoints and resumes its head.
+
+The run tests need the Rust recorder (ARMPILOT_BIN, as test_train.py)."""
+
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_train import data  # noqa: E402
+from armpilot_train.train import main  # noqa: E402
+from armpilot_train.where import UNIT, Where, labels  # noqa: E402
+
+BIN = os.environ.get("ARMPILOT_BIN")
+
+
+def fake_split(n_eps=3, steps=10, train=(0, 2), scale=1.0):
+    eps = []
+    for e in range(n_eps):
+        t = np.arange(steps) * 0.5  # a step every half second
+        y = scale * np.stack([np.arange(steps) + 100 * e, -np.arange(steps, dtype=float)], axis=1)
+        y = y.astype(np.float32)
+        eps.append(SimpleNamespace(t_s=t, y=y))
+    seq = [[data.Sequence(e, 0, np.arange(2), np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))]
+           for e in train]
+    return data.Split(eps, seq, [])
+
+
+def test_labels_are_the_commands_seconds_later_and_the_last_past_the_end():
+    table, train = labels(fake_split(), (1.0, 3.0))
+    assert train.tolist() == [True, False, True]
+    assert table[0].shape == (10, 4)
+    # step 2 (t 1.0 s): 1 s later is step 4, 3 s later step 8
+    assert table[0][2].tolist() == [4.0, -4.0, 8.0, -8.0]
+    # step 7 (t 3.5 s): 1 s later step 9, 3 s later past the end: the last command, step 9
+    assert table[2][7].tolist() == [209.0, -9.0, 209.0, -9.0]
+
+
+def test_only_training_episodes_carry_the_loss_in_units_of_40_us():
+    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=2.0, lr=1e-3, dev="cpu")
+    with torch.no_grad():
+        w.head.lin.weight.zero_()
+        w.head.lin.bias.zero_()
+    z = torch.randn(3, 4)
+    # episode 1 is a validation episode: only the other two pictures count
+    loss, us = w.loss(z, [(0, 0), (1, 0), (2, 0)])
+    want = np.mean(np.abs([2.0, -2.0, 202.0, -2.0])) / UNIT  # steps 2 of episodes 0 and 2
+    assert loss.item() == pytest.approx(2.0 * want, rel=1e-5)
+    assert us == pytest.approx(2000.0 * UNIT * want, rel=1e-5)
+    none, us = w.loss(z[:1], [(1, 3)])
+    assert none.item() == 0.0 and np.isnan(us)
+
+
+def test_a_latent_scaled_up_buys_the_head_nothing():
+    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=1.0, lr=1e-3, dev="cpu")
+    z = torch.randn(3, 4)
+    pairs = [(0, 1), (2, 5), (0, 7)]
+    assert w.loss(z, pairs)[0].item() == pytest.approx(w.loss(50.0 * z, pairs)[0].item(), rel=1e-5)
+
+
+def test_the_head_and_the_encoder_learn_where_the_arm_goes():
+    # a latent of 4 from a linear "encoder" of 8 inputs: both trained by the loss alone
+    torch.manual_seed(0)
+    enc = torch.nn.Linear(8, 4)
+    # labels within a few units of 40 us (the steps 0.2 ms apart, the episodes 20 ms)
+    w = Where(fake_split(scale=2e-4), latent=4, joints=2, seconds=(1.0,), weight=1.0, lr=2e-2, dev="cpu")
+    opt = torch.optim.Adam(enc.parameters(), 2e-2)
+    pairs = [(e, i) for e in (0, 2) for i in range(10)]
+    x = 0.1 * torch.randn(len(pairs), 8)  # the "picture": the episode and the step, and noise
+    x[:, 0] = torch.tensor([e / 2.0 for e, _ in pairs])
+    x[:, 1] = torch.tensor([i / 10.0 for _, i in pairs])
+    first = None
+    for _ in range(300):
+        loss, _ = w.loss(enc(x), pairs)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        w.opt.zero_grad()
+        loss.backward()
+        opt.step()
+        w.opt.step()
+    assert loss.item() < 0.2 * first
+    assert enc.weight.grad.abs().sum() > 0
+
+
+def test_a_vaegan_stage_with_the_where_loss_checkpoints_its_head_and_resumes_it(tmp_path):
+    if not BIN:
+        pytest.skip("ARMPILOT_BIN not set")
+    d = str(tmp_path / "demos")
+    subprocess.run([BIN, "record", "--sim", "--task", "1", "--episodes", "2", "--seed", "9", "--out", d],
+                   check=True, capture_output=True)
+    out = str(tmp_path / "run")
+    args = ["--data", d, "--out", out, "--preset", "tiny", "--threads", "1", "--val", "0.5",
+            "--where-weight", "0.05", "--where-seconds", "1,2", "--stop-after", "vaegan"]
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "64"])
+    assert e.value.code == 0
+    s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert s["run"]["where"] == {"weight": 0.05, "seconds": [1.0, 2.0]}
+    errs = [h["where_us"] for h in s["run"]["history"] if h["stage"] == "vaegan"]
+    assert errs and all(np.isnan(x) or x > 0 for x in errs) and any(x > 0 for x in errs)
+    assert s["where"]["head"]["lin.weight"].shape == (2 * 6, 256)
+    steps = [v["step"].item() for v in s["where"]["opt"]["state"].values()]
+    assert steps and all(k > 0 for k in steps)  # it was optimised
+    s["run"]["stage"] = "vaegan"  # as if stopped part way: resume takes the head back
+    torch.save(s, os.path.join(out, "state.pt"))
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "96", "--resume"])
+    assert e.value.code == 0
+    r = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert r["run"]["images"] >= 96
+    again = [v["step"].item() for v in r["where"]["opt"]["state"].values()]
+    assert all(b > a for a, b in zip(steps, again))  # the same Adam went on
