@@ -184,8 +184,7 @@ def main(argv=None) -> None:
     frames = Frames(split)
     wh = None
     if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
-        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight,
-                         pr["vae_lr"], dev)
+        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev)
         if where_saved:
             wh.load(where_saved)
         st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds)}

@@ -6,8 +6,8 @@ pixels of it, and at this machine's sizes the reconstructions blur them (docs/re
 so the latent holds their place loosely — the size of T1's misses. This adds a linear
 head from each picture's latent (the encoder's mean, as the controller reads it) to the
 demonstrator's commanded pose ``--where-seconds`` later (2, 4 and 8 s by default; past
-the episode's end, its last command), with its L1 loss in units of 40 us, W times, on the
-encoder's loss. Where the demonstrator goes in the next seconds is where the task's
+the episode's end, its last command) as an offset from the training pictures' mean label,
+with its L1 loss in units of 40 us, W times, on the encoder's loss. Where the demonstrator goes in the next seconds is where the task's
 objects are, so the encoder is rewarded for putting them in the latent, linearly.
 
 Only the training episodes' pictures carry the loss (the trainer's split; the validation
@@ -43,8 +43,9 @@ class WhereHead(nn.Module):
 
 def labels(split, seconds) -> tuple[list, np.ndarray]:
     """Per episode of ``split``, the commanded pose ``seconds`` later of each of its steps,
-    (steps, len(seconds) * J) float32 in model units; and which episodes train (bool per
-    episode)."""
+    (steps, len(seconds) * J) float32 in model units, less the training steps' mean (a
+    head starting at zero cannot walk its bias to a pose of 0.75 model units, 37 of its
+    units, in one VAE-GAN stage); and which episodes train (bool per episode)."""
     out = []
     for ep in split.episodes:
         t = np.asarray(ep.t_s, dtype=np.float64)
@@ -54,13 +55,16 @@ def labels(split, seconds) -> tuple[list, np.ndarray]:
     train = np.zeros(len(split.episodes), dtype=bool)
     for copies in split.train:
         train[copies[0].episode] = True
+    if train.any():
+        centre = np.concatenate([t for t, k in zip(out, train) if k]).mean(0).astype(np.float32)
+        out = [t - centre for t in out]
     return out, train
 
 
 class Where:
     """The head, its optimiser and the labels of one run."""
 
-    def __init__(self, split, latent: int, joints: int, seconds, weight: float, lr: float, dev):
+    def __init__(self, split, latent: int, joints: int, seconds, weight: float, dev, lr: float = 1e-3):
         self.weight, self.dev = weight, dev
         self.table, self.train = labels(split, seconds)
         self.head = WhereHead(latent, joints, seconds).to(dev)

@@ -37,21 +37,24 @@ def test_labels_are_the_commands_seconds_later_and_the_last_past_the_end():
     table, train = labels(fake_split(), (1.0, 3.0))
     assert train.tolist() == [True, False, True]
     assert table[0].shape == (10, 4)
+    # less the training steps' mean: zero over episodes 0 and 2, the same for episode 1
+    assert np.abs(np.concatenate([table[0], table[2]]).mean(0)).max() < 1e-4
+    centre = table[0][2] - np.float32([4.0, -4.0, 8.0, -8.0])
     # step 2 (t 1.0 s): 1 s later is step 4, 3 s later step 8
-    assert table[0][2].tolist() == [4.0, -4.0, 8.0, -8.0]
     # step 7 (t 3.5 s): 1 s later step 9, 3 s later past the end: the last command, step 9
-    assert table[2][7].tolist() == [209.0, -9.0, 209.0, -9.0]
+    assert (table[2][7] - centre).tolist() == pytest.approx([209.0, -9.0, 209.0, -9.0])
+    assert (table[1][2] - centre).tolist() == pytest.approx([104.0, -4.0, 108.0, -8.0])
 
 
 def test_only_training_episodes_carry_the_loss_in_units_of_40_us():
-    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=2.0, lr=1e-3, dev="cpu")
+    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=2.0, dev="cpu")
     with torch.no_grad():
         w.head.lin.weight.zero_()
         w.head.lin.bias.zero_()
     z = torch.randn(3, 4)
     # episode 1 is a validation episode: only the other two pictures count
     loss, us = w.loss(z, [(0, 0), (1, 0), (2, 0)])
-    want = np.mean(np.abs([2.0, -2.0, 202.0, -2.0])) / UNIT  # steps 2 of episodes 0 and 2
+    want = np.abs(np.concatenate([w.table[0][0], w.table[2][0]])).mean() / UNIT
     assert loss.item() == pytest.approx(2.0 * want, rel=1e-5)
     assert us == pytest.approx(2000.0 * UNIT * want, rel=1e-5)
     none, us = w.loss(z[:1], [(1, 3)])
@@ -59,7 +62,7 @@ def test_only_training_episodes_carry_the_loss_in_units_of_40_us():
 
 
 def test_a_latent_scaled_up_buys_the_head_nothing():
-    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=1.0, lr=1e-3, dev="cpu")
+    w = Where(fake_split(), latent=4, joints=2, seconds=(1.0,), weight=1.0, dev="cpu")
     z = torch.randn(3, 4)
     pairs = [(0, 1), (2, 5), (0, 7)]
     assert w.loss(z, pairs)[0].item() == pytest.approx(w.loss(50.0 * z, pairs)[0].item(), rel=1e-5)
