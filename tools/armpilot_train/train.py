@@ -183,6 +183,9 @@ def main(argv=None) -> None:
     split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
     wh = None
+    if a.resume and st["stage"] == "vaegan" and st.get("where", {}).get("weight", 0.0) != a.where_weight:
+        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --where-weight "
+                         f"{st.get('where', {}).get('weight', 0.0)}, not {a.where_weight}")
     if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
         wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev)
         if where_saved:

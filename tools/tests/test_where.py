@@ -113,6 +113,9 @@ def test_a_vaegan_stage_with_the_where_loss_checkpoints_its_head_and_resumes_it(
     assert steps and all(k > 0 for k in steps)  # it was optimised
     s["run"]["stage"] = "vaegan"  # as if stopped part way: resume takes the head back
     torch.save(s, os.path.join(out, "state.pt"))
+    with pytest.raises(SystemExit) as e:  # not with another weight (or none)
+        main([x if x != "0.05" else "0.1" for x in args] + ["--vaegan-images", "96", "--resume"])
+    assert "--where-weight 0.05, not 0.1" in str(e.value)
     with pytest.raises(SystemExit) as e:
         main(args + ["--vaegan-images", "96", "--resume"])
     assert e.value.code == 0
