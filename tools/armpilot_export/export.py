@@ -28,7 +28,7 @@ from .preprocess import network_input
 OPSET = 17
 IMAGE_MEAN = (0.5, 0.5, 0.5)
 IMAGE_STD = (0.5, 0.5, 0.5)
-GOLDEN_TOLERANCE = 1e-4  # relative above 1: times the largest latent value (golden_tolerance)
+GOLDEN_TOLERANCE = 1e-4  # relative above 1: times the largest latent value (Golden.tolerance)
 PARITY_LIMIT = 1e-5  # torch vs onnxruntime (relative above 1), checked at export time
 ROLLOUT_TICKS = 4
 ROLLOUT_TASK = 1

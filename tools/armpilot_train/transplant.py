@@ -39,7 +39,9 @@ import torch
 from armpilot_export.model import ArmPilotNet
 
 from . import from_bundle
-from .util import aligned_latents, encode_episode, episode_key, log, save
+from .args import WHOLE, data_crop
+from .batches import batch_of
+from .util import Frames, aligned_latents, encode_episode, episode_key, log, save
 
 RIDGE = 1e-3  # times the mean squared latent value, per dimension
 
@@ -84,7 +86,6 @@ def encode_all(encoder, frames, dev) -> list:
 def teacher_view(x, seqs, twin_latents, cfg, task_vector) -> torch.Tensor:
     """The batch ``x`` with its latent block replaced by the twin's latents of the same
     frames (the teacher's input; the rest — task, pose, joints — is the same)."""
-    from .batches import batch_of
     xt = x.clone()
     lat = cfg.latent_size
     xt[..., :lat] = batch_of(seqs, twin_latents, cfg, task_vector)[0][..., :lat].to(x.device)
@@ -96,8 +97,6 @@ def twin_frames(paths, split, crop: tuple, load):
     run's ``split``, frame for frame: the same episodes in the same order (task, seed and
     length each), their pictures cropped to ``crop``; anything else is an error naming the
     twin."""
-    from .args import data_crop
-    from .util import Frames
     got = data_crop(paths[0])
     if got != tuple(crop):
         raise SystemExit(f"--twin-data {paths[0]}: its pictures are cropped to {list(got)}, the "
@@ -124,7 +123,6 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
         model = saved["model"]
     except Exception as e:  # missing, not a pickle, not torch's, no weights: all the same to the user
         raise SystemExit(f"--encoder-from {state_path}: not a training checkpoint (state.pt) ({e})")
-    from .args import WHOLE
     crop = tuple((saved.get("config") or {}).get("crop", WHOLE))
     if crop != tuple(net.cfg.crop):
         raise SystemExit(f"--encoder-from {state_path}: its encoder learnt pictures cropped to "

@@ -7,8 +7,9 @@ so the latent holds their place loosely — the size of T1's misses. This adds a
 head from each picture's latent (the encoder's mean, as the controller reads it) to the
 demonstrator's commanded pose ``--where-seconds`` later (2, 4 and 8 s by default; past
 the episode's end, its last command) as an offset from the training pictures' mean label,
-with its L1 loss in units of 40 us, W times, on the encoder's loss. Where the demonstrator goes in the next seconds is where the task's
-objects are, so the encoder is rewarded for putting them in the latent, linearly.
+with its L1 loss in units of 40 us, W times, on the encoder's loss. Where the demonstrator
+goes in the next seconds is where the task's objects are, so the encoder is rewarded for
+putting them in the latent, linearly.
 
 Only the training episodes' pictures carry the loss (the trainer's split; the validation
 episodes stay unseen by it, so ``probe_where`` on them stays honest); the rest of each
@@ -29,8 +30,8 @@ class WhereHead(nn.Module):
     """A linear map of the latent, standardised over its dimensions (a layer norm without
     weights), to ``len(seconds)`` poses of ``joints`` joints, in ``UNIT``s. Standardised,
     because a linear head on the raw latent is served as well by a latent scaled up: the
-    KL term is too weak to stop it, and the first run's latents grew from under 1 to
-    tens (docs/results.md, thirtieth session)."""
+    KL term is too weak to stop it, and the first run's latents grew elevenfold
+    (docs/results.md, thirtieth session)."""
 
     def __init__(self, latent: int, joints: int, seconds):
         super().__init__()
