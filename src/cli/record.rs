@@ -50,6 +50,12 @@ pub struct RecordArgs {
     /// joint; DART) and flag the pushed steps, so a policy learns corrections. 0: never.
     #[arg(long, default_value_t = 0.0)]
     pub perturb_us: f32,
+    /// `--sim`: miss each episode's first grasp (T1's wrap, T5's towel) by this many mm,
+    /// in a direction drawn per episode, and grasp again: the demonstrator comes down
+    /// beside the object, closes on nothing, lifts and takes it. The miss is flagged like
+    /// the pushes, so a policy learns to try again after a miss, not to miss. 0: never.
+    #[arg(long, value_name = "MM", default_value_t = 0.0)]
+    pub miss_grasp: f32,
     /// `--sim`: let this trained bundle take the arm joints from the demonstrator in bursts
     /// of 0.5–1.5 s after 1.5–3.5 s of the demonstrator (its own mistakes as the
     /// disturbance; the demonstrator's way back, the targets: DAgger) and flag its steps
@@ -149,9 +155,10 @@ pub fn record(a: RecordArgs) -> Result<()> {
         || a.takeover_until_close
         || a.takeover_until_stuck.is_some()
         || a.perturb_us != 0.0
+        || a.miss_grasp != 0.0
     {
         bail!(
-            "--takeover (and its --takeover-* options) and --perturb-us need --sim: on the robot the person teleoperating is the teacher"
+            "--takeover (and its --takeover-* options), --perturb-us and --miss-grasp need --sim: on the robot the person teleoperating is the teacher"
         );
     }
     if let Some(c) = a.crop {

@@ -24,6 +24,12 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.perturb_us
         );
     }
+    if !(0.0..=80.0).contains(&a.miss_grasp) {
+        bail!(
+            "--miss-grasp {}: expected 0..=80 mm (how far beside the object the first grasp comes down; the wrap is 40 mm across, so 25-40 misses it; 0 grasps at once)",
+            a.miss_grasp
+        );
+    }
     if a.takeover.is_none() {
         for (flag, given) in [
             ("--takeover-gripper", a.takeover_gripper),
@@ -147,6 +153,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         seed: a.seed,
         threads,
         perturb_us: a.perturb_us,
+        miss_grasp_mm: a.miss_grasp,
         takeover: a.takeover.as_deref(),
         takeover_how: how,
         crop: stored.camera.crop,

@@ -291,7 +291,7 @@ impl Episode {
                         .perturbation
                         .as_mut()
                         .and_then(|d| d.at(t.as_secs_f32()));
-                    self.perturbed = push.is_some();
+                    self.perturbed = push.is_some() || demo.missed_last();
                     for (v, o) in p.iter_mut().zip(push.unwrap_or_default()) {
                         *v += o;
                     }

@@ -35,6 +35,10 @@ pub struct SimPlan<'a> {
     /// σ of the demonstrator's disturbances, µs ([`crate::eval::Perturbation`]; 0: none).
     /// Disturbed steps are flagged [`crate::dataset::flags::PERTURBED`].
     pub perturb_us: f32,
+    /// The first grasp of each episode (T1, T5) missed on purpose by this many mm, then
+    /// grasped again ([`crate::eval::Episode::miss_first_grasp`]; 0: never). The miss's
+    /// steps are flagged [`crate::dataset::flags::PERTURBED`], the way back is the lesson.
+    pub miss_grasp_mm: f32,
     /// A bundle that takes the arm over in bursts ([`crate::eval::episode::Takeover`]);
     /// its steps are flagged [`crate::dataset::flags::PERTURBED`] too.
     pub takeover: Option<&'a Path>,
@@ -47,7 +51,8 @@ pub struct SimPlan<'a> {
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
-/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all) and taken over by the
+/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all), its first grasp missed
+/// by `miss_mm` (0: not missed; [`SimPlan::miss_grasp_mm`]) and taken over by the
 /// bundle `takeover` (if any) as `how` says; the pictures cropped to `crop` (or as the
 /// board's camera crops them).
 #[allow(clippy::too_many_arguments)]
@@ -56,7 +61,7 @@ pub fn record_episode(
     ds: &Dataset,
     index: u32,
     (task, seed): (Task, u64),
-    perturb_us: f32,
+    (perturb_us, miss_mm): (f32, f32),
     takeover: Option<&Path>,
     how: TakeoverHow,
     crop: Option<[f32; 4]>,
@@ -66,14 +71,21 @@ pub fn record_episode(
     if perturb_us > 0.0 {
         ep.perturb(perturb_us);
     }
+    if miss_mm > 0.0 {
+        ep.miss_first_grasp(miss_mm);
+    }
     if let Some(dir) = takeover {
         ep.take_over(dir, how)?;
     }
-    let source = match (perturb_us > 0.0, takeover.is_some()) {
-        (false, false) => "sim-scripted",
-        (true, false) => "sim-scripted-perturbed",
-        (false, true) => "sim-scripted-takeover",
-        (true, true) => "sim-scripted-perturbed-takeover",
+    let source = match (perturb_us > 0.0, miss_mm > 0.0, takeover.is_some()) {
+        (false, false, false) => "sim-scripted",
+        (true, false, false) => "sim-scripted-perturbed",
+        (false, false, true) => "sim-scripted-takeover",
+        (true, false, true) => "sim-scripted-perturbed-takeover",
+        (false, true, false) => "sim-scripted-missed",
+        (true, true, false) => "sim-scripted-perturbed-missed",
+        (false, true, true) => "sim-scripted-missed-takeover",
+        (true, true, true) => "sim-scripted-perturbed-missed-takeover",
     };
     let mut spec = image_spec(board);
     spec.crop = crop.unwrap_or(spec.crop);
@@ -142,7 +154,7 @@ pub fn record_all(
                         ds,
                         first + i as u32,
                         (task, seed),
-                        plan.perturb_us,
+                        (plan.perturb_us, plan.miss_grasp_mm),
                         plan.takeover,
                         plan.takeover_how,
                         plan.crop,

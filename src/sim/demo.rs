@@ -13,6 +13,12 @@
 //! pauses before a grasp, and where there is more than one way (push the box at either
 //! end, approach the towel from either side, rub once or twice) which way. When the task
 //! is done the arm returns to its home pose.
+//!
+//! For teaching a policy what to do after a miss, [`Demonstrator::miss_first_grasp`]
+//! makes the episode's first grasp come down beside its object on purpose; the object is
+//! still on the table when the gripper lifts, so the next plan grasps it again, as after
+//! any slip. The miss's ticks are reported ([`Demonstrator::missed_last`]) for a dataset
+//! to flag.
 
 mod plans;
 
@@ -71,6 +77,8 @@ pub struct Demonstrator {
     offset: [f32; 6],
     homing: bool,
     finished: bool,
+    /// The last tick's command was part of a grasp missed on purpose.
+    missed: bool,
     /// Ticks whose pose the inverse kinematics could not reach (the arm held).
     pub unreachable: u32,
 }
@@ -113,6 +121,7 @@ impl Demonstrator {
             offset: [0.0; 6],
             homing: false,
             finished: false,
+            missed: false,
             unreachable: 0,
         }
         .with_start()
@@ -171,6 +180,23 @@ impl Demonstrator {
             None => [0.0; 6],
         };
         self.queue.clear();
+        self.state.popped(true);
+    }
+
+    /// Miss the episode's first grasp (T1's wrap, T5's towel) on purpose by `mm`, in a
+    /// direction drawn from the episode's seed: down beside the object, close on nothing,
+    /// lift — then, seeing the object still there, grasp it again as it does after any
+    /// slip. The miss's ticks are [`missed_last`](Self::missed_last) (a dataset flags
+    /// them, so a policy learns the way back, not the miss). 0: never. Tasks without a
+    /// grasp are unchanged.
+    pub fn miss_first_grasp(&mut self, mm: f32) {
+        self.state.miss_first_grasp(mm);
+    }
+
+    /// The last tick's command belonged to the grasp missed on purpose
+    /// ([`miss_first_grasp`](Self::miss_first_grasp)).
+    pub fn missed_last(&self) -> bool {
+        self.missed
     }
 
     /// The task it demonstrates.
@@ -186,6 +212,7 @@ impl Demonstrator {
     /// One control tick of `dt` seconds: the pulses to command (JOINT_NAMES order).
     pub fn tick(&mut self, dt: f32, world: &World, judge: &Judge, setup: &Setup) -> [f32; 6] {
         if self.homing {
+            self.missed = false;
             let mut done = true;
             for i in 0..6 {
                 let d = self.home[i] - self.pulses[i];
@@ -204,6 +231,7 @@ impl Demonstrator {
             }
             self.queue.extend(moves);
         }
+        self.missed = self.state.missing();
         self.advance(dt);
         if let Some(p) = self.solve(&self.now) {
             let step = CATCH_UP_SPEED * dt;
@@ -227,6 +255,7 @@ impl Demonstrator {
                 *t -= dt;
                 if *t <= 0.0 {
                     self.queue.pop_front();
+                    self.state.popped(false);
                 }
             }
             Move::To(goal, speed) => {
@@ -246,6 +275,7 @@ impl Demonstrator {
                 self.now.open = toward(self.now.open, goal.open, FINGER_SPEED * dt);
                 if len <= step && self.now.roll == goal.roll && self.now.open == goal.open {
                     self.queue.pop_front();
+                    self.state.popped(false);
                 }
             }
         }

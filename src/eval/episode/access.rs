@@ -58,6 +58,16 @@ impl Episode {
         }
     }
 
+    /// Miss a scripted episode's first grasp on purpose by `mm` and grasp again
+    /// ([`crate::sim::demo::Demonstrator::miss_first_grasp`]); the miss's commands count as
+    /// disturbed ([`last_perturbed`](Self::last_perturbed)). A bundle's episode is not
+    /// changed (this does nothing there).
+    pub fn miss_first_grasp(&mut self, mm: f32) {
+        if let Driver::Scripted(demo, _) = &mut self.driver {
+            demo.miss_first_grasp(mm);
+        }
+    }
+
     /// Let the bundle at `dir` take the arm of a scripted episode in bursts from now on
     /// ([`Takeover`]: the policy's own mistakes as the disturbance, the demonstrator's way
     /// back as the targets) as `how` says (the gripper too, the gaps and bursts). Needs the
@@ -71,8 +81,9 @@ impl Episode {
         Ok(())
     }
 
-    /// The last scripted command was disturbed ([`perturb`](Self::perturb)) or the
-    /// policy's ([`take_over`](Self::take_over)).
+    /// The last scripted command was disturbed ([`perturb`](Self::perturb)), the
+    /// policy's ([`take_over`](Self::take_over)) or part of a grasp missed on purpose
+    /// ([`miss_first_grasp`](Self::miss_first_grasp)).
     pub fn last_perturbed(&self) -> bool {
         self.perturbed
     }

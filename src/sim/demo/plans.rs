@@ -21,6 +21,14 @@ pub(super) struct State {
     passes: u32,
     /// Small offset of a pushing contact across the push, mm.
     jitter: f32,
+    /// The episode's first grasp lands this far off its object, mm (0: it does not;
+    /// [`Demonstrator::miss_first_grasp`]).
+    miss_mm: f32,
+    /// Which way off, radians (drawn per episode).
+    miss_dir: f32,
+    /// Moves of the missed grasp still in the queue (approach, descent and close; its lift
+    /// and the grasp again after it are the demonstrator's lesson).
+    missing: usize,
 }
 
 impl State {
@@ -30,9 +38,47 @@ impl State {
             side: if rng.uniform() < 0.5 { -1.0 } else { 1.0 },
             passes: 1 + u32::from(rng.uniform() < 0.5),
             jitter: (rng.uniform() as f32 - 0.5) * 6.0,
+            // drawn last, so that the demonstrations without a miss stay as they were
+            miss_dir: rng.uniform() as f32 * 2.0 * std::f32::consts::PI,
+            miss_mm: 0.0,
+            missing: 0,
         }
     }
+
+    /// Miss the episode's first grasp by `mm` (0: never).
+    pub(super) fn miss_first_grasp(&mut self, mm: f32) {
+        self.miss_mm = mm;
+    }
+
+    /// A move of the missed grasp is at the front of the queue.
+    pub(super) fn missing(&self) -> bool {
+        self.missing > 0
+    }
+
+    /// The front move is done (or the plan dropped: `all`).
+    pub(super) fn popped(&mut self, all: bool) {
+        self.missing = if all {
+            0
+        } else {
+            self.missing.saturating_sub(1)
+        };
+    }
+
+    /// Where to grasp an object at `at`: the object, or for the episode's first grasp
+    /// when it is to miss, `miss_mm` off it (and the miss counted from then on).
+    fn aim(&mut self, at: [f32; 2]) -> [f32; 2] {
+        if self.miss_mm <= 0.0 {
+            return at;
+        }
+        let off = add(at, dir(self.miss_dir), self.miss_mm);
+        self.miss_mm = 0.0;
+        self.missing = GRASP_MOVES_BEFORE_LIFT;
+        off
+    }
 }
+
+/// Moves of [`grasp_at`] before its final lift.
+const GRASP_MOVES_BEFORE_LIFT: usize = 6;
 
 fn pose(xy: [f32; 2], z: f32, roll: f32, open: f32) -> Pose {
     Pose {
@@ -112,12 +158,13 @@ fn put_at(d: &Demonstrator, xy: [f32; 2], z: f32) -> Vec<Move> {
     ]
 }
 
-fn pick_place(d: &Demonstrator, w: &World, wrap: usize, plate: usize) -> Vec<Move> {
+fn pick_place(d: &mut Demonstrator, w: &World, wrap: usize, plate: usize) -> Vec<Move> {
     let (a, p) = (w.state(wrap), w.state(plate));
     if w.held() == Some(wrap) {
         return put_at(d, p.at, 35.0);
     }
-    grasp_at(d, a.at, 6.0, d.now.roll)
+    let at = d.state.aim(a.at);
+    grasp_at(d, at, 6.0, d.now.roll)
 }
 
 /// One stroke pushing object `i` (round or boxy) towards `target`, closed fingers low.
@@ -263,7 +310,7 @@ fn close_pliers(d: &Demonstrator, w: &World, i: usize) -> Vec<Move> {
 }
 
 fn towel_rub(
-    d: &Demonstrator,
+    d: &mut Demonstrator,
     w: &World,
     j: &Judge,
     s: &Setup,
@@ -275,7 +322,8 @@ fn towel_rub(
     let held = w.held() == Some(towel);
     if !held {
         // Not picked yet, dropped, or let go over the box: take it (again).
-        return grasp_at(d, t.at, 3.0, d.now.roll);
+        let at = d.state.aim(t.at);
+        return grasp_at(d, at, 3.0, d.now.roll);
     }
     if rub.rubbed {
         // Put it back where it came from (away from the box).

@@ -1,0 +1,153 @@
+//! `armpilot record --sim --miss-grasp MM`: the demonstrator's first grasp comes down
+//! beside the object, closes on nothing (flagged), and the demonstrator grasps again from
+//! there (the lesson); tasks without a grasp are unchanged; bad values are refused naming
+//! the flag.
+
+mod common;
+
+use std::path::Path;
+use std::process::Output;
+
+fn record(out: &Path, task: &str, extra: &[&str]) -> Output {
+    common::armpilot()
+        .args(["record", "--sim", "--task", task, "--episodes", "1"])
+        .args(["--seed", "5", "--threads", "1", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn ok(o: Output) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+/// `(flags, pulses)` of every row of episode 0's `steps.csv` (pulses: base, shoulder,
+/// elbow, wrist, wrist rotate, gripper).
+fn rows(dir: &Path) -> Vec<(u8, [i64; 6])> {
+    let csv = std::fs::read_to_string(dir.join("episodes/000000/steps.csv")).unwrap();
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let p: Vec<i64> = f[6..12].iter().map(|v| v.parse().unwrap()).collect();
+            (f[3].parse().unwrap(), p.try_into().unwrap())
+        })
+        .collect()
+}
+
+/// The gripper's pulse on board/sim.toml: 600 shut, 2288 at the demonstrator's 30 mm.
+const SHUT: i64 = 600;
+const OPEN: i64 = 2288;
+
+/// The arm's pose (base, shoulder, elbow) at the first tick at or after `from` where the
+/// gripper is shut again after having been open.
+fn first_close_after(r: &[(u8, [i64; 6])], from: usize) -> Option<(usize, [i64; 3])> {
+    let opened = from + r[from..].iter().position(|(_, p)| p[5] == OPEN)?;
+    let shut = opened + r[opened..].iter().position(|(_, p)| p[5] == SHUT)?;
+    let p = r[shut].1;
+    Some((shut, [p[0], p[1], p[2]]))
+}
+
+fn off(a: [i64; 3], b: [i64; 3]) -> i64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum()
+}
+
+#[test]
+fn record_sim_miss_grasp_closes_beside_the_wrap_flagged_then_grasps_it_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, missed) = (tmp.path().join("plain"), tmp.path().join("missed"));
+    ok(record(&plain, "1", &[]));
+    let s = ok(record(&missed, "1", &["--miss-grasp", "30"]));
+    assert!(
+        s.contains("(1 marked success)"),
+        "the retry takes the wrap: {s}"
+    );
+    let (a, b) = (rows(&plain), rows(&missed));
+    assert!(a.iter().all(|(f, _)| f & 8 == 0), "no flag without a miss");
+    // One run of flagged steps, after the same start as the plain demonstration.
+    let first = b.iter().position(|(f, _)| f & 8 != 0).expect("flagged");
+    let len = b[first..].iter().take_while(|(f, _)| f & 8 != 0).count();
+    assert!(first >= 20, "the start is the teacher's (step {first})");
+    assert_eq!(
+        a[..first],
+        b[..first],
+        "the same demonstration until the miss"
+    );
+    assert!(
+        b[first + len..].iter().all(|(f, _)| f & 8 == 0),
+        "one miss, then the teacher's"
+    );
+    assert!(
+        len >= 60,
+        "approach, descent and close: {len} steps (≥ 2 s)"
+    );
+    // The miss closes inside the flagged run, away from where the plain grasp closes.
+    let (_, good) = first_close_after(&a, 0).expect("the plain demonstration grasps");
+    let (at, miss) = first_close_after(&b, 0).expect("the miss closes");
+    assert!(
+        at >= first && at < first + len,
+        "the empty close is flagged (step {at}, flagged {first}..{})",
+        first + len
+    );
+    assert!(
+        off(miss, good) > 40,
+        "the miss is beside the wrap: {miss:?} against {good:?}"
+    );
+    // After it the fingers open again and close where the plain grasp did (the wrap
+    // may have been nudged by the miss: nearer than the miss, not to the microsecond).
+    let (again, retry) = first_close_after(&b, first + len).expect("a second grasp");
+    assert!(
+        off(retry, good) < off(miss, good) / 2,
+        "the retry at step {again} grasps the wrap: {retry:?}, the plain {good:?}, the miss {miss:?}"
+    );
+    assert!(b.len() > a.len() + 60, "the miss costs time");
+    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("sim-scripted-missed"), "{meta}");
+}
+
+#[test]
+fn record_sim_miss_grasp_leaves_a_task_without_a_grasp_as_it_was() {
+    // T4 squeezes the pliers' handles: no grasp to miss, the recording unchanged.
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, missed) = (tmp.path().join("plain"), tmp.path().join("missed"));
+    ok(record(&plain, "4", &[]));
+    ok(record(&missed, "4", &["--miss-grasp", "30"]));
+    let (a, b) = (rows(&plain), rows(&missed));
+    assert!(!a.is_empty());
+    assert_eq!(a, b);
+}
+
+#[test]
+fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    for bad in ["100", "nan", "-5"] {
+        let o = record(&d, "1", &[&format!("--miss-grasp={bad}")]);
+        assert!(!o.status.success(), "{bad} accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("--miss-grasp") && e.contains("0..=80 mm"),
+            "{bad}: {e}"
+        );
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!d.exists(), "nothing written for {bad}");
+    }
+    let o = common::armpilot()
+        .args(["record", "--out", d.to_str().unwrap(), "--miss-grasp", "30"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--miss-grasp") && e.contains("need --sim"),
+        "{e}"
+    );
+    assert!(!d.exists(), "nothing written");
+}
