@@ -205,7 +205,7 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
 /// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_object_mm": [x, y],
-/// "closed_speed_mm_s": …, "reached": "…", "reached_at_s": …}]}]}`
+/// "closed_speed_mm_s": …, "grasps": n, "reached": "…", "reached_at_s": …}]}]}`
 /// (`sim::task::Approach`; `null` where the gripper never came low or never closed;
 /// `reached_at_s`: when the furthest milestone was first reached, `null` for "nothing")
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
@@ -219,7 +219,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"reached\": \"{}\", \"reached_at_s\": {}}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"grasps\": {}, \"reached\": \"{}\", \"reached_at_s\": {}}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
@@ -231,6 +231,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                             .map_or("null".to_string(), pair),
                         o.approach.closed_object_mm.map_or("null".to_string(), pair),
                         num(o.approach.closed_speed_mm_s),
+                        o.approach.grasps,
                         o.task
                             .milestones()
                             .get(usize::from(o.reached))

@@ -80,6 +80,7 @@ fn failures_are_counted_by_the_furthest_milestone() {
             closed_offset_mm: (reached > 0).then_some([f32::from(reached) * 10.0 - 15.0, -4.0]),
             closed_object_mm: (reached > 0).then_some([220.0, -100.0]),
             closed_speed_mm_s: (reached > 0).then_some(if success { 5.0 } else { 80.0 }),
+            grasps: u32::from(reached > 0),
         },
     };
     let out = [

@@ -12,7 +12,10 @@ to the same place whatever the picture shows (the policy's mean); between them, 
 policy reads the object's place from the picture only in part. Last, the grasps' mean
 error along the camera's line of sight (from the camera's place over the table, `--camera`,
 to the object; positive: away from the camera) and across it: the one direction a single
-camera sees worst (docs/results.md, twenty-third session).
+camera sees worst (docs/results.md, twenty-third session). Where the files have eval's
+per-trial `grasps` (closes near the object; since the thirty-first session), how many
+grasps the successes and the failures tried: a policy that tries again after a miss shows
+failures with two or more.
 """
 import argparse
 import json
@@ -47,6 +50,26 @@ def grasps(docs, task):
                 rows.append((float(o["success"]), x, y,
                              x + along * u[0] + across * v[0], y + along * u[1] + across * v[1]))
     return np.array(rows, dtype=np.float64).reshape(-1, 5)
+
+
+def tries(docs, task):
+    """{"success": [grasps per trial], "failure": [...]} of task `task`'s trials whose
+    outcome says how many grasps it tried (eval's `grasps`; older files lack it)."""
+    out = {"success": [], "failure": []}
+    for d in docs:
+        for t in d["tasks"]:
+            if t["task"] != task:
+                continue
+            for o in t["outcomes"]:
+                if o.get("grasps") is not None:
+                    out["success" if o["success"] else "failure"].append(int(o["grasps"]))
+    return out
+
+
+def tries_line(counts):
+    """"n trials: k with 0, 1, 2, 3+ grasps" for a list of grasp counts."""
+    n = [sum(1 for c in counts if c == k) for k in (0, 1, 2)] + [sum(1 for c in counts if c >= 3)]
+    return f"{len(counts)} trials, 0 / 1 / 2 / 3+ grasps: {n[0]} / {n[1]} / {n[2]} / {n[3]}"
 
 
 def fit(a, b):
@@ -124,6 +147,10 @@ def main(argv=None):
     (am, asd), (cm, csd) = line_of_sight(rows, camera)
     print(f"  along the camera's line of sight: {am:+.1f} mm away from it (sd {asd:.1f}), "
           f"{cm:+.1f} mm across it (sd {csd:.1f})")
+    t = tries(docs, a.task)
+    for k in ("success", "failure"):
+        if t[k]:
+            print(f"  {k + 'es' if k == 'success' else k + 's'}: {tries_line(t[k])}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_train.grasp_gain import gains, grasps, line_of_sight, main  # noqa: E402
+from armpilot_train.grasp_gain import gains, grasps, line_of_sight, main, tries  # noqa: E402
 
 
 def outcome(obj, tip, success):
@@ -94,3 +94,22 @@ def test_bad_files_are_named(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main([str(good), "--camera", "590"])
     assert "--camera 590: expected X,Y" in str(e.value)
+
+
+def test_the_grasps_tried_are_counted_per_outcome(tmp_path, capsys):
+    d = doc(1.0)
+    t1 = d["tasks"][0]["outcomes"]
+    for k, o in enumerate(t1):
+        o["grasps"] = k % 4  # 0, 1, 2, 3, 0, ...
+    t1[-1].pop("grasps")  # an older file's trial: not counted
+    t = tries([d], 1)
+    assert len(t["success"]) + len(t["failure"]) == len(t1) - 1
+    assert sorted(t["success"] + t["failure"]) == sorted(k % 4 for k in range(len(t1) - 1))
+    assert tries([d], 2) == {"success": [], "failure": []}
+    f = tmp_path / "t.json"
+    f.write_text(json.dumps(d))
+    main([str(f)])
+    out = capsys.readouterr().out
+    # the successes are k = 6, 7, 8, 18, 19, 20 (az 35): 2, 3, 0, 2, 3, 0 grasps
+    assert "successes: 6 trials, 0 / 1 / 2 / 3+ grasps: 2 / 0 / 2 / 2" in out
+    assert "failures: 18 trials, 0 / 1 / 2 / 3+ grasps: 4 / 6 / 4 / 4" in out

@@ -53,6 +53,8 @@ pub struct Judge {
     object: usize,
     /// The point between the fingertips at the last step, mm.
     tip: [f32; 3],
+    /// The fingers were closed at the last step (a grasp counts where they close from open).
+    was_closed: bool,
     /// Where the gripper came: see [`Approach`].
     approach: Approach,
 }
@@ -78,7 +80,15 @@ pub struct Approach {
     /// How fast the point between the fingertips moved at that grasp, mm/s (3-D): closing
     /// on the move or at rest.
     pub closed_speed_mm_s: Option<f32>,
+    /// How many times the fingers closed (from open, through the grasp's opening) that low
+    /// and within [`GRASP_COUNT_MM`] of the object: grasps tried, a second one after a
+    /// miss.
+    pub grasps: u32,
 }
+
+/// How near the object a close counts as a grasp tried ([`Approach::grasps`]), mm: twice
+/// a miss's distance (a grasp that takes the wrap closes within about 25 mm of its centre).
+pub const GRASP_COUNT_MM: f32 = 80.0;
 
 fn least(a: Option<f32>, d: f32) -> Option<f32> {
     Some(a.map_or(d, |a| a.min(d)))
@@ -129,6 +139,7 @@ impl Judge {
             reached_step: 0,
             object,
             tip: [f32::NAN; 3],
+            was_closed: true,
             approach: Approach::default(),
         }
     }
@@ -169,9 +180,15 @@ impl Judge {
         }
         self.steps = self.steps.saturating_add(1);
         let s = w.state(self.object);
+        let closed = w.fingers_closed();
+        let closing = closed && !self.was_closed;
+        self.was_closed = closed;
         if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
             let d = dist([arm.tip[0], arm.tip[1]], s.at);
             self.approach.low_mm = least(self.approach.low_mm, d);
+            if closing && d <= GRASP_COUNT_MM {
+                self.approach.grasps += 1;
+            }
             if w.fingers_closed() && self.approach.closed_mm.is_none_or(|c| d < c) {
                 self.approach.closed_mm = Some(d);
                 // u along the reach, v across it, turned away from straight ahead (+x)

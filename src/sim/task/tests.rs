@@ -250,6 +250,7 @@ fn pick_place_milestones_are_the_furthest_reached() {
             Task::PickPlace.milestones()[usize::from(j.reached())],
             j.success(&w),
             a.closed_mm.map(|d| d.round()),
+            a.grasps,
         )
     };
     let take = [
@@ -259,7 +260,7 @@ fn pick_place_milestones_are_the_furthest_reached() {
         ([220.0, -100.0, 6.0], 0.0),
         ([220.0, -100.0, 80.0], 0.0),
     ];
-    assert_eq!(run(&take[..3]), ("nothing", false, None), "never closed");
+    assert_eq!(run(&take[..3]), ("nothing", false, None, 0), "never closed");
     let beside = [
         ([150.0, 0.0, 200.0], 30.0),
         ([220.0, -50.0, 6.0], 30.0),
@@ -268,7 +269,7 @@ fn pick_place_milestones_are_the_furthest_reached() {
     ];
     assert_eq!(
         run(&beside),
-        ("nothing", false, Some(50.0)),
+        ("nothing", false, Some(50.0), 1),
         "closed 5 cm beside it"
     );
     // the wrap at (220, -100): the tip 50 mm towards +y is short of it along the reach
@@ -291,17 +292,35 @@ fn pick_place_milestones_are_the_furthest_reached() {
     assert!(speed < 1.0, "{speed} mm/s");
     let mut dropped = take.to_vec();
     dropped.extend([([220.0, -100.0, 20.0], 30.0)]);
-    assert_eq!(run(&dropped), ("took the wrap", false, Some(0.0)));
+    assert_eq!(run(&dropped), ("took the wrap", false, Some(0.0), 1));
     let mut over = take.to_vec();
     over.extend([([220.0, 100.0, 80.0], 0.0), ([220.0, -20.0, 80.0], 0.0)]);
     over.extend([([220.0, -20.0, 20.0], 30.0)]);
     assert_eq!(
         run(&over),
-        ("carried it over the plate", false, Some(0.0)),
+        ("carried it over the plate", false, Some(0.0), 1),
         "dropped beside it"
     );
     let mut put = take.to_vec();
     put.extend([([220.0, 100.0, 80.0], 0.0), ([220.0, 100.0, 30.0], 0.0)]);
     put.extend([([220.0, 100.0, 30.0], 30.0), ([150.0, 0.0, 150.0], 30.0)]);
-    assert_eq!(run(&put), ("left it in the plate", true, Some(0.0)));
+    assert_eq!(run(&put), ("left it in the plate", true, Some(0.0), 1));
+    // a miss beside it, the fingers opened again, then the grasp: two tried; a close high
+    // above it or far from it is none
+    let mut again = beside.to_vec();
+    again.extend([([220.0, -100.0, 80.0], 30.0)]);
+    again.extend(take[1..].iter().copied());
+    assert_eq!(run(&again), ("took the wrap", false, Some(0.0), 2));
+    let elsewhere = [
+        ([150.0, 0.0, 200.0], 30.0),
+        ([220.0, -100.0, 80.0], 0.0),
+        ([220.0, 100.0, 6.0], 30.0),
+        ([220.0, 100.0, 6.0], 0.0),
+        ([220.0, -100.0, 6.0], 0.0),
+    ];
+    assert_eq!(
+        run(&elsewhere).3,
+        0,
+        "closed at the plate, then low over the wrap shut"
+    );
 }
