@@ -1,6 +1,6 @@
 //! `armpilot record --sim --miss-grasp MM`: the demonstrator's first grasp comes down
 //! beside the object, closes on nothing (flagged), and the demonstrator grasps again from
-//! there (the lesson); tasks without a grasp are unchanged; bad values are refused naming
+//! there, low (the lesson); tasks without a grasp are unchanged; bad values are refused naming
 //! the flag.
 
 mod common;
@@ -106,6 +106,12 @@ fn record_sim_miss_grasp_closes_beside_the_wrap_flagged_then_grasps_it_again() {
     assert!(
         off(retry, good) < off(miss, good) / 2,
         "the retry at step {again} grasps the wrap: {retry:?}, the plain {good:?}, the miss {miss:?}"
+    );
+    // low, from beside it: no climb to the travel height and back (that took 6 s here)
+    assert!(
+        again - at < 150,
+        "the retry closes {} s after the miss",
+        (again - at) as f32 / 30.0
     );
     assert!(b.len() > a.len() + 60, "the miss costs time");
     let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();

@@ -52,8 +52,9 @@ pub struct RecordArgs {
     pub perturb_us: f32,
     /// `--sim`: miss each episode's first grasp (T1's wrap, T5's towel) by this many mm,
     /// in a direction drawn per episode, and grasp again: the demonstrator comes down
-    /// beside the object, closes on nothing, lifts and takes it. The miss is flagged like
-    /// the pushes, so a policy learns to try again after a miss, not to miss. 0: never.
+    /// beside the object, closes on nothing, then opens, moves over it low and takes it.
+    /// The miss is flagged like the pushes, so a policy learns to try again after a miss,
+    /// not to miss. 0: never.
     #[arg(long, value_name = "MM", default_value_t = 0.0)]
     pub miss_grasp: f32,
     /// `--sim`: let this trained bundle take the arm joints from the demonstrator in bursts

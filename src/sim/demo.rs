@@ -16,8 +16,8 @@
 //!
 //! For teaching a policy what to do after a miss, [`Demonstrator::miss_first_grasp`]
 //! makes the episode's first grasp come down beside its object on purpose; the object is
-//! still on the table when the gripper lifts, so the next plan grasps it again, as after
-//! any slip. The miss's ticks are reported ([`Demonstrator::missed_last`]) for a dataset
+//! still on the table, so the next plan grasps it again — from where the fingers closed,
+//! low, just clear of the object. The miss's ticks are reported ([`Demonstrator::missed_last`]) for a dataset
 //! to flag.
 
 mod plans;
@@ -184,9 +184,8 @@ impl Demonstrator {
     }
 
     /// Miss the episode's first grasp (T1's wrap, T5's towel) on purpose by `mm`, in a
-    /// direction drawn from the episode's seed: down beside the object, close on nothing,
-    /// lift — then, seeing the object still there, grasp it again as it does after any
-    /// slip. The miss's ticks are [`missed_last`](Self::missed_last) (a dataset flags
+    /// direction drawn from the episode's seed: down beside the object, close on nothing —
+    /// then open, rise just clear of it, move over it low and grasp it. The miss's ticks are [`missed_last`](Self::missed_last) (a dataset flags
     /// them, so a policy learns the way back, not the miss). 0: never. Tasks without a
     /// grasp are unchanged.
     pub fn miss_first_grasp(&mut self, mm: f32) {

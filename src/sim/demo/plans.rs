@@ -26,9 +26,12 @@ pub(super) struct State {
     miss_mm: f32,
     /// Which way off, radians (drawn per episode).
     miss_dir: f32,
-    /// Moves of the missed grasp still in the queue (approach, descent and close; its lift
-    /// and the grasp again after it are the demonstrator's lesson).
+    /// Moves of the missed grasp still in the queue (approach, descent and close; the grasp
+    /// again after it is the demonstrator's lesson).
     missing: usize,
+    /// The last grasp was missed on purpose: the next one starts low, from beside the
+    /// object ([`regrasp_low`]).
+    retry_low: bool,
 }
 
 impl State {
@@ -42,6 +45,7 @@ impl State {
             miss_dir: rng.uniform() as f32 * 2.0 * std::f32::consts::PI,
             miss_mm: 0.0,
             missing: 0,
+            retry_low: false,
         }
     }
 
@@ -63,22 +67,52 @@ impl State {
             self.missing.saturating_sub(1)
         };
     }
-
-    /// Where to grasp an object at `at`: the object, or for the episode's first grasp
-    /// when it is to miss, `miss_mm` off it (and the miss counted from then on).
-    fn aim(&mut self, at: [f32; 2]) -> [f32; 2] {
-        if self.miss_mm <= 0.0 {
-            return at;
-        }
-        let off = add(at, dir(self.miss_dir), self.miss_mm);
-        self.miss_mm = 0.0;
-        self.missing = GRASP_MOVES_BEFORE_LIFT;
-        off
-    }
 }
 
 /// Moves of [`grasp_at`] before its final lift.
 const GRASP_MOVES_BEFORE_LIFT: usize = 6;
+/// Height the gripper moves at from a missed grasp to the object, mm: clear of the wrap
+/// (8 mm) and the towel, low enough that the fingers and the object are side by side in
+/// the picture (at the travel height one camera confuses the gripper's height with its
+/// distance along the line of sight).
+const RETRY_Z: f32 = 25.0;
+
+/// The grasp of the object at `at` (down to `z`): from the travel height as always; the
+/// episode's first when it is to miss, `miss_mm` beside the object and without the lift
+/// (the miss counted from then on); the one after that miss, low from where it closed.
+fn grasp(d: &mut Demonstrator, at: [f32; 2], z: f32) -> Vec<Move> {
+    let roll = d.now.roll;
+    if d.state.retry_low {
+        d.state.retry_low = false;
+        return regrasp_low(d, at, z, roll);
+    }
+    if d.state.miss_mm <= 0.0 {
+        return grasp_at(d, at, z, roll);
+    }
+    let off = add(at, dir(d.state.miss_dir), d.state.miss_mm);
+    d.state.miss_mm = 0.0;
+    d.state.missing = GRASP_MOVES_BEFORE_LIFT;
+    d.state.retry_low = true;
+    let mut m = grasp_at(d, off, z, roll);
+    m.truncate(GRASP_MOVES_BEFORE_LIFT);
+    m
+}
+
+/// From a grasp closed beside the object: open while rising just clear of it, over it,
+/// down, close, lift — as a person teleoperating corrects a near miss.
+fn regrasp_low(d: &Demonstrator, xy: [f32; 2], z: f32, roll: f32) -> Vec<Move> {
+    let slow = d.style.slow;
+    let t = d.now.tip;
+    vec![
+        Move::To(pose([t[0], t[1]], RETRY_Z.max(t[2]), roll, 30.0), slow),
+        Move::To(pose(xy, RETRY_Z.max(t[2]), roll, 30.0), slow),
+        Move::To(pose(xy, z, roll, 30.0), slow),
+        Move::Wait(d.style.pause),
+        Move::To(pose(xy, z, roll, 0.0), slow),
+        Move::Wait(0.2),
+        Move::To(pose(xy, TRAVEL_Z, roll, 0.0), slow),
+    ]
+}
 
 fn pose(xy: [f32; 2], z: f32, roll: f32, open: f32) -> Pose {
     Pose {
@@ -161,10 +195,10 @@ fn put_at(d: &Demonstrator, xy: [f32; 2], z: f32) -> Vec<Move> {
 fn pick_place(d: &mut Demonstrator, w: &World, wrap: usize, plate: usize) -> Vec<Move> {
     let (a, p) = (w.state(wrap), w.state(plate));
     if w.held() == Some(wrap) {
+        d.state.retry_low = false;
         return put_at(d, p.at, 35.0);
     }
-    let at = d.state.aim(a.at);
-    grasp_at(d, at, 6.0, d.now.roll)
+    grasp(d, a.at, 6.0)
 }
 
 /// One stroke pushing object `i` (round or boxy) towards `target`, closed fingers low.
@@ -322,9 +356,9 @@ fn towel_rub(
     let held = w.held() == Some(towel);
     if !held {
         // Not picked yet, dropped, or let go over the box: take it (again).
-        let at = d.state.aim(t.at);
-        return grasp_at(d, at, 3.0, d.now.roll);
+        return grasp(d, t.at, 3.0);
     }
+    d.state.retry_low = false;
     if rub.rubbed {
         // Put it back where it came from (away from the box).
         return put_at(d, s.objects[towel].at, 18.0);
