@@ -29,7 +29,7 @@ OPSET = 17
 IMAGE_MEAN = (0.5, 0.5, 0.5)
 IMAGE_STD = (0.5, 0.5, 0.5)
 GOLDEN_TOLERANCE = 1e-4  # relative above 1: times the largest latent value (Golden.tolerance)
-PARITY_LIMIT = 1e-5  # torch vs onnxruntime (relative above 1), checked at export time
+PARITY_LIMIT = 1e-5  # torch vs onnxruntime, checked at export time (relative above 1, as the golden tolerance)
 ROLLOUT_TICKS = 4
 ROLLOUT_TASK = 1
 STEP_CASES = 4
@@ -486,12 +486,15 @@ def export_bundle(
         print(f"smallest top-2 alpha_logits gap in the rollout: {min_gap:.3e}")
         for f in listed + (MANIFEST_FILE,):
             print(f"  {out / f}: {(out / f).stat().st_size} bytes")
-    worst = max(errs["encoder"], errs["step"], errs["rollout"])
-    if worst >= PARITY_LIMIT:
-        raise SystemExit(f"torch and onnxruntime disagree: max abs error {worst:.3e} >= {PARITY_LIMIT}")
-    if errs["rollout_free"] >= GOLDEN_TOLERANCE:
-        raise SystemExit(f"free-running rollout drifts by {errs['rollout_free']:.3e} >= {GOLDEN_TOLERANCE}")
-    if min_gap < 2 * GOLDEN_TOLERANCE:
+    # relative above 1, as the golden tolerance: float32's rounding grows with the latent
+    scale = gold.tolerance() / GOLDEN_TOLERANCE
+    worst, limit = max(errs["encoder"], errs["step"], errs["rollout"]), PARITY_LIMIT * scale
+    if worst >= limit:
+        raise SystemExit(f"torch and onnxruntime disagree: max abs error {worst:.3e} >= {limit:.3e} "
+                         f"({PARITY_LIMIT} times the largest latent value {scale:.3g}, at least 1)")
+    if errs["rollout_free"] >= gold.tolerance():
+        raise SystemExit(f"free-running rollout drifts by {errs['rollout_free']:.3e} >= {gold.tolerance():.3e}")
+    if min_gap < 2 * gold.tolerance():
         print(
             f"warning: rollout top-2 alpha_logits gap {min_gap:.2e} is close to the golden "
             "tolerance; a runtime that recomputes prev_joint may pick another component",

@@ -253,6 +253,23 @@ def test_export_checkpoint(tmp_path):
     np.testing.assert_allclose(mu, ref, atol=1e-5, rtol=0)
 
 
+def test_export_of_an_encoder_with_large_latents_checks_relative_to_them(tmp_path):
+    # An encoder whose latents reach tens (a VAE-GAN trained with --where-weight can):
+    # float32 rounding grows with them, so the golden tolerance and the torch/onnxruntime
+    # parity limit are relative above 1; the bundle still replays in check_bundle.
+    net = init_seeded(ArmPilotNet(Config()), seed=7)
+    with torch.no_grad():
+        net.encoder.mean.weight.mul_(60.0)
+        net.encoder.mean.bias.mul_(60.0)
+    ckpt = tmp_path / "big.pt"
+    torch.save({"state_dict": net.state_dict()}, ckpt)
+    out = tmp_path / "bundle"
+    res = export_bundle(out, seed=0, checkpoint=str(ckpt), verbose=False)
+    m = check_bundle(out)
+    assert m["golden"]["tolerance"] > 1e-3, "the latents are tens: the tolerance with them"
+    assert max(res["encoder"], res["step"], res["rollout"]) < 1e-5 * m["golden"]["tolerance"] / 1e-4
+
+
 def test_committed_bundles():
     """The shipped, trained default (its network's options read from its manifest: a pose
     block, a last-motion state) and the seeded test bundle."""
