@@ -167,6 +167,10 @@ def parse(argv=None) -> argparse.Namespace:
                    help="fine-tuning without forgetting (distill.py): the controller as its stage "
                         "began is kept as a frozen teacher, and the loss adds W x the student's NLL "
                         "of draws from the teacher's mixture at every step (0: off)")
+    p.add_argument("--distill-skip", nargs="+", default=[], metavar="DATASET",
+                   help="with --distill-weight: datasets of --data the teacher does not hold, so "
+                        "their demonstrator's steps teach at full strength (a new lesson the "
+                        "shipped policy would vote down, e.g. a --miss-grasp round)")
     p.add_argument("--stop-after", choices=STAGES, help="stop after this stage (tests)")
     p.add_argument("--init-from", metavar="STATE",
                    help="start from another run's state.pt (its VAE-GAN and controller weights): "
@@ -234,6 +238,11 @@ def parse(argv=None) -> argparse.Namespace:
                          "--init-bundle DIR")
     if not (0.0 <= a.distill_weight <= 100.0):
         raise SystemExit(f"--distill-weight {a.distill_weight}: expected 0..=100")
+    if a.distill_skip and a.distill_weight <= 0:
+        raise SystemExit("--distill-skip names datasets the teacher leaves out: it needs --distill-weight")
+    for d in a.distill_skip:
+        if os.path.realpath(d) not in {os.path.realpath(x) for x in a.data}:
+            raise SystemExit(f"--distill-skip {d}: not one of --data ({', '.join(a.data)})")
     if a.pose_residual and not a.pose_input:
         raise SystemExit("--pose-residual needs --pose-input")
     if a.mu_scale_us and not a.pose_residual:

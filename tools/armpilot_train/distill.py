@@ -8,7 +8,9 @@ part taught (docs/results.md: every such fine-tune lost T4). Learning without fo
 teacher, and beside the demonstrator's targets the loss adds the student's likelihood of
 draws from the teacher's mixture at every step of the window, the policy's own (flagged)
 steps included, weighted by ``W`` — a cross-entropy, least where the student's mixture
-is the teacher's. Training only: the bundle is the same contract.
+is the teacher's. ``--distill-skip DATASET`` leaves a dataset's windows out of it: a new
+lesson (a missed grasp tried again) the teacher would vote down is learnt from its
+demonstrator alone. Training only: the bundle is the same contract.
 """
 
 from __future__ import annotations
@@ -24,12 +26,21 @@ from .nets import SeqController, mdn_nll
 SAMPLES = 4  # draws from the teacher a step
 
 
-def pad_mask(seqs, steps: int) -> torch.Tensor:
-    """(B, steps): 1 on every real step of each window (the flagged ones too), 0 on padding."""
+def pad_mask(seqs, steps: int, skip=frozenset()) -> torch.Tensor:
+    """(B, steps): 1 on every real step of each window (the flagged ones too), 0 on padding
+    and on the windows of the episodes in ``skip`` (positions in the split)."""
     m = torch.zeros(len(seqs), steps)
     for k, s in enumerate(seqs):
-        m[k, : s.targets.size] = 1.0
+        if s.episode not in skip:
+            m[k, : len(s.targets)] = 1.0  # targets (T, J): T steps
     return m
+
+
+def episodes_under(episodes, datasets) -> frozenset:
+    """Positions of the split's ``episodes`` that lie in one of the ``datasets`` (dirs)."""
+    roots = [os.path.realpath(d) + os.sep for d in datasets]
+    return frozenset(i for i, e in enumerate(episodes)
+                     if any(os.path.realpath(e.path).startswith(r) for r in roots))
 
 
 class Distiller:
@@ -37,7 +48,8 @@ class Distiller:
     ``fresh`` stage, any earlier run's file replaced), or the one saved there by the run's
     earlier part (a resumed stage), so a resumed run distils from the same network."""
 
-    def __init__(self, controller, mu_scale: float, weight: float, path: str, fresh: bool):
+    def __init__(self, controller, mu_scale: float, weight: float, path: str, fresh: bool,
+                 skip=frozenset()):
         teacher = copy.deepcopy(controller)
         if fresh or not os.path.exists(path):
             torch.save(teacher.state_dict(), path)
@@ -48,6 +60,7 @@ class Distiller:
             p.requires_grad_(False)
         self.seq = SeqController(teacher, mu_scale)
         self.weight = weight
+        self.skip = skip  # episodes (split positions) the teacher leaves out
 
     def loss(self, x, seqs, mu, sigma_raw, alpha_logits, floor: float, gen=None) -> torch.Tensor:
         """The student's NLL of ``SAMPLES`` draws from the teacher's mixture at every real
@@ -62,5 +75,5 @@ class Distiller:
                                      generator=gen).reshape(b, s, SAMPLES)
             noise = torch.randn(b, s, SAMPLES, generator=gen)
             draws = t_mu.gather(-1, pick) + sigma.gather(-1, pick) * noise
-        m = pad_mask(seqs, s).to(x.device)
+        m = pad_mask(seqs, s, self.skip).to(x.device)
         return sum(mdn_nll(mu, sigma_raw, alpha_logits, draws[..., n], m, floor) for n in range(SAMPLES)) / SAMPLES

@@ -71,7 +71,7 @@ from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  #
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
 from . import from_bundle, init_from, joint, transplant, vaegan, where  # noqa: E402
-from .distill import Distiller  # noqa: E402
+from .distill import Distiller, episodes_under  # noqa: E402
 from .util import (Frames, Progress, aligned_latents, encode_episode, episode_key, log, save,  # noqa: E402
                    save_grid)
 
@@ -352,8 +352,12 @@ def main(argv=None) -> None:
         twin_lat = None
         if st.get("twin_teacher"):
             twin_lat = torch.load(os.path.join(a.out, "twin_latents.pt"), weights_only=False)["latents"]
+        skip = episodes_under(split.episodes, a.distill_skip)
+        if a.distill_skip:
+            log(f"distillation: the teacher leaves out {len(skip)} episodes of {', '.join(a.distill_skip)}")
         dist = (Distiller(net.controller, mu_scale, a.distill_weight, os.path.join(a.out, "teacher.pt"),
-                          fresh=st["epoch"] == 0 and twin_lat is None) if a.distill_weight > 0 else None)
+                          fresh=st["epoch"] == 0 and twin_lat is None, skip=skip)
+                if a.distill_weight > 0 else None)
         while st["epoch"] < pr["ctl_epochs"]:
             net.controller.train()
             seqs = split.epoch(rng, pr["window"], a.windows_per_episode)

@@ -174,6 +174,8 @@ def test_validation_sees_every_tick_of_an_episode_that_starts_with_the_policy():
     (["--where-seconds", "0"], "more than 0, at most 60 s"),
     (["--where-seconds", ","], "--where-seconds (none)"),
     (["--where-weight", "-1"], "--where-weight -1.0: expected 0..=100"),
+    (["--distill-skip", "x"], "it needs --distill-weight"),
+    (["--distill-weight", "4", "--distill-skip", "elsewhere"], "--distill-skip elsewhere: not one of --data"),
 ])
 def test_bad_controller_arguments_are_refused_before_anything_runs(tmp_path, bad, why):
     out = tmp_path / "run"
@@ -458,6 +460,22 @@ def test_a_resumed_stage_distils_from_the_saved_teacher_a_fresh_one_from_now(tmp
     again = Distiller(ctl, 1.0, 1.0, path, fresh=True).seq  # a new run in the same directory
     assert all(torch.equal(v, ctl.state_dict()[k]) for k, v in again.ctl.state_dict().items())
     assert not any(p.requires_grad for p in again.ctl.parameters())
+
+
+def test_distill_skip_leaves_a_datasets_windows_out_of_the_teacher(tmp_path):
+    from types import SimpleNamespace
+
+    from armpilot_train.distill import episodes_under, pad_mask
+    a, a10, b = (tmp_path / n for n in ("a", "a10", "b"))
+    eps = [SimpleNamespace(path=str(d / "episodes" / f"{k:06}")) for d in (a, a10, b) for k in range(2)]
+    assert episodes_under(eps, [str(a)]) == {0, 1}  # not a10's, whose name starts the same
+    assert episodes_under(eps, [str(b), str(a10)]) == {2, 3, 4, 5}
+    assert episodes_under(eps, []) == frozenset()
+    seqs = [data.Sequence(e, 0, np.arange(n), np.zeros((n, 6), np.float32), np.zeros((n, 6), np.float32),
+                          np.ones(n, bool)) for e, n in ((0, 5), (3, 8), (5, 3))]
+    m = pad_mask(seqs, 8, episodes_under(eps, [str(a10)]))
+    assert m.sum(1).tolist() == [5.0, 0.0, 3.0]  # episode 3 is a10's: out; padding out
+    assert pad_mask(seqs, 8).sum(1).tolist() == [5.0, 8.0, 3.0]
 
 
 def test_distillation_keeps_a_fine_tuned_controller_near_its_start(dataset, tmp_path):
