@@ -64,7 +64,7 @@ fn record_sim_miss_grasp_closes_beside_the_wrap_flagged_then_grasps_it_again() {
     let tmp = tempfile::tempdir().unwrap();
     let (plain, missed) = (tmp.path().join("plain"), tmp.path().join("missed"));
     ok(record(&plain, "1", &[]));
-    let s = ok(record(&missed, "1", &["--miss-grasp", "30"]));
+    let s = ok(record(&missed, "1", &["--miss-grasp", "10"]));
     assert!(
         s.contains("(1 marked success)"),
         "the retry takes the wrap: {s}"
@@ -119,6 +119,29 @@ fn record_sim_miss_grasp_closes_beside_the_wrap_flagged_then_grasps_it_again() {
 }
 
 #[test]
+fn record_sim_miss_grasp_misses_the_towel_too_and_takes_it_on_the_second_try() {
+    // T5's towel is 110 x 80 mm: the miss is measured from its edge, not its centre (a
+    // miss 10 mm from the centre would land on it and take it).
+    let tmp = tempfile::tempdir().unwrap();
+    let missed = tmp.path().join("missed");
+    let s = ok(record(&missed, "5", &["--miss-grasp", "10"]));
+    assert!(s.contains("(1 marked success)"), "{s}");
+    let b = rows(&missed);
+    let first = b.iter().position(|(f, _)| f & 8 != 0).expect("flagged");
+    let len = b[first..].iter().take_while(|(f, _)| f & 8 != 0).count();
+    let (at, _) = first_close_after(&b, 0).expect("the miss closes");
+    assert!(
+        at >= first && at < first + len,
+        "the empty close is flagged"
+    );
+    let (again, _) = first_close_after(&b, first + len)
+        .expect("a second grasp: the first did not take the towel");
+    assert!(again - at < 150, "low, from beside it");
+    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("sim-scripted-missed"), "{meta}");
+}
+
+#[test]
 fn record_sim_miss_grasp_leaves_a_task_without_a_grasp_as_it_was() {
     // T4 squeezes the pliers' handles: no grasp to miss, the recording unchanged.
     let tmp = tempfile::tempdir().unwrap();
@@ -128,18 +151,23 @@ fn record_sim_miss_grasp_leaves_a_task_without_a_grasp_as_it_was() {
     let (a, b) = (rows(&plain), rows(&missed));
     assert!(!a.is_empty());
     assert_eq!(a, b);
+    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    assert!(
+        meta.contains("\"sim-scripted\""),
+        "no miss, none in its source: {meta}"
+    );
 }
 
 #[test]
 fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("d");
-    for bad in ["100", "nan", "-5"] {
+    for bad in ["60", "nan", "-5"] {
         let o = record(&d, "1", &[&format!("--miss-grasp={bad}")]);
         assert!(!o.status.success(), "{bad} accepted");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(
-            e.contains("--miss-grasp") && e.contains("0..=80 mm"),
+            e.contains("--miss-grasp") && e.contains("0..=50 mm"),
             "{bad}: {e}"
         );
         assert!(!e.contains("panicked"), "{e}");
@@ -153,6 +181,27 @@ fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         e.contains("--miss-grasp") && e.contains("need --sim"),
+        "{e}"
+    );
+    assert!(!d.exists(), "nothing written");
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let o = common::armpilot()
+        .args([
+            "record",
+            "--sim",
+            "--out",
+            d.to_str().unwrap(),
+            "--miss-grasp",
+            "10",
+        ])
+        .arg("--takeover")
+        .arg(&bundle)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("--miss-grasp with --takeover") && e.contains("two datasets"),
         "{e}"
     );
     assert!(!d.exists(), "nothing written");

@@ -50,8 +50,8 @@ pub struct RecordArgs {
     /// joint; DART) and flag the pushed steps, so a policy learns corrections. 0: never.
     #[arg(long, default_value_t = 0.0)]
     pub perturb_us: f32,
-    /// `--sim`: miss each episode's first grasp (T1's wrap, T5's towel) by this many mm,
-    /// in a direction drawn per episode, and grasp again: the demonstrator comes down
+    /// `--sim`: miss each episode's first grasp (T1's wrap, T5's towel), this many mm beyond
+    /// the object's edge in a direction drawn per episode, and grasp again: the demonstrator comes down
     /// beside the object, closes on nothing, then opens, moves over it low and takes it.
     /// The miss is flagged like the pushes, so a policy learns to try again after a miss,
     /// not to miss. 0: never.

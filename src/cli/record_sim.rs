@@ -24,10 +24,18 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.perturb_us
         );
     }
-    if !(0.0..=80.0).contains(&a.miss_grasp) {
+    if !(0.0..=50.0).contains(&a.miss_grasp) {
         bail!(
-            "--miss-grasp {}: expected 0..=80 mm (how far beside the object the first grasp comes down; the wrap is 40 mm across, so 25-40 misses it; 0 grasps at once)",
+            "--miss-grasp {}: expected 0..=50 mm (how far beyond the object's edge the first grasp comes down; 0 grasps at once)",
             a.miss_grasp
+        );
+    }
+    if a.miss_grasp > 0.0
+        && let Some(b) = &a.takeover
+    {
+        bail!(
+            "--miss-grasp with --takeover {}: the policy's bursts would drive the arm through the demonstrator's miss; record the misses and the takeovers as two datasets",
+            b.display()
         );
     }
     if a.takeover.is_none() {

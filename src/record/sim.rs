@@ -35,7 +35,8 @@ pub struct SimPlan<'a> {
     /// σ of the demonstrator's disturbances, µs ([`crate::eval::Perturbation`]; 0: none).
     /// Disturbed steps are flagged [`crate::dataset::flags::PERTURBED`].
     pub perturb_us: f32,
-    /// The first grasp of each episode (T1, T5) missed on purpose by this many mm, then
+    /// The first grasp of each episode (T1, T5) missed on purpose, this many mm beyond the
+    /// object's edge, then
     /// grasped again ([`crate::eval::Episode::miss_first_grasp`]; 0: never). The miss's
     /// steps are flagged [`crate::dataset::flags::PERTURBED`], the way back is the lesson.
     pub miss_grasp_mm: f32,
@@ -71,6 +72,12 @@ pub fn record_episode(
     if perturb_us > 0.0 {
         ep.perturb(perturb_us);
     }
+    // only the tasks with a grasp to miss are changed (and say so in their source)
+    let miss_mm = if matches!(task, Task::PickPlace | Task::TowelRub) {
+        miss_mm
+    } else {
+        0.0
+    };
     if miss_mm > 0.0 {
         ep.miss_first_grasp(miss_mm);
     }

@@ -17,8 +17,8 @@
 //! For teaching a policy what to do after a miss, [`Demonstrator::miss_first_grasp`]
 //! makes the episode's first grasp come down beside its object on purpose; the object is
 //! still on the table, so the next plan grasps it again — from where the fingers closed,
-//! low, just clear of the object. The miss's ticks are reported ([`Demonstrator::missed_last`]) for a dataset
-//! to flag.
+//! low, just clear of the object. The miss's ticks are reported
+//! ([`Demonstrator::missed_last`]) for a dataset to flag.
 
 mod plans;
 
@@ -183,11 +183,12 @@ impl Demonstrator {
         self.state.popped(true);
     }
 
-    /// Miss the episode's first grasp (T1's wrap, T5's towel) on purpose by `mm`, in a
-    /// direction drawn from the episode's seed: down beside the object, close on nothing —
-    /// then open, rise just clear of it, move over it low and grasp it. The miss's ticks are [`missed_last`](Self::missed_last) (a dataset flags
-    /// them, so a policy learns the way back, not the miss). 0: never. Tasks without a
-    /// grasp are unchanged.
+    /// Miss the episode's first grasp (T1's wrap, T5's towel) on purpose, `mm` beyond the
+    /// edge of the object (where the magic grasp would take it), in a direction drawn from
+    /// the episode's seed: down beside the object, close on nothing — then open, rise just
+    /// clear of it, move over it low and grasp it. The miss's ticks are
+    /// [`missed_last`](Self::missed_last) (a dataset flags them, so a policy learns the way
+    /// back, not the miss). 0: never. Tasks without a grasp are unchanged.
     pub fn miss_first_grasp(&mut self, mm: f32) {
         self.state.miss_first_grasp(mm);
     }
@@ -226,6 +227,7 @@ impl Demonstrator {
             let moves = plans::plan(self, world, judge, setup);
             if moves.is_empty() {
                 self.homing = true;
+                self.missed = false;
                 return self.pulses;
             }
             self.queue.extend(moves);

@@ -239,7 +239,8 @@ def parse(argv=None) -> argparse.Namespace:
     if not (0.0 <= a.distill_weight <= 100.0):
         raise SystemExit(f"--distill-weight {a.distill_weight}: expected 0..=100")
     if a.distill_skip and a.distill_weight <= 0:
-        raise SystemExit("--distill-skip names datasets the teacher leaves out: it needs --distill-weight")
+        raise SystemExit("--distill-skip names datasets the teacher leaves out: it needs --distill-weight W "
+                         "(W > 0)")
     for d in a.distill_skip:
         if os.path.realpath(d) not in {os.path.realpath(x) for x in a.data}:
             raise SystemExit(f"--distill-skip {d}: not one of --data ({', '.join(a.data)})")

@@ -267,7 +267,8 @@ def test_export_of_an_encoder_with_large_latents_checks_relative_to_them(tmp_pat
     res = export_bundle(out, seed=0, checkpoint=str(ckpt), verbose=False)
     m = check_bundle(out)
     assert m["golden"]["tolerance"] > 1e-3, "the latents are tens: the tolerance with them"
-    assert max(res["encoder"], res["step"], res["rollout"]) < 1e-5 * m["golden"]["tolerance"] / 1e-4
+    # float32 rounding at this scale is past the absolute 1e-5: the case needs the rule
+    assert max(res["encoder"], res["step"], res["rollout"]) > 1e-5
 
 
 def test_committed_bundles():

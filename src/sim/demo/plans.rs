@@ -77,11 +77,31 @@ const GRASP_MOVES_BEFORE_LIFT: usize = 6;
 /// distance along the line of sight).
 const RETRY_Z: f32 = 25.0;
 
-/// The grasp of the object at `at` (down to `z`): from the travel height as always; the
-/// episode's first when it is to miss, `miss_mm` beside the object and without the lift
-/// (the miss counted from then on); the one after that miss, low from where it closed.
-fn grasp(d: &mut Demonstrator, at: [f32; 2], z: f32) -> Vec<Move> {
-    let roll = d.now.roll;
+/// How far from the centre of object `o` its footprint (what the magic grasp takes: the
+/// fingertips' point inside it) reaches in the direction `u` (unit, table frame), mm.
+fn footprint_reach(o: &crate::sim::world::State, u: [f32; 2]) -> f32 {
+    let half = match o.kind {
+        Kind::Wrap { half } => [half, half],
+        Kind::Towel { half } => half,
+        _ => [0.0, 0.0],
+    };
+    let (s, c) = o.yaw.sin_cos();
+    let local = [c * u[0] + s * u[1], -s * u[0] + c * u[1]];
+    let t = |h: f32, v: f32| {
+        if v.abs() < 1e-6 {
+            f32::INFINITY
+        } else {
+            h / v.abs()
+        }
+    };
+    t(half[0], local[0]).min(t(half[1], local[1]))
+}
+
+/// The grasp of object `o` (down to `z`): from the travel height as always; the episode's
+/// first when it is to miss, `miss_mm` beyond the edge of its footprint and without the
+/// lift (the miss counted from then on); the one after that miss, low from where it closed.
+fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move> {
+    let (roll, at) = (d.now.roll, o.at);
     if d.state.retry_low {
         d.state.retry_low = false;
         return regrasp_low(d, at, z, roll);
@@ -89,7 +109,8 @@ fn grasp(d: &mut Demonstrator, at: [f32; 2], z: f32) -> Vec<Move> {
     if d.state.miss_mm <= 0.0 {
         return grasp_at(d, at, z, roll);
     }
-    let off = add(at, dir(d.state.miss_dir), d.state.miss_mm);
+    let u = dir(d.state.miss_dir);
+    let off = add(at, u, footprint_reach(o, u) + d.state.miss_mm);
     d.state.miss_mm = 0.0;
     d.state.missing = GRASP_MOVES_BEFORE_LIFT;
     d.state.retry_low = true;
@@ -198,7 +219,7 @@ fn pick_place(d: &mut Demonstrator, w: &World, wrap: usize, plate: usize) -> Vec
         d.state.retry_low = false;
         return put_at(d, p.at, 35.0);
     }
-    grasp(d, a.at, 6.0)
+    grasp(d, &a, 6.0)
 }
 
 /// One stroke pushing object `i` (round or boxy) towards `target`, closed fingers low.
@@ -356,7 +377,7 @@ fn towel_rub(
     let held = w.held() == Some(towel);
     if !held {
         // Not picked yet, dropped, or let go over the box: take it (again).
-        return grasp(d, t.at, 3.0);
+        return grasp(d, &t, 3.0);
     }
     d.state.retry_low = false;
     if rub.rubbed {

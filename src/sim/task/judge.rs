@@ -53,8 +53,6 @@ pub struct Judge {
     object: usize,
     /// The point between the fingertips at the last step, mm.
     tip: [f32; 3],
-    /// The fingers were closed at the last step (a grasp counts where they close from open).
-    was_closed: bool,
     /// Where the gripper came: see [`Approach`].
     approach: Approach,
 }
@@ -86,8 +84,9 @@ pub struct Approach {
     pub grasps: u32,
 }
 
-/// How near the object a close counts as a grasp tried ([`Approach::grasps`]), mm: twice
-/// a miss's distance (a grasp that takes the wrap closes within about 25 mm of its centre).
+/// How near the object's centre a close counts as a grasp tried ([`Approach::grasps`]),
+/// mm: a grasp that takes the wrap closes within 20–28 mm of it, the policies' misses
+/// have been 20–60 mm off.
 pub const GRASP_COUNT_MM: f32 = 80.0;
 
 fn least(a: Option<f32>, d: f32) -> Option<f32> {
@@ -139,7 +138,6 @@ impl Judge {
             reached_step: 0,
             object,
             tip: [f32::NAN; 3],
-            was_closed: true,
             approach: Approach::default(),
         }
     }
@@ -180,13 +178,10 @@ impl Judge {
         }
         self.steps = self.steps.saturating_add(1);
         let s = w.state(self.object);
-        let closed = w.fingers_closed();
-        let closing = closed && !self.was_closed;
-        self.was_closed = closed;
         if arm.tip[2] <= s.kind.height() + GRASP_REACH_MM {
             let d = dist([arm.tip[0], arm.tip[1]], s.at);
             self.approach.low_mm = least(self.approach.low_mm, d);
-            if closing && d <= GRASP_COUNT_MM {
+            if w.fingers_closed() && d <= GRASP_COUNT_MM {
                 self.approach.grasps += 1;
             }
             if w.fingers_closed() && self.approach.closed_mm.is_none_or(|c| d < c) {
