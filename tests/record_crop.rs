@@ -28,16 +28,6 @@ fn record(out: &Path, extra: &[&str]) -> Output {
         .unwrap()
 }
 
-fn ok(o: Output) -> String {
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(
-        o.status.success(),
-        "{out}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    out
-}
-
 fn failed(o: Output) -> String {
     assert!(
         !o.status.success(),
@@ -62,8 +52,8 @@ fn image_crop(dir: &Path) -> Vec<f64> {
 fn record_sim_crop_stores_another_picture_of_the_same_trial_and_says_its_crop() {
     let tmp = tempfile::tempdir().unwrap();
     let (whole, cropped) = (tmp.path().join("whole"), tmp.path().join("cropped"));
-    ok(record(&whole, &[]));
-    ok(record(&cropped, &["--crop", CROP]));
+    common::ok(record(&whole, &[]));
+    common::ok(record(&cropped, &["--crop", CROP]));
     assert_eq!(image_crop(&whole), [0.0, 0.0, 1.0, 1.0]);
     let c = image_crop(&cropped);
     let want = [0.0625, 0.275, 0.7625, 0.8417];
@@ -91,17 +81,21 @@ fn record_sim_crop_stores_another_picture_of_the_same_trial_and_says_its_crop() 
     assert_eq!(a, b);
     // ... seen through another crop: the pictures differ, every one still 128x128 JPEG.
     assert_ne!(ep(&whole, "frames.mjpg"), ep(&cropped, "frames.mjpg"));
-    let s = ok(common::armpilot()
-        .args(["dataset", "check"])
-        .arg(&cropped)
-        .output()
-        .unwrap());
+    let s = common::ok(
+        common::armpilot()
+            .args(["dataset", "check"])
+            .arg(&cropped)
+            .output()
+            .unwrap(),
+    );
     assert!(s.contains("every step ok"), "{s}");
-    let s = ok(common::armpilot()
-        .args(["dataset", "info"])
-        .arg(&cropped)
-        .output()
-        .unwrap());
+    let s = common::ok(
+        common::armpilot()
+            .args(["dataset", "info"])
+            .arg(&cropped)
+            .output()
+            .unwrap(),
+    );
     assert!(s.contains("crop [0.0625, 0.275, 0.7625, 0.8417]"), "{s}");
     // Another crop is another dataset: appending to this one is refused, nothing written.
     let e = failed(record(&cropped, &[]));

@@ -15,16 +15,6 @@ fn record(out: &Path, args: &[&str]) -> Command {
     c
 }
 
-fn ok(o: Output) -> String {
-    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    stdout
-}
-
 fn dataset(what: &str, dir: &Path) -> Output {
     common::armpilot()
         .args(["dataset", what, dir.to_str().unwrap()])
@@ -51,37 +41,41 @@ fn record_sim_writes_a_dataset_that_checks_and_is_the_same_on_any_thread_count()
     let tmp = tempfile::tempdir().unwrap();
     let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     let common = ["--task", "4", "--episodes", "2", "--seed", "8"];
-    let s = ok(record(&a, &common)
-        .args(["--threads", "1"])
-        .output()
-        .unwrap());
+    let s = common::ok(
+        record(&a, &common)
+            .args(["--threads", "1"])
+            .output()
+            .unwrap(),
+    );
     assert!(s.contains("recorded 2 episodes (2 marked success)"), "{s}");
     assert!(s.contains("bytes per frame"), "{s}");
-    ok(record(&b, &common)
-        .args(["--threads", "2"])
-        .output()
-        .unwrap());
+    common::ok(
+        record(&b, &common)
+            .args(["--threads", "2"])
+            .output()
+            .unwrap(),
+    );
     let (fa, fb) = (episode_files(&a), episode_files(&b));
     assert_eq!(fa.len(), 4);
     for ((na, da), (nb, db)) in fa.iter().zip(&fb) {
         assert_eq!(na, nb);
         assert!(da == db, "{na} differs between 1 and 2 threads");
     }
-    let s = ok(dataset("check", &a));
+    let s = common::ok(dataset("check", &a));
     assert!(s.contains("2 episodes, every step ok"), "{s}");
-    let s = ok(dataset("info", &a));
+    let s = common::ok(dataset("info", &a));
     assert!(
         s.contains("T4 close_pliers") && s.contains("total 2 episodes"),
         "{s}"
     );
     // Appending continues the numbering; a different task set would be refused.
-    ok(
+    common::ok(
         record(&a, &["--task", "1", "--episodes", "1", "--seed", "9"])
             .output()
             .unwrap(),
     );
     assert!(a.join("episodes/000002").is_dir());
-    let s = ok(dataset("info", &a));
+    let s = common::ok(dataset("info", &a));
     assert!(s.contains("total 3 episodes"), "{s}");
 }
 
@@ -106,37 +100,26 @@ fn record_sim_killed_mid_episode_keeps_every_finished_episode() {
     std::thread::sleep(Duration::from_millis(300));
     child.kill().unwrap();
     child.wait().unwrap();
-    let s = ok(dataset("check", &d));
+    let s = common::ok(dataset("check", &d));
     assert!(s.contains("every step ok"), "{s}");
-    let s = ok(dataset("info", &d));
+    let s = common::ok(dataset("info", &d));
     assert!(
         s.contains("unfinished recording"),
         "the killed episode is hidden: {s}"
     );
     // The next append removes the leftover and goes on.
-    ok(record(&d, &["--task", "2", "--episodes", "1"])
-        .output()
-        .unwrap());
-    let s = ok(dataset("info", &d));
+    common::ok(
+        record(&d, &["--task", "2", "--episodes", "1"])
+            .output()
+            .unwrap(),
+    );
+    let s = common::ok(dataset("info", &d));
     assert!(!s.contains("unfinished"), "{s}");
-    ok(dataset("check", &d));
-}
-
-/// `(flags, pulses)` of every row of an episode's `steps.csv`.
-fn rows(dir: &Path, n: u32) -> Vec<(u8, Vec<i64>)> {
-    let csv = std::fs::read_to_string(dir.join(format!("episodes/{n:06}/steps.csv"))).unwrap();
-    csv.lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            let pulses = f[6..12].iter().map(|v| v.parse().unwrap()).collect();
-            (f[3].parse().unwrap(), pulses)
-        })
-        .collect()
+    common::ok(dataset("check", &d));
 }
 
 /// Where the first run of steps flagged PERTURBED (8) starts, and how long it is.
-fn first_flagged_run(b: &[(u8, Vec<i64>)]) -> (usize, usize) {
+fn first_flagged_run(b: &[(u8, [i64; 6])]) -> (usize, usize) {
     let first = b
         .iter()
         .position(|(f, _)| f & 8 != 0)
@@ -161,7 +144,7 @@ const ONE_TRIAL: [&str; 8] = [
 
 /// The first step of `b` flagged PERTURBED (8) and how many are: none in the first second,
 /// and until the first, `b` is `a` (the plain recording of the same trial) step for step.
-fn flagged_after_a_quiet_second(a: &[(u8, Vec<i64>)], b: &[(u8, Vec<i64>)]) -> (usize, usize) {
+fn flagged_after_a_quiet_second(a: &[(u8, [i64; 6])], b: &[(u8, [i64; 6])]) -> (usize, usize) {
     let first = b
         .iter()
         .position(|(f, _)| f & 8 != 0)
@@ -185,12 +168,14 @@ fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_a
     let tmp = tempfile::tempdir().unwrap();
     let (plain, pushed) = (tmp.path().join("plain"), tmp.path().join("pushed"));
     let common = ONE_TRIAL;
-    ok(record(&plain, &common).output().unwrap());
-    ok(record(&pushed, &common)
-        .args(["--perturb-us", "60"])
-        .output()
-        .unwrap());
-    let (a, b) = (rows(&plain, 0), rows(&pushed, 0));
+    common::ok(record(&plain, &common).output().unwrap());
+    common::ok(
+        record(&pushed, &common)
+            .args(["--perturb-us", "60"])
+            .output()
+            .unwrap(),
+    );
+    let (a, b) = (common::steps(&plain, 0), common::steps(&pushed, 0));
     let (first, n_pushed) = flagged_after_a_quiet_second(&a, &b);
     assert!(
         n_pushed > b.len() / 10 && n_pushed < b.len() * 3 / 5,
@@ -202,7 +187,7 @@ fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_a
         .count();
     assert!(moved > 0, "a push moves the arm");
     assert!(a.iter().all(|(f, _)| f & 8 == 0), "no flag without pushes");
-    let s = ok(dataset("check", &pushed));
+    let s = common::ok(dataset("check", &pushed));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
     let meta = std::fs::read_to_string(pushed.join("episodes/000000/episode.json")).unwrap();
     assert!(meta.contains("sim-scripted-perturbed"), "{meta}");
@@ -223,14 +208,16 @@ fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_b
     );
     let common = ONE_TRIAL;
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-    ok(record(&plain, &common).output().unwrap());
+    common::ok(record(&plain, &common).output().unwrap());
     for d in [&taken, &again] {
-        ok(record(d, &common)
-            .args(["--takeover", bundle.to_str().unwrap()])
-            .output()
-            .unwrap());
+        common::ok(
+            record(d, &common)
+                .args(["--takeover", bundle.to_str().unwrap()])
+                .output()
+                .unwrap(),
+        );
     }
-    let (a, b) = (rows(&plain, 0), rows(&taken, 0));
+    let (a, b) = (common::steps(&plain, 0), common::steps(&taken, 0));
     let (first, n_taken) = flagged_after_a_quiet_second(&a, &b);
     assert!(
         n_taken > b.len() / 5 && n_taken < b.len() * 4 / 5,
@@ -258,7 +245,7 @@ fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_b
         episode_files(&again),
         "drawn from the seed"
     );
-    let s = ok(dataset("check", &taken));
+    let s = common::ok(dataset("check", &taken));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
     let meta = std::fs::read_to_string(taken.join("episodes/000000/episode.json")).unwrap();
     assert!(meta.contains("sim-scripted-takeover"), "{meta}");
@@ -271,12 +258,14 @@ fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("long");
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-    ok(record(&d, &ONE_TRIAL)
-        .args(["--takeover", bundle.to_str().unwrap()])
-        .args(["--takeover-gap", "1.5,1.5", "--takeover-burst", "4,4"])
-        .output()
-        .unwrap());
-    let b = rows(&d, 0);
+    common::ok(
+        record(&d, &ONE_TRIAL)
+            .args(["--takeover", bundle.to_str().unwrap()])
+            .args(["--takeover-gap", "1.5,1.5", "--takeover-burst", "4,4"])
+            .output()
+            .unwrap(),
+    );
+    let b = common::steps(&d, 0);
     let (first, run) = first_flagged_run(&b);
     assert!(
         (44..=46).contains(&first),
@@ -297,19 +286,21 @@ fn record_sim_takeover_gap_and_burst_set_when_and_how_long_the_policy_drives() {
 /// over once: it succeeds, the policy drives from the start, the demonstrator from the
 /// handover to the end, from where the policy left the arm. The steps and the handover's
 /// `(first, run)` of flagged steps.
-fn handed_over_once(task: &str, how: &[&str]) -> (Vec<(u8, Vec<i64>)>, usize, usize) {
+fn handed_over_once(task: &str, how: &[&str]) -> (Vec<(u8, [i64; 6])>, usize, usize) {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("once");
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let mut trial = ONE_TRIAL;
     trial[1] = task;
-    let out = ok(record(&d, &trial)
-        .args(["--takeover", bundle.to_str().unwrap()])
-        .args(how)
-        .output()
-        .unwrap());
+    let out = common::ok(
+        record(&d, &trial)
+            .args(["--takeover", bundle.to_str().unwrap()])
+            .args(how)
+            .output()
+            .unwrap(),
+    );
     assert!(out.contains("(1 marked success)"), "{out}");
-    let b = rows(&d, 0);
+    let b = common::steps(&d, 0);
     let (first, run) = first_flagged_run(&b);
     assert!(first <= 8, "the policy from the start: step {first}");
     assert!(first + run < b.len(), "handed over before the end");
@@ -382,8 +373,8 @@ fn record_sim_takeover_gripper_gives_the_policy_the_gripper_too() {
     trial[5] = "3";
     let run = |name: &str, extra: &[&str]| {
         let d = tmp.path().join(name);
-        ok(record(&d, &trial).args(extra).output().unwrap());
-        rows(&d, 0)
+        common::ok(record(&d, &trial).args(extra).output().unwrap());
+        common::steps(&d, 0)
     };
     let tk = ["--takeover", bundle.to_str().unwrap()];
     let plain = run("plain", &[]);
@@ -394,7 +385,7 @@ fn record_sim_takeover_gripper_gives_the_policy_the_gripper_too() {
         .iter()
         .position(|(f, _)| f & 8 == 0)
         .map_or(taken.len(), |k| first + k);
-    let gripper_differs = |x: &[(u8, Vec<i64>)]| {
+    let gripper_differs = |x: &[(u8, [i64; 6])]| {
         (first..end.min(x.len()).min(plain.len()))
             .filter(|&k| plain[k].1[5] != x[k].1[5])
             .count()
@@ -568,9 +559,9 @@ fn record_sim_stops_cleanly_when_a_file_cannot_grow() {
         "{e}"
     );
     assert!(!e.contains("panicked"), "{e}");
-    let s = ok(dataset("check", &d));
+    let s = common::ok(dataset("check", &d));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
-    let s = ok(dataset("info", &d));
+    let s = common::ok(dataset("info", &d));
     assert!(
         !s.contains("unfinished"),
         "the failed episode removed itself: {s}"

@@ -57,6 +57,12 @@ pub struct RecordArgs {
     /// not to miss. 0: never.
     #[arg(long, value_name = "MM", default_value_t = 0.0)]
     pub miss_grasp: f32,
+    /// `--sim`: T1's grasps come in low, at this height above the table (20..=80 mm):
+    /// at the travel height to 30 mm beyond the wrap's edge, down, in over the wrap, down
+    /// and close — where one camera shows the fingers and the wrap side by side. 0: straight
+    /// down from the 85 mm travel height.
+    #[arg(long, value_name = "MM", default_value_t = 0.0)]
+    pub low_approach: f32,
     /// `--sim`: let this trained bundle take the arm joints from the demonstrator in bursts
     /// of 0.5–1.5 s after 1.5–3.5 s of the demonstrator (its own mistakes as the
     /// disturbance; the demonstrator's way back, the targets: DAgger) and flag its steps
@@ -157,9 +163,10 @@ pub fn record(a: RecordArgs) -> Result<()> {
         || a.takeover_until_stuck.is_some()
         || a.perturb_us != 0.0
         || a.miss_grasp != 0.0
+        || a.low_approach != 0.0
     {
         bail!(
-            "--takeover (and its --takeover-* options), --perturb-us and --miss-grasp need --sim: on the robot the person teleoperating is the teacher"
+            "--takeover (and its --takeover-* options), --perturb-us, --miss-grasp and --low-approach need --sim: on the robot the person teleoperating is the teacher"
         );
     }
     if let Some(c) = a.crop {

@@ -30,6 +30,12 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.miss_grasp
         );
     }
+    if a.low_approach != 0.0 && !(20.0..=80.0).contains(&a.low_approach) {
+        bail!(
+            "--low-approach {}: expected 0 (T1's grasp straight down from the 85 mm travel height) or 20..=80 mm (the height it comes in at: clear of the plate's 18 mm rim, below the travel height)",
+            a.low_approach
+        );
+    }
     if a.miss_grasp > 0.0
         && let Some(b) = &a.takeover
     {
@@ -162,6 +168,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         threads,
         perturb_us: a.perturb_us,
         miss_grasp_mm: a.miss_grasp,
+        low_approach_mm: a.low_approach,
         takeover: a.takeover.as_deref(),
         takeover_how: how,
         crop: stored.camera.crop,

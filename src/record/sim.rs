@@ -40,6 +40,11 @@ pub struct SimPlan<'a> {
     /// grasped again ([`crate::eval::Episode::miss_first_grasp`]; 0: never). The miss's
     /// steps are flagged [`crate::dataset::flags::PERTURBED`], the way back is the lesson.
     pub miss_grasp_mm: f32,
+    /// T1's grasps come in low, at this height above the table, mm
+    /// ([`crate::eval::Episode::approach_low`]; 0: from the travel height). Only T1's
+    /// episodes change (T5's block stands 28 mm tall beside its towel) and say `-low` in
+    /// their source.
+    pub low_approach_mm: f32,
     /// A bundle that takes the arm over in bursts ([`crate::eval::episode::Takeover`]);
     /// its steps are flagged [`crate::dataset::flags::PERTURBED`] too.
     pub takeover: Option<&'a Path>,
@@ -53,7 +58,8 @@ pub struct SimPlan<'a> {
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
 /// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all), its first grasp missed
-/// by `miss_mm` (0: not missed; [`SimPlan::miss_grasp_mm`]) and taken over by the
+/// by `miss_mm` (0: not missed; [`SimPlan::miss_grasp_mm`]), its T1 grasps come in at
+/// `low_mm` (0: from the travel height; [`SimPlan::low_approach_mm`]) and taken over by the
 /// bundle `takeover` (if any) as `how` says; the pictures cropped to `crop` (or as the
 /// board's camera crops them).
 #[allow(clippy::too_many_arguments)]
@@ -62,7 +68,7 @@ pub fn record_episode(
     ds: &Dataset,
     index: u32,
     (task, seed): (Task, u64),
-    (perturb_us, miss_mm): (f32, f32),
+    (perturb_us, miss_mm, low_mm): (f32, f32, f32),
     takeover: Option<&Path>,
     how: TakeoverHow,
     crop: Option<[f32; 4]>,
@@ -81,24 +87,29 @@ pub fn record_episode(
     if miss_mm > 0.0 {
         ep.miss_first_grasp(miss_mm);
     }
+    let low_mm = if task == Task::PickPlace { low_mm } else { 0.0 };
+    if low_mm > 0.0 {
+        ep.approach_low(low_mm);
+    }
     if let Some(dir) = takeover {
         ep.take_over(dir, how)?;
     }
-    let source = match (perturb_us > 0.0, miss_mm > 0.0, takeover.is_some()) {
-        (false, false, false) => "sim-scripted",
-        (true, false, false) => "sim-scripted-perturbed",
-        (false, false, true) => "sim-scripted-takeover",
-        (true, false, true) => "sim-scripted-perturbed-takeover",
-        (false, true, false) => "sim-scripted-missed",
-        (true, true, false) => "sim-scripted-perturbed-missed",
-        (false, true, true) => "sim-scripted-missed-takeover",
-        (true, true, true) => "sim-scripted-perturbed-missed-takeover",
-    };
+    let mut source = String::from("sim-scripted");
+    for (on, label) in [
+        (perturb_us > 0.0, "-perturbed"),
+        (miss_mm > 0.0, "-missed"),
+        (low_mm > 0.0, "-low"),
+        (takeover.is_some(), "-takeover"),
+    ] {
+        if on {
+            source.push_str(label);
+        }
+    }
     let mut spec = image_spec(board);
     spec.crop = crop.unwrap_or(spec.crop);
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
     let mut rgb = vec![0u8; pre.output_len()];
-    let mut w = ds.begin(index, task.number() as u8, source, Some(seed))?;
+    let mut w = ds.begin(index, task.number() as u8, &source, Some(seed))?;
     loop {
         let t = ep.elapsed();
         let s = ep.step()?;
@@ -161,7 +172,7 @@ pub fn record_all(
                         ds,
                         first + i as u32,
                         (task, seed),
-                        (plan.perturb_us, plan.miss_grasp_mm),
+                        (plan.perturb_us, plan.miss_grasp_mm, plan.low_approach_mm),
                         plan.takeover,
                         plan.takeover_how,
                         plan.crop,

@@ -19,6 +19,10 @@
 //! still on the table, so the next plan grasps it again — from where the fingers closed,
 //! low, just clear of the object. The miss's ticks are reported
 //! ([`Demonstrator::missed_last`]) for a dataset to flag.
+//!
+//! [`Demonstrator::approach_low`] makes every grasp come in low instead of straight down
+//! from the travel height: down beside the object first, then over it at a few cm — what
+//! a person teleoperating through one camera does to see where the fingers are.
 
 mod plans;
 
@@ -191,6 +195,15 @@ impl Demonstrator {
     /// back, not the miss). 0: never. Tasks without a grasp are unchanged.
     pub fn miss_first_grasp(&mut self, mm: f32) {
         self.state.miss_first_grasp(mm);
+    }
+
+    /// Come in to every grasp low (T1's wrap; the recorder asks only there): at the travel
+    /// height to 30 mm beyond the object's edge, down to `mm` above the table, in over the
+    /// object at that height, down and close — where a single camera shows the fingers and
+    /// the object side by side. 0: from the travel height (as always). A grasp missed on
+    /// purpose still comes from the travel height.
+    pub fn approach_low(&mut self, mm: f32) {
+        self.state.approach_low(mm);
     }
 
     /// The last tick's command belonged to the grasp missed on purpose

@@ -98,7 +98,16 @@ impl Kind {
     }
     /// Whether the magic grasp takes it.
     pub fn graspable(&self) -> bool {
-        matches!(self, Kind::Wrap { .. } | Kind::Towel { .. })
+        self.grasp_half().is_some()
+    }
+    /// Half length and half width of what the magic grasp takes (the fingertips' point
+    /// inside it, in the object's frame), mm; `None` for what it does not take.
+    pub fn grasp_half(&self) -> Option<[f32; 2]> {
+        match *self {
+            Kind::Wrap { half } => Some([half, half]),
+            Kind::Towel { half } => Some(half),
+            _ => None,
+        }
     }
 }
 
@@ -282,10 +291,8 @@ impl World {
                 continue;
             };
             let local = rb.position().inverse_transform_point(tip);
-            let half = match t.kind {
-                Kind::Wrap { half } => [half, half],
-                Kind::Towel { half } => half,
-                _ => continue,
+            let Some(half) = t.kind.grasp_half() else {
+                continue;
             };
             if local.x.abs() <= m(half[0]) && local.y.abs() <= m(half[1]) {
                 let pose = *rb.position();

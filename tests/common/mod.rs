@@ -101,3 +101,28 @@ pub fn edit_manifest(dir: &std::path::Path, f: impl FnOnce(String) -> String) {
     assert_ne!(s, t, "the edit must change the manifest");
     std::fs::write(p, t).unwrap();
 }
+
+/// The command's stdout, after asserting it succeeded (its stdout and stderr otherwise).
+pub fn ok(o: std::process::Output) -> String {
+    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    stdout
+}
+
+/// `(flags, pulses)` of every row of episode `n`'s `steps.csv` in the dataset at `dir`
+/// (pulses: base, shoulder, elbow, wrist, wrist rotate, gripper).
+pub fn steps(dir: &std::path::Path, n: u32) -> Vec<(u8, [i64; 6])> {
+    let csv = std::fs::read_to_string(dir.join(format!("episodes/{n:06}/steps.csv"))).unwrap();
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let p: Vec<i64> = f[6..12].iter().map(|v| v.parse().unwrap()).collect();
+            (f[3].parse().unwrap(), p.try_into().unwrap())
+        })
+        .collect()
+}

@@ -68,6 +68,15 @@ impl Episode {
         }
     }
 
+    /// Come in to a scripted episode's grasps low, at `mm` above the table
+    /// ([`crate::sim::demo::Demonstrator::approach_low`]; 0: from the travel height). A
+    /// bundle's episode is not changed (this does nothing there).
+    pub fn approach_low(&mut self, mm: f32) {
+        if let Driver::Scripted(demo, _) = &mut self.driver {
+            demo.approach_low(mm);
+        }
+    }
+
     /// Let the bundle at `dir` take the arm of a scripted episode in bursts from now on
     /// ([`Takeover`]: the policy's own mistakes as the disturbance, the demonstrator's way
     /// back as the targets) as `how` says (the gripper too, the gaps and bursts). Needs the

@@ -32,6 +32,8 @@ pub(super) struct State {
     /// The last grasp was missed on purpose: the next one starts low, from beside the
     /// object ([`regrasp_low`]).
     retry_low: bool,
+    /// Grasps come in low, at this height, mm ([`grasp_low`]; 0: from the travel height).
+    low_mm: f32,
 }
 
 impl State {
@@ -46,7 +48,13 @@ impl State {
             miss_mm: 0.0,
             missing: 0,
             retry_low: false,
+            low_mm: 0.0,
         }
+    }
+
+    /// Come in to every grasp low, at `mm` (0: from the travel height, as always).
+    pub(super) fn approach_low(&mut self, mm: f32) {
+        self.low_mm = mm;
     }
 
     /// Miss the episode's first grasp by `mm` (0: never).
@@ -80,11 +88,7 @@ const RETRY_Z: f32 = 25.0;
 /// How far from the centre of object `o` its footprint (what the magic grasp takes: the
 /// fingertips' point inside it) reaches in the direction `u` (unit, table frame), mm.
 fn footprint_reach(o: &crate::sim::world::State, u: [f32; 2]) -> f32 {
-    let half = match o.kind {
-        Kind::Wrap { half } => [half, half],
-        Kind::Towel { half } => half,
-        _ => [0.0, 0.0],
-    };
+    let half = o.kind.grasp_half().unwrap_or([0.0, 0.0]);
     let (s, c) = o.yaw.sin_cos();
     let local = [c * u[0] + s * u[1], -s * u[0] + c * u[1]];
     let t = |h: f32, v: f32| {
@@ -97,7 +101,11 @@ fn footprint_reach(o: &crate::sim::world::State, u: [f32; 2]) -> f32 {
     t(half[0], local[0]).min(t(half[1], local[1]))
 }
 
-/// The grasp of object `o` (down to `z`): from the travel height as always; the episode's
+/// How far beyond the edge of its object a low approach ([`grasp_low`]) comes down, mm.
+const STAND_OFF_MM: f32 = 30.0;
+
+/// The grasp of object `o` (down to `z`): from the travel height as always, or in low
+/// ([`grasp_low`]) when the demonstrator approaches low; the episode's
 /// first when it is to miss, `miss_mm` beyond the edge of its footprint and without the
 /// lift (the miss counted from then on); the one after that miss, low from where it closed.
 fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move> {
@@ -107,6 +115,9 @@ fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move
         return regrasp_low(d, at, z, roll);
     }
     if d.state.miss_mm <= 0.0 {
+        if d.state.low_mm > 0.0 {
+            return grasp_low(d, o, z, roll);
+        }
         return grasp_at(d, at, z, roll);
     }
     let u = dir(d.state.miss_dir);
@@ -117,6 +128,37 @@ fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move
     let mut m = grasp_at(d, off, z, roll);
     m.truncate(GRASP_MOVES_BEFORE_LIFT);
     m
+}
+
+/// The grasp of `o` (down to `z`) come in low: at the travel height to [`STAND_OFF_MM`]
+/// beyond the object's edge on the side the gripper comes from (the arm's side when it is
+/// already over it), down to `low_mm`, in over the object at that height, down, close,
+/// lift. Low, the fingers and the object are side by side in the picture, so where to stop
+/// is seen rather than guessed through one camera's confusion of height with distance.
+fn grasp_low(d: &Demonstrator, o: &crate::sim::world::State, z: f32, roll: f32) -> Vec<Move> {
+    let (fast, slow) = (d.style.speed, d.style.slow);
+    let low = d.state.low_mm.max(z);
+    let t = d.now.tip;
+    let from = [t[0] - o.at[0], t[1] - o.at[1]];
+    let len = from[0].hypot(from[1]);
+    let u = if len > 1.0 {
+        [from[0] / len, from[1] / len]
+    } else {
+        let r = o.at[0].hypot(o.at[1]).max(1.0);
+        [-o.at[0] / r, -o.at[1] / r]
+    };
+    let start = add(o.at, u, footprint_reach(o, u) + STAND_OFF_MM);
+    vec![
+        lift(d, d.now.open),
+        Move::To(pose(start, TRAVEL_Z, roll, 30.0), fast),
+        Move::To(pose(start, low, roll, 30.0), slow),
+        Move::To(pose(o.at, low, roll, 30.0), slow),
+        Move::To(pose(o.at, z, roll, 30.0), slow),
+        Move::Wait(d.style.pause),
+        Move::To(pose(o.at, z, roll, 0.0), slow),
+        Move::Wait(0.2),
+        Move::To(pose(o.at, TRAVEL_Z, roll, 0.0), slow),
+    ]
 }
 
 /// From a grasp closed beside the object: open while rising just clear of it, over it,

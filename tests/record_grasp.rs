@@ -1,10 +1,14 @@
-//! `armpilot record --sim --miss-grasp MM`: the demonstrator's first grasp comes down
-//! beside the object, closes on nothing (flagged), and the demonstrator grasps again from
-//! there, low (the lesson); tasks without a grasp are unchanged; bad values are refused naming
-//! the flag.
+//! How the simulator's demonstrator grasps. `armpilot record --sim --miss-grasp MM`: the
+//! first grasp comes down beside the object, closes on nothing (flagged), and the
+//! demonstrator grasps again from there, low (the lesson). `--low-approach MM`: T1's grasp
+//! comes down beside the wrap and in over it low. Tasks they do not change are unchanged;
+//! bad values are refused naming the flag.
 
 mod common;
 
+use armpilot::runtime::simboard::sim_board_config;
+use armpilot::servo::kinematics::{ArmModel, forward};
+use common::ok;
 use std::path::Path;
 use std::process::Output;
 
@@ -18,28 +22,9 @@ fn record(out: &Path, task: &str, extra: &[&str]) -> Output {
         .unwrap()
 }
 
-fn ok(o: Output) -> String {
-    let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(
-        o.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    stdout
-}
-
-/// `(flags, pulses)` of every row of episode 0's `steps.csv` (pulses: base, shoulder,
-/// elbow, wrist, wrist rotate, gripper).
+/// Episode 0's `(flags, pulses)` rows ([`common::steps`]).
 fn rows(dir: &Path) -> Vec<(u8, [i64; 6])> {
-    let csv = std::fs::read_to_string(dir.join("episodes/000000/steps.csv")).unwrap();
-    csv.lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            let p: Vec<i64> = f[6..12].iter().map(|v| v.parse().unwrap()).collect();
-            (f[3].parse().unwrap(), p.try_into().unwrap())
-        })
-        .collect()
+    common::steps(dir, 0)
 }
 
 /// The gripper's pulse on board/sim.toml: 600 shut, 2288 at the demonstrator's 30 mm.
@@ -204,5 +189,107 @@ fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
         e.contains("--miss-grasp with --takeover") && e.contains("two datasets"),
         "{e}"
     );
+    assert!(!d.exists(), "nothing written");
+}
+
+/// The fingertips' point (mm, table frame) at `pulses` (base … gripper) on board/sim.toml.
+fn tip(m: &ArmModel, pulses: [i64; 6]) -> [f32; 3] {
+    let at = |ch: u8| {
+        (0..6)
+            .find(|&k| m.channel(k) == Some(ch))
+            .map(|k| pulses[k] as f32)
+    };
+    forward(&m.angles(at)).tip
+}
+
+/// Steps before the first close with the tip low (below 40 mm) yet more than 40 mm
+/// across the table from where that close happens: coming in beside the object.
+fn low_and_beside(r: &[(u8, [i64; 6])]) -> (usize, [f32; 3]) {
+    let m = ArmModel::new(&sim_board_config().unwrap().arm);
+    let (at, _) = first_close_after(r, 0).expect("a grasp");
+    let c = tip(&m, r[at].1);
+    let n = r[..at]
+        .iter()
+        .map(|(_, p)| tip(&m, *p))
+        .filter(|t| t[2] < 40.0 && (t[0] - c[0]).hypot(t[1] - c[1]) > 40.0)
+        .count();
+    (n, c)
+}
+
+#[test]
+fn record_sim_low_approach_comes_down_beside_the_wrap_and_in_over_it_low() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, low) = (tmp.path().join("plain"), tmp.path().join("low"));
+    ok(record(&plain, "1", &[]));
+    let s = ok(record(&low, "1", &["--low-approach", "25"]));
+    assert!(
+        s.contains("(1 marked success)"),
+        "the low grasp takes the wrap: {s}"
+    );
+    let (a, b) = (rows(&plain), rows(&low));
+    let ((n_plain, c_plain), (n_low, c_low)) = (low_and_beside(&a), low_and_beside(&b));
+    assert_eq!(
+        n_plain, 0,
+        "straight down over the wrap from the travel height"
+    );
+    assert!(
+        n_low >= 15,
+        "in low from beside the wrap: {n_low} steps (0.5 s or more)"
+    );
+    assert!(
+        (c_low[0] - c_plain[0]).hypot(c_low[1] - c_plain[1]) < 10.0
+            && (c_low[2] - c_plain[2]).abs() < 5.0,
+        "both close on the wrap: {c_low:?} against {c_plain:?}"
+    );
+    assert!(
+        b.iter().all(|(f, _)| f & 8 == 0),
+        "nothing flagged: all of it is the lesson"
+    );
+    let meta = std::fs::read_to_string(low.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("\"sim-scripted-low\""), "{meta}");
+}
+
+#[test]
+fn record_sim_low_approach_leaves_the_towel_grasp_as_it_was() {
+    // T5's block stands 28 mm tall beside the towel: its grasp keeps the travel height.
+    let tmp = tempfile::tempdir().unwrap();
+    let (plain, low) = (tmp.path().join("plain"), tmp.path().join("low"));
+    ok(record(&plain, "5", &[]));
+    ok(record(&low, "5", &["--low-approach", "25"]));
+    let (a, b) = (rows(&plain), rows(&low));
+    assert!(!a.is_empty());
+    assert_eq!(a, b);
+    let meta = std::fs::read_to_string(low.join("episodes/000000/episode.json")).unwrap();
+    assert!(meta.contains("\"sim-scripted\""), "{meta}");
+}
+
+#[test]
+fn record_refuses_a_low_approach_it_cannot_fly_naming_the_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    for bad in ["10", "90", "nan", "-5"] {
+        let o = record(&d, "1", &[&format!("--low-approach={bad}")]);
+        assert!(!o.status.success(), "{bad} accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("--low-approach") && e.contains("20..=80 mm"),
+            "{bad}: {e}"
+        );
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(!d.exists(), "nothing written for {bad}");
+    }
+    let o = common::armpilot()
+        .args([
+            "record",
+            "--out",
+            d.to_str().unwrap(),
+            "--low-approach",
+            "25",
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--low-approach need --sim"), "{e}");
     assert!(!d.exists(), "nothing written");
 }
