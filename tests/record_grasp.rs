@@ -293,3 +293,55 @@ fn record_refuses_a_low_approach_it_cannot_fly_naming_the_flag() {
     assert!(e.contains("--low-approach need --sim"), "{e}");
     assert!(!d.exists(), "nothing written");
 }
+
+#[test]
+fn record_sim_low_approach_handed_back_low_beside_the_wrap_comes_in_from_there() {
+    // The shipped policy drives T1 until its first close (flagged) and hands the arm back
+    // low near the wrap: the low demonstrator comes in from there at 25 mm; the plain one
+    // goes back up to the travel height (85 mm) and down again.
+    let tmp = tempfile::tempdir().unwrap();
+    let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+    let m = ArmModel::new(&sim_board_config().unwrap().arm);
+    let mut top = Vec::new();
+    for (name, low) in [("plain", &[][..]), ("low", &["--low-approach", "25"][..])] {
+        let d = tmp.path().join(name);
+        let mut args = vec![
+            "--takeover",
+            bundle.to_str().unwrap(),
+            "--takeover-until-close",
+        ];
+        args.extend(low);
+        let s = ok(record(&d, "1", &args));
+        assert!(s.contains("(1 marked success)"), "{name}: {s}");
+        let b = rows(&d);
+        let h = 1 + b
+            .iter()
+            .rposition(|(f, _)| f & 8 != 0)
+            .expect("the policy drove");
+        let handed = tip(&m, b[h].1);
+        assert!(handed[2] < 60.0, "{name}: handed back low: {handed:?}");
+        let (at, _) = first_close_after(&b, h).expect("the demonstrator grasps");
+        let highest = b[h..at]
+            .iter()
+            .map(|(_, p)| tip(&m, *p)[2])
+            .fold(f32::MIN, f32::max);
+        top.push(highest);
+        let meta = std::fs::read_to_string(d.join("episodes/000000/episode.json")).unwrap();
+        let source = if low.is_empty() {
+            "\"sim-scripted-takeover\""
+        } else {
+            "\"sim-scripted-low-takeover\""
+        };
+        assert!(meta.contains(source), "{meta}");
+    }
+    assert!(
+        top[0] > 80.0,
+        "the plain demonstrator climbs: {} mm",
+        top[0]
+    );
+    assert!(
+        top[1] < 40.0,
+        "the low one comes in from there: {} mm",
+        top[1]
+    );
+}

@@ -135,6 +135,8 @@ fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move
 /// already over it), down to `low_mm`, in over the object at that height, down, close,
 /// lift. Low, the fingers and the object are side by side in the picture, so where to stop
 /// is seen rather than guessed through one camera's confusion of height with distance.
+/// Where the gripper already is below the travel height within the stand-off (a policy
+/// handed the arm back there), it comes in from where it is, opening as it goes.
 fn grasp_low(d: &Demonstrator, o: &crate::sim::world::State, z: f32, roll: f32) -> Vec<Move> {
     let (fast, slow) = (d.style.speed, d.style.slow);
     let low = d.state.low_mm.max(z);
@@ -147,18 +149,27 @@ fn grasp_low(d: &Demonstrator, o: &crate::sim::world::State, z: f32, roll: f32) 
         let r = o.at[0].hypot(o.at[1]).max(1.0);
         [-o.at[0] / r, -o.at[1] / r]
     };
-    let start = add(o.at, u, footprint_reach(o, u) + STAND_OFF_MM);
-    vec![
-        lift(d, d.now.open),
-        Move::To(pose(start, TRAVEL_Z, roll, 30.0), fast),
-        Move::To(pose(start, low, roll, 30.0), slow),
+    let reach = footprint_reach(o, u) + STAND_OFF_MM;
+    let near = t[2] < TRAVEL_Z - 10.0 && len <= reach + 10.0;
+    let mut m = if near {
+        vec![Move::To(pose([t[0], t[1]], low, roll, 30.0), slow)]
+    } else {
+        let start = add(o.at, u, reach);
+        vec![
+            lift(d, d.now.open),
+            Move::To(pose(start, TRAVEL_Z, roll, 30.0), fast),
+            Move::To(pose(start, low, roll, 30.0), slow),
+        ]
+    };
+    m.extend([
         Move::To(pose(o.at, low, roll, 30.0), slow),
         Move::To(pose(o.at, z, roll, 30.0), slow),
         Move::Wait(d.style.pause),
         Move::To(pose(o.at, z, roll, 0.0), slow),
         Move::Wait(0.2),
         Move::To(pose(o.at, TRAVEL_Z, roll, 0.0), slow),
-    ]
+    ]);
+    m
 }
 
 /// From a grasp closed beside the object: open while rising just clear of it, over it,
