@@ -81,21 +81,9 @@ fn record_sim_crop_stores_another_picture_of_the_same_trial_and_says_its_crop() 
     assert_eq!(a, b);
     // ... seen through another crop: the pictures differ, every one still 128x128 JPEG.
     assert_ne!(ep(&whole, "frames.mjpg"), ep(&cropped, "frames.mjpg"));
-    let s = common::ok(
-        common::armpilot()
-            .args(["dataset", "check"])
-            .arg(&cropped)
-            .output()
-            .unwrap(),
-    );
+    let s = common::ok(common::dataset("check", &cropped));
     assert!(s.contains("every step ok"), "{s}");
-    let s = common::ok(
-        common::armpilot()
-            .args(["dataset", "info"])
-            .arg(&cropped)
-            .output()
-            .unwrap(),
-    );
+    let s = common::ok(common::dataset("info", &cropped));
     assert!(s.contains("crop [0.0625, 0.275, 0.7625, 0.8417]"), "{s}");
     // Another crop is another dataset: appending to this one is refused, nothing written.
     let e = failed(record(&cropped, &[]));

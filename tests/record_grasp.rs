@@ -99,7 +99,7 @@ fn record_sim_miss_grasp_closes_beside_the_wrap_flagged_then_grasps_it_again() {
         (again - at) as f32 / 30.0
     );
     assert!(b.len() > a.len() + 60, "the miss costs time");
-    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    let meta = common::first_episode_json(&missed);
     assert!(meta.contains("sim-scripted-missed"), "{meta}");
 }
 
@@ -122,53 +122,63 @@ fn record_sim_miss_grasp_misses_the_towel_too_and_takes_it_on_the_second_try() {
     let (again, _) = first_close_after(&b, first + len)
         .expect("a second grasp: the first did not take the towel");
     assert!(again - at < 150, "low, from beside it");
-    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    let meta = common::first_episode_json(&missed);
     assert!(meta.contains("sim-scripted-missed"), "{meta}");
 }
 
 #[test]
 fn record_sim_miss_grasp_leaves_a_task_without_a_grasp_as_it_was() {
     // T4 squeezes the pliers' handles: no grasp to miss, the recording unchanged.
+    unchanged_by("4", &["--miss-grasp", "30"]);
+}
+
+/// Task `task`'s trial recorded with `flag` is the plain one, step for step, and its
+/// source says nothing of the flag.
+fn unchanged_by(task: &str, flag: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
-    let (plain, missed) = (tmp.path().join("plain"), tmp.path().join("missed"));
-    ok(record(&plain, "4", &[]));
-    ok(record(&missed, "4", &["--miss-grasp", "30"]));
-    let (a, b) = (rows(&plain), rows(&missed));
+    let (plain, with) = (tmp.path().join("plain"), tmp.path().join("with"));
+    ok(record(&plain, task, &[]));
+    ok(record(&with, task, flag));
+    let (a, b) = (rows(&plain), rows(&with));
     assert!(!a.is_empty());
-    assert_eq!(a, b);
-    let meta = std::fs::read_to_string(missed.join("episodes/000000/episode.json")).unwrap();
+    assert_eq!(a, b, "{flag:?} changed T{task}");
+    let meta = common::first_episode_json(&with);
     assert!(
         meta.contains("\"sim-scripted\""),
-        "no miss, none in its source: {meta}"
+        "{flag:?}: nothing of it in the source: {meta}"
     );
 }
 
-#[test]
-fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
+/// `flag=bad` for each of `bads` is refused naming the flag and `range`, before anything
+/// is written; the flag without `--sim` (given `ok_value`) is refused as needing it (that
+/// error returned).
+fn refused(flag: &str, bads: &[&str], range: &str, ok_value: &str) -> String {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path().join("d");
-    for bad in ["60", "nan", "-5"] {
-        let o = record(&d, "1", &[&format!("--miss-grasp={bad}")]);
+    for bad in bads {
+        let o = record(&d, "1", &[&format!("{flag}={bad}")]);
         assert!(!o.status.success(), "{bad} accepted");
         let e = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            e.contains("--miss-grasp") && e.contains("0..=50 mm"),
-            "{bad}: {e}"
-        );
+        assert!(e.contains(flag) && e.contains(range), "{bad}: {e}");
         assert!(!e.contains("panicked"), "{e}");
         assert!(!d.exists(), "nothing written for {bad}");
     }
     let o = common::armpilot()
-        .args(["record", "--out", d.to_str().unwrap(), "--miss-grasp", "30"])
+        .args(["record", "--out", d.to_str().unwrap(), flag, ok_value])
         .output()
         .unwrap();
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        e.contains("--miss-grasp") && e.contains("need --sim"),
-        "{e}"
-    );
+    assert!(e.contains(flag) && e.contains("need --sim"), "{e}");
     assert!(!d.exists(), "nothing written");
+    e.into_owned()
+}
+
+#[test]
+fn record_refuses_a_miss_it_cannot_make_naming_the_flag() {
+    refused("--miss-grasp", &["60", "nan", "-5"], "0..=50 mm", "30");
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
     let bundle = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
     let o = common::armpilot()
         .args([
@@ -245,53 +255,25 @@ fn record_sim_low_approach_comes_down_beside_the_wrap_and_in_over_it_low() {
         b.iter().all(|(f, _)| f & 8 == 0),
         "nothing flagged: all of it is the lesson"
     );
-    let meta = std::fs::read_to_string(low.join("episodes/000000/episode.json")).unwrap();
+    let meta = common::first_episode_json(&low);
     assert!(meta.contains("\"sim-scripted-low\""), "{meta}");
 }
 
 #[test]
 fn record_sim_low_approach_leaves_the_towel_grasp_as_it_was() {
     // T5's block stands 28 mm tall beside the towel: its grasp keeps the travel height.
-    let tmp = tempfile::tempdir().unwrap();
-    let (plain, low) = (tmp.path().join("plain"), tmp.path().join("low"));
-    ok(record(&plain, "5", &[]));
-    ok(record(&low, "5", &["--low-approach", "25"]));
-    let (a, b) = (rows(&plain), rows(&low));
-    assert!(!a.is_empty());
-    assert_eq!(a, b);
-    let meta = std::fs::read_to_string(low.join("episodes/000000/episode.json")).unwrap();
-    assert!(meta.contains("\"sim-scripted\""), "{meta}");
+    unchanged_by("5", &["--low-approach", "25"]);
 }
 
 #[test]
 fn record_refuses_a_low_approach_it_cannot_fly_naming_the_flag() {
-    let tmp = tempfile::tempdir().unwrap();
-    let d = tmp.path().join("d");
-    for bad in ["10", "90", "nan", "-5"] {
-        let o = record(&d, "1", &[&format!("--low-approach={bad}")]);
-        assert!(!o.status.success(), "{bad} accepted");
-        let e = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            e.contains("--low-approach") && e.contains("20..=80 mm"),
-            "{bad}: {e}"
-        );
-        assert!(!e.contains("panicked"), "{e}");
-        assert!(!d.exists(), "nothing written for {bad}");
-    }
-    let o = common::armpilot()
-        .args([
-            "record",
-            "--out",
-            d.to_str().unwrap(),
-            "--low-approach",
-            "25",
-        ])
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    let e = refused(
+        "--low-approach",
+        &["10", "90", "nan", "-5"],
+        "20..=80 mm",
+        "25",
+    );
     assert!(e.contains("--low-approach need --sim"), "{e}");
-    assert!(!d.exists(), "nothing written");
 }
 
 #[test]
@@ -326,7 +308,7 @@ fn record_sim_low_approach_handed_back_low_beside_the_wrap_comes_in_from_there()
             .map(|(_, p)| tip(&m, *p)[2])
             .fold(f32::MIN, f32::max);
         top.push(highest);
-        let meta = std::fs::read_to_string(d.join("episodes/000000/episode.json")).unwrap();
+        let meta = common::first_episode_json(&d);
         let source = if low.is_empty() {
             "\"sim-scripted-takeover\""
         } else {

@@ -5,7 +5,7 @@ mod common;
 
 use std::os::unix::process::CommandExt;
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn record(out: &Path, args: &[&str]) -> Command {
@@ -13,13 +13,6 @@ fn record(out: &Path, args: &[&str]) -> Command {
     c.args(["record", "--sim", "--out", out.to_str().unwrap()])
         .args(args);
     c
-}
-
-fn dataset(what: &str, dir: &Path) -> Output {
-    common::armpilot()
-        .args(["dataset", what, dir.to_str().unwrap()])
-        .output()
-        .unwrap()
 }
 
 fn episode_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -61,9 +54,9 @@ fn record_sim_writes_a_dataset_that_checks_and_is_the_same_on_any_thread_count()
         assert_eq!(na, nb);
         assert!(da == db, "{na} differs between 1 and 2 threads");
     }
-    let s = common::ok(dataset("check", &a));
+    let s = common::ok(common::dataset("check", &a));
     assert!(s.contains("2 episodes, every step ok"), "{s}");
-    let s = common::ok(dataset("info", &a));
+    let s = common::ok(common::dataset("info", &a));
     assert!(
         s.contains("T4 close_pliers") && s.contains("total 2 episodes"),
         "{s}"
@@ -75,7 +68,7 @@ fn record_sim_writes_a_dataset_that_checks_and_is_the_same_on_any_thread_count()
             .unwrap(),
     );
     assert!(a.join("episodes/000002").is_dir());
-    let s = common::ok(dataset("info", &a));
+    let s = common::ok(common::dataset("info", &a));
     assert!(s.contains("total 3 episodes"), "{s}");
 }
 
@@ -100,9 +93,9 @@ fn record_sim_killed_mid_episode_keeps_every_finished_episode() {
     std::thread::sleep(Duration::from_millis(300));
     child.kill().unwrap();
     child.wait().unwrap();
-    let s = common::ok(dataset("check", &d));
+    let s = common::ok(common::dataset("check", &d));
     assert!(s.contains("every step ok"), "{s}");
-    let s = common::ok(dataset("info", &d));
+    let s = common::ok(common::dataset("info", &d));
     assert!(
         s.contains("unfinished recording"),
         "the killed episode is hidden: {s}"
@@ -113,9 +106,9 @@ fn record_sim_killed_mid_episode_keeps_every_finished_episode() {
             .output()
             .unwrap(),
     );
-    let s = common::ok(dataset("info", &d));
+    let s = common::ok(common::dataset("info", &d));
     assert!(!s.contains("unfinished"), "{s}");
-    common::ok(dataset("check", &d));
+    common::ok(common::dataset("check", &d));
 }
 
 /// Where the first run of steps flagged PERTURBED (8) starts, and how long it is.
@@ -187,9 +180,9 @@ fn record_sim_perturbed_pushes_the_arm_in_flagged_bursts_and_the_steps_between_a
         .count();
     assert!(moved > 0, "a push moves the arm");
     assert!(a.iter().all(|(f, _)| f & 8 == 0), "no flag without pushes");
-    let s = common::ok(dataset("check", &pushed));
+    let s = common::ok(common::dataset("check", &pushed));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
-    let meta = std::fs::read_to_string(pushed.join("episodes/000000/episode.json")).unwrap();
+    let meta = common::first_episode_json(&pushed);
     assert!(meta.contains("sim-scripted-perturbed"), "{meta}");
 }
 
@@ -245,9 +238,9 @@ fn record_sim_takeover_lets_the_policy_drive_in_flagged_bursts_and_the_teacher_b
         episode_files(&again),
         "drawn from the seed"
     );
-    let s = common::ok(dataset("check", &taken));
+    let s = common::ok(common::dataset("check", &taken));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
-    let meta = std::fs::read_to_string(taken.join("episodes/000000/episode.json")).unwrap();
+    let meta = common::first_episode_json(&taken);
     assert!(meta.contains("sim-scripted-takeover"), "{meta}");
 }
 
@@ -559,9 +552,9 @@ fn record_sim_stops_cleanly_when_a_file_cannot_grow() {
         "{e}"
     );
     assert!(!e.contains("panicked"), "{e}");
-    let s = common::ok(dataset("check", &d));
+    let s = common::ok(common::dataset("check", &d));
     assert!(s.contains("1 episodes, every step ok"), "{s}");
-    let s = common::ok(dataset("info", &d));
+    let s = common::ok(common::dataset("info", &d));
     assert!(
         !s.contains("unfinished"),
         "the failed episode removed itself: {s}"
@@ -593,7 +586,7 @@ fn record_refuses_to_start_on_a_nearly_full_disk_and_bad_arguments() {
         );
         assert!(!d.exists(), "{bad}: nothing written");
     }
-    let o = dataset("check", &tmp.path().join("none"));
+    let o = common::dataset("check", &tmp.path().join("none"));
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(

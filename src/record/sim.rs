@@ -56,23 +56,18 @@ pub struct SimPlan<'a> {
     pub crop: Option<[f32; 4]>,
 }
 
-/// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, the
-/// demonstrator disturbed by `perturb_us` (σ, µs; 0: not at all), its first grasp missed
-/// by `miss_mm` (0: not missed; [`SimPlan::miss_grasp_mm`]), its T1 grasps come in at
-/// `low_mm` (0: from the travel height; [`SimPlan::low_approach_mm`]) and taken over by the
-/// bundle `takeover` (if any) as `how` says; the pictures cropped to `crop` (or as the
-/// board's camera crops them).
-#[allow(clippy::too_many_arguments)]
+/// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, taught
+/// as `plan` says (its disturbances, miss, low approach and takeover; the pictures cropped
+/// to its crop or as the board's camera crops them; its tasks, counts and threads are not
+/// read here).
 pub fn record_episode(
     board: &BoardConfig,
     ds: &Dataset,
     index: u32,
     (task, seed): (Task, u64),
-    (perturb_us, miss_mm, low_mm): (f32, f32, f32),
-    takeover: Option<&Path>,
-    how: TakeoverHow,
-    crop: Option<[f32; 4]>,
+    plan: &SimPlan,
 ) -> Result<EpisodeMeta, RecordError> {
+    let (perturb_us, takeover) = (plan.perturb_us, plan.takeover);
     let mut ep = Episode::new(board, task, seed, Policy::Scripted, None, None)?;
     ep.attach_camera()?;
     if perturb_us > 0.0 {
@@ -80,19 +75,23 @@ pub fn record_episode(
     }
     // only the tasks with a grasp to miss are changed (and say so in their source)
     let miss_mm = if matches!(task, Task::PickPlace | Task::TowelRub) {
-        miss_mm
+        plan.miss_grasp_mm
     } else {
         0.0
     };
     if miss_mm > 0.0 {
         ep.miss_first_grasp(miss_mm);
     }
-    let low_mm = if task == Task::PickPlace { low_mm } else { 0.0 };
+    let low_mm = if task == Task::PickPlace {
+        plan.low_approach_mm
+    } else {
+        0.0
+    };
     if low_mm > 0.0 {
         ep.approach_low(low_mm);
     }
     if let Some(dir) = takeover {
-        ep.take_over(dir, how)?;
+        ep.take_over(dir, plan.takeover_how)?;
     }
     let mut source = String::from("sim-scripted");
     for (on, label) in [
@@ -106,7 +105,7 @@ pub fn record_episode(
         }
     }
     let mut spec = image_spec(board);
-    spec.crop = crop.unwrap_or(spec.crop);
+    spec.crop = plan.crop.unwrap_or(spec.crop);
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
     let mut rgb = vec![0u8; pre.output_len()];
     let mut w = ds.begin(index, task.number() as u8, &source, Some(seed))?;
@@ -167,16 +166,7 @@ pub fn record_all(
                     let Some(&(task, seed)) = jobs.get(i) else {
                         return;
                     };
-                    let r = record_episode(
-                        board,
-                        ds,
-                        first + i as u32,
-                        (task, seed),
-                        (plan.perturb_us, plan.miss_grasp_mm, plan.low_approach_mm),
-                        plan.takeover,
-                        plan.takeover_how,
-                        plan.crop,
-                    );
+                    let r = record_episode(board, ds, first + i as u32, (task, seed), plan);
                     match &r {
                         Ok(m) => progress(m, done.fetch_add(1, Ordering::SeqCst) + 1),
                         Err(_) => failed.store(true, Ordering::SeqCst),

@@ -126,3 +126,17 @@ pub fn steps(dir: &std::path::Path, n: u32) -> Vec<(u8, [i64; 6])> {
         })
         .collect()
 }
+
+/// `armpilot dataset WHAT DIR` (`check`, `info`, ...), run.
+pub fn dataset(what: &str, dir: &std::path::Path) -> std::process::Output {
+    armpilot()
+        .args(["dataset", what])
+        .arg(dir)
+        .output()
+        .unwrap()
+}
+
+/// Episode 0's `episode.json` in the dataset at `dir`, as text.
+pub fn first_episode_json(dir: &std::path::Path) -> String {
+    std::fs::read_to_string(dir.join("episodes/000000/episode.json")).unwrap()
+}

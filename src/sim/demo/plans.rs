@@ -30,7 +30,7 @@ pub(super) struct State {
     /// again after it is the demonstrator's lesson).
     missing: usize,
     /// The last grasp was missed on purpose: the next one starts low, from beside the
-    /// object ([`regrasp_low`]).
+    /// object ([`in_at`] at [`RETRY_Z`]).
     retry_low: bool,
     /// Grasps come in low, at this height, mm ([`grasp_low`]; 0: from the travel height).
     low_mm: f32,
@@ -112,7 +112,9 @@ fn grasp(d: &mut Demonstrator, o: &crate::sim::world::State, z: f32) -> Vec<Move
     let (roll, at) = (d.now.roll, o.at);
     if d.state.retry_low {
         d.state.retry_low = false;
-        return regrasp_low(d, at, z, roll);
+        // from a grasp closed beside the object: open while rising just clear of it, over
+        // it, down — as a person teleoperating corrects a near miss
+        return in_at(d, at, RETRY_Z.max(d.now.tip[2]), z, roll);
     }
     if d.state.miss_mm <= 0.0 {
         if d.state.low_mm > 0.0 {
@@ -151,35 +153,37 @@ fn grasp_low(d: &Demonstrator, o: &crate::sim::world::State, z: f32, roll: f32) 
     };
     let reach = footprint_reach(o, u) + STAND_OFF_MM;
     let near = t[2] < TRAVEL_Z - 10.0 && len <= reach + 10.0;
-    let mut m = if near {
-        vec![Move::To(pose([t[0], t[1]], low, roll, 30.0), slow)]
-    } else {
-        let start = add(o.at, u, reach);
-        vec![
-            lift(d, d.now.open),
-            Move::To(pose(start, TRAVEL_Z, roll, 30.0), fast),
-            Move::To(pose(start, low, roll, 30.0), slow),
-        ]
-    };
-    m.extend([
+    if near {
+        return in_at(d, o.at, low, z, roll);
+    }
+    let start = add(o.at, u, reach);
+    let mut m = vec![
+        lift(d, d.now.open),
+        Move::To(pose(start, TRAVEL_Z, roll, 30.0), fast),
+        Move::To(pose(start, low, roll, 30.0), slow),
         Move::To(pose(o.at, low, roll, 30.0), slow),
-        Move::To(pose(o.at, z, roll, 30.0), slow),
-        Move::Wait(d.style.pause),
-        Move::To(pose(o.at, z, roll, 0.0), slow),
-        Move::Wait(0.2),
-        Move::To(pose(o.at, TRAVEL_Z, roll, 0.0), slow),
-    ]);
+    ];
+    m.extend(close_on(d, o.at, z, roll));
     m
 }
 
-/// From a grasp closed beside the object: open while rising just clear of it, over it,
-/// down, close, lift — as a person teleoperating corrects a near miss.
-fn regrasp_low(d: &Demonstrator, xy: [f32; 2], z: f32, roll: f32) -> Vec<Move> {
+/// From where the gripper is: to height `h` opening, across to over `xy` at that height,
+/// then [`close_on`] down to `z`.
+fn in_at(d: &Demonstrator, xy: [f32; 2], h: f32, z: f32, roll: f32) -> Vec<Move> {
+    let (slow, t) = (d.style.slow, d.now.tip);
+    let mut m = vec![
+        Move::To(pose([t[0], t[1]], h, roll, 30.0), slow),
+        Move::To(pose(xy, h, roll, 30.0), slow),
+    ];
+    m.extend(close_on(d, xy, z, roll));
+    m
+}
+
+/// From over `xy` open: down to `z`, pause, close (the magic grasp takes what is between
+/// the fingers), lift to the travel height.
+fn close_on(d: &Demonstrator, xy: [f32; 2], z: f32, roll: f32) -> [Move; 5] {
     let slow = d.style.slow;
-    let t = d.now.tip;
-    vec![
-        Move::To(pose([t[0], t[1]], RETRY_Z.max(t[2]), roll, 30.0), slow),
-        Move::To(pose(xy, RETRY_Z.max(t[2]), roll, 30.0), slow),
+    [
         Move::To(pose(xy, z, roll, 30.0), slow),
         Move::Wait(d.style.pause),
         Move::To(pose(xy, z, roll, 0.0), slow),
@@ -239,18 +243,14 @@ fn lift(d: &Demonstrator, open: f32) -> Move {
     )
 }
 
-/// Down onto `xy` open, pause, close: the magic grasp takes what is between the fingers.
+/// Up to the travel height, over `xy` opening, then [`close_on`] down to `z`.
 fn grasp_at(d: &Demonstrator, xy: [f32; 2], z: f32, roll: f32) -> Vec<Move> {
-    let (fast, slow) = (d.style.speed, d.style.slow);
-    vec![
+    let mut m = vec![
         lift(d, d.now.open),
-        Move::To(pose(xy, TRAVEL_Z, roll, 30.0), fast),
-        Move::To(pose(xy, z, roll, 30.0), slow),
-        Move::Wait(d.style.pause),
-        Move::To(pose(xy, z, roll, 0.0), slow),
-        Move::Wait(0.2),
-        Move::To(pose(xy, TRAVEL_Z, roll, 0.0), slow),
-    ]
+        Move::To(pose(xy, TRAVEL_Z, roll, 30.0), d.style.speed),
+    ];
+    m.extend(close_on(d, xy, z, roll));
+    m
 }
 
 /// Carry what is held to above `xy`, lower it to `z` and let go, then lift.
