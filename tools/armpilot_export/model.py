@@ -11,173 +11,26 @@ Three parts:
   (inputs h0,c0,h1,c1,h2,c2 -> outputs h0_out..c2_out), so the runtime owns it.
 * ``Generator``: latent -> image, for reconstructions during training. Not exported.
 
-``ArmPilotNet`` bundles them; its ``state_dict()`` (keys ``encoder.*``,
+The encoder and generator live in ``vision.py``, the sizes and options in ``config.py``;
+this module re-exports them. ``ArmPilotNet`` bundles them; its ``state_dict()`` (keys ``encoder.*``,
 ``controller.*``, ``generator.*``) is the checkpoint format ``--checkpoint`` reads.
 """
+
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-TASKS = ["pick_place", "push_plate", "push_box", "close_pliers", "towel_rub"]
-JOINTS = ["base", "shoulder", "elbow", "wrist", "wrist_rotate", "gripper"]
+from .config import JOINTS, TASKS, Config
+from .vision import Encoder, EncoderMean, Generator
 
-
-@dataclass(frozen=True)
-class Config:
-    image_size: int = 128
-    latent_size: int = 256
-    num_tasks: int = len(TASKS)
-    num_joints: int = len(JOINTS)
-    lstm_layers: int = 3
-    lstm_cells: int = 100
-    components: int = 50
-    dropout: float = 0.5
-    conv_channels: tuple = field(default=(16, 32, 64, 128))
-    # The "pose" feature block: where the arm was commanded to be before this tick (every
-    # joint, model units), the same for the tick's six steps. Not in the paper (its
-    # controller sees only the picture); what LeRobot's policies call observation.state.
-    pose_input: bool = False
-    # With pose_input: the mixture means are offsets from the pose of the joint being
-    # predicted (the graph adds it; the bundle contract is unchanged), so predicting "stay"
-    # is the starting point and the network learns the motion.
-    pose_residual: bool = False
-    # With pose_input, how the LSTM sees the pose: (pose - pose_center) * pose_gain, so that
-    # the arm's few hundred microseconds of travel (0.1 model units) weigh like the latent's
-    # unit-scale values; the residual means still start from the raw pose. 0 and 1: as is.
-    pose_center: float = 0.0
-    pose_gain: float = 1.0
-    # With pose_input: the LSTM also sees the last tick's motion, (pose - the previous tick's
-    # pose) * motion_gain (50: 40 us of travel reads 1.0), which the graph computes from a
-    # state tensor of its own ("motion": previous pose, motion, started); zero on the first
-    # tick after a reset. The bundle's features are unchanged.
-    motion_input: bool = False
-    motion_gain: float = 50.0
-    # The paper's autoregressive head: joint j's step sees joint j-1's sampled value (the
-    # prev_joint block). False: the paper's "no autoregressive" ablation, every joint
-    # predicted from one LSTM step per tick. The bundle keeps the per-joint call (the
-    # runtime runs both the same way): the graph advances the LSTM at the tick's first
-    # joint, holds its state for the others and picks joint j's mixture by the joint
-    # one-hot; there is no prev_joint block.
-    autoregressive: bool = True
-    # The crop of the camera frame the training pictures were taken from (x0, y0, x1, y1
-    # fractions; the dataset's image.crop): the bundle's manifest says it, so the runtime
-    # crops the camera's frames the same way. Not part of the network's weights.
-    crop: tuple = (0.0, 0.0, 1.0, 1.0)
-
-    @property
-    def feature_blocks(self) -> list:
-        """The manifest's ``controller.features``, in order."""
-        return (["latent", "task"] + (["pose"] if self.pose_input else [])
-                + (["prev_joint"] if self.autoregressive else []) + ["joint_index"])
-
-    @property
-    def feature_size(self) -> int:
-        # latent, task one-hot, [pose], previously sampled joint value, joint-index one-hot
-        return (self.latent_size + self.num_tasks + (self.num_joints if self.pose_input else 0)
-                + (1 if self.autoregressive else 0) + self.num_joints)
-
-    @property
-    def lstm_input_size(self) -> int:
-        """What the first LSTM layer sees: the features (without the joint one-hot when
-        not autoregressive: one step a tick), plus the motion block."""
-        return (self.feature_size - (0 if self.autoregressive else self.num_joints)
-                + (self.num_joints if self.motion_input else 0))
-
-    @property
-    def head_mixtures(self) -> int:
-        """Mixtures the head predicts per LSTM step: 1, or every joint's (not autoregressive)."""
-        return 1 if self.autoregressive else self.num_joints
-
-    @property
-    def motion_state_size(self) -> int:
-        """The motion state: previous pose, motion (num_joints each) and a started flag."""
-        return 2 * self.num_joints + 1
-
-    @property
-    def conv_out(self) -> int:
-        side = self.image_size // (2 ** len(self.conv_channels))
-        return self.conv_channels[-1] * side * side
-
-
-# --------------------------------------------------------------------------- encoder
-
-
-class Encoder(nn.Module):
-    """conv 4x4/2 3->16 (leaky ReLU 0.2), then 16->32, 32->64, 64->128 each with
-    BatchNorm and leaky ReLU; flatten (128*8*8 = 8192); linear heads to mean / logvar."""
-
-    def __init__(self, cfg: Config = Config()):
-        super().__init__()
-        layers: list[nn.Module] = []
-        cin = 3
-        for i, cout in enumerate(cfg.conv_channels):
-            layers.append(nn.Conv2d(cin, cout, 4, stride=2, padding=1, bias=(i == 0)))
-            if i > 0:
-                layers.append(nn.BatchNorm2d(cout))
-            layers.append(nn.LeakyReLU(0.2))
-            cin = cout
-        self.conv = nn.Sequential(*layers)
-        self.mean = nn.Linear(cfg.conv_out, cfg.latent_size)
-        self.logvar = nn.Linear(cfg.conv_out, cfg.latent_size)
-
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.flatten(self.conv(image), 1)
-        return self.mean(x), self.logvar(x)
-
-    @staticmethod
-    def sample(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
-        """Reparameterised z ~ q(z|x) (training only; the runtime uses the mean)."""
-        return mean + torch.randn_like(mean) * torch.exp(0.5 * logvar)
-
-
-class EncoderMean(nn.Module):
-    """Export wrapper: image -> latent mean only."""
-
-    def __init__(self, encoder: Encoder):
-        super().__init__()
-        self.encoder = encoder
-
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return self.encoder(image)[0]
-
-
-# --------------------------------------------------------------------------- generator
-
-
-class Generator(nn.Module):
-    """VAE-GAN decoder: latent -> 128x128 image in [-1, 1] (mirror of the encoder)."""
-
-    def __init__(self, cfg: Config = Config()):
-        super().__init__()
-        ch = list(cfg.conv_channels)[::-1]  # 128, 64, 32, 16
-        self.side = cfg.image_size // (2 ** len(ch))
-        self.ch0 = ch[0] * 2
-        self.fc = nn.Sequential(
-            nn.Linear(cfg.latent_size, self.ch0 * self.side * self.side, bias=False),
-            nn.BatchNorm1d(self.ch0 * self.side * self.side),
-            nn.ReLU(),
-        )
-        layers: list[nn.Module] = []
-        cin = self.ch0
-        for cout in ch:
-            layers += [
-                nn.ConvTranspose2d(cin, cout, 4, stride=2, padding=1, bias=False),
-                nn.BatchNorm2d(cout),
-                nn.ReLU(),
-            ]
-            cin = cout
-        layers += [nn.Conv2d(cin, 3, 3, padding=1), nn.Tanh()]
-        self.deconv = nn.Sequential(*layers)
-
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
-        x = self.fc(z).view(z.shape[0], self.ch0, self.side, self.side)
-        return self.deconv(x)
+# the tools import the networks and their config from here
+__all__ = ["TASKS", "JOINTS", "Config", "Encoder", "EncoderMean", "Generator", "LayerNormLSTMCell",
+           "Controller", "ArmPilotNet", "init_seeded"]
 
 
 # --------------------------------------------------------------------------- controller

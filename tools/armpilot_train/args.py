@@ -35,6 +35,8 @@ PRESETS = {
 # The controller's config fields, with what a checkpoint written before them means.
 CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
                 "motion_input": False, "motion_gain": 50.0, "autoregressive": True}
+# The encoder's options a checkpoint from before them lacks (its encoder had none).
+ENC_DEFAULTS = {"coord_conv": False, "keypoints": 0}
 
 
 def data_crop(path: str) -> tuple:
@@ -129,6 +131,12 @@ def parse(argv=None) -> argparse.Namespace:
                    help="the VAE-GAN stage: a training-only head reads the demonstrator's pose "
                         "--where-seconds later from each training picture's latent, W x its L1 "
                         "(units of 40 us) added to the encoder's loss (where.py). 0: off")
+    p.add_argument("--coord-conv", action="store_true",
+                   help="the encoder's first convolution also sees each pixel's x and y (CoordConv; "
+                        "constants in the graph: the bundle still takes the picture alone)")
+    p.add_argument("--keypoints", type=int, default=0, metavar="K",
+                   help="the latent's last 2K values are K spatial-softmax keypoints (the expected "
+                        "x, y of K maps of the encoder's second stage). 0: none; at most 64")
     p.add_argument("--where-seconds", default="2,4,8", metavar="S1,S2",
                    help="with --where-weight: the horizons, seconds")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
@@ -275,6 +283,12 @@ def parse(argv=None) -> argparse.Namespace:
                          "expected one or more horizons of more than 0, at most 60 s")
     if not (0.0 <= a.where_weight <= 100.0):
         raise SystemExit(f"--where-weight {a.where_weight}: expected 0..=100")
+    if not (0 <= a.keypoints <= 64):
+        raise SystemExit(f"--keypoints {a.keypoints}: expected 0..=64")
+    if (a.coord_conv or a.keypoints) and (a.init_bundle or a.init_from) and not a.encoder_from:
+        raise SystemExit("--coord-conv and --keypoints shape a new encoder (the VAE-GAN stage): a run "
+                         "from --init-bundle or --init-from keeps the encoder it starts from; to move a "
+                         "controller onto such an encoder, --encoder-from its state.pt (which carries them)")
     if (a.motion_input or a.pose_gain != 1.0) and not a.pose_input:
         raise SystemExit("--motion-input and --pose-gain need --pose-input")
     if not (0.0 < a.pose_gain <= 100.0):
@@ -282,6 +296,8 @@ def parse(argv=None) -> argparse.Namespace:
     cfg = Config(conv_channels=tuple(pr["conv"]), pose_input=a.pose_input, pose_residual=a.pose_residual,
                  pose_center=0.75 if a.pose_gain != 1.0 else 0.0, pose_gain=a.pose_gain,
                  motion_input=a.motion_input, dropout=a.dropout,
-                 autoregressive=not a.no_autoregressive, crop=data_crop(a.data[0]))
+                 autoregressive=not a.no_autoregressive, crop=data_crop(a.data[0]),
+                 coord_conv=a.coord_conv and not a.encoder_from,
+                 keypoints=0 if a.encoder_from else a.keypoints)
     a.pr, a.cfg, a.mu_scale, a.floor = pr, cfg, mu_scale, floor
     return a

@@ -16,7 +16,7 @@ from dataclasses import asdict
 
 import torch
 
-from .args import CTL_DEFAULTS, WHOLE
+from .args import CTL_DEFAULTS, ENC_DEFAULTS, WHOLE
 from .batches import widen_for_pose
 from .util import log
 
@@ -26,7 +26,7 @@ def start(a, net, disc, opts: dict, mu_scale: float, dev) -> dict:
     ``a.init_from``; returns the run's new state."""
     cfg = net.cfg
     s = torch.load(a.init_from, map_location=dev, weights_only=False)
-    theirs = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
+    theirs = {**CTL_DEFAULTS, **ENC_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
     theirs["crop"] = tuple(theirs["crop"])
     mine = asdict(cfg)
     if theirs["crop"] != cfg.crop:

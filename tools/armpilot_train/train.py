@@ -55,17 +55,17 @@ import shutil
 import sys
 import time
 from types import SimpleNamespace
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_export.export import export_bundle  # noqa: E402
-from armpilot_export.model import ArmPilotNet, init_seeded  # noqa: E402
+from armpilot_export.model import ArmPilotNet, Encoder, init_seeded  # noqa: E402
 
 from . import data  # noqa: E402
-from .args import CTL_DEFAULTS, STAGES, WHOLE, parse  # noqa: E402
+from .args import CTL_DEFAULTS, ENC_DEFAULTS, STAGES, WHOLE, parse  # noqa: E402
 from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
@@ -101,9 +101,17 @@ def main(argv=None) -> None:
         opt_a = torch.optim.Adam(fut.parameters(), lr=pr["lr"])
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     where_saved = None
+    if a.resume and os.path.exists(ckpt):  # a moved encoder (--encoder-from) kept its own options
+        saved = torch.load(ckpt, map_location="cpu", weights_only=False)
+        opts = transplant.encoder_options(saved.get("config"))
+        if "transplant" in saved.get("run", {}) and opts != transplant.encoder_options(asdict(cfg)):
+            cfg = a.cfg = replace(cfg, **opts)
+            net.encoder = Encoder(cfg).to(dev)
+            net.cfg = cfg
+            opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
-        saved = {**CTL_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
+        saved = {**CTL_DEFAULTS, **ENC_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
         saved["crop"] = tuple(saved["crop"])
         if saved["crop"] != cfg.crop:
             raise SystemExit(f"--resume: {ckpt} was trained on pictures cropped to {list(saved['crop'])}, "
@@ -196,6 +204,9 @@ def main(argv=None) -> None:
     if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
         transplant.start(a, net, split, frames, st, dev, lambda paths: data.load(
             paths, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons))
+        if net.cfg != cfg:  # an encoder of other options (--coord-conv, --keypoints) came with it
+            cfg = a.cfg = net.cfg
+            opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
         checkpoint()
     rng = np.random.default_rng(a.seed + st["images"] + 1000 * st["epoch"])
     bce = torch.nn.BCEWithLogitsLoss()

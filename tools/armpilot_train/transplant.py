@@ -36,10 +36,12 @@ import os
 import numpy as np
 import torch
 
+from dataclasses import replace
+
 from armpilot_export.model import ArmPilotNet
 
 from . import from_bundle
-from .args import WHOLE, data_crop
+from .args import ENC_DEFAULTS, WHOLE, data_crop
 from .batches import batch_of
 from .util import Frames, aligned_latents, encode_episode, episode_key, log, save
 
@@ -114,6 +116,11 @@ def twin_frames(paths, split, crop: tuple, load):
     return Frames(other)
 
 
+def encoder_options(config: dict | None) -> dict:
+    """The encoder options (``ENC_DEFAULTS``' keys) a checkpoint's saved config gives."""
+    return {k: (config or {}).get(k, v) for k, v in ENC_DEFAULTS.items()}
+
+
 def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int = 4096,
         twin=None) -> dict:
     """Move ``net`` (filled from a bundle) onto the encoder of the checkpoint ``state_path``
@@ -129,7 +136,9 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
                          f"{list(crop)}, --data's are cropped to {list(net.cfg.crop)}")
     enc = {k[len("encoder."):]: v for k, v in model.items() if k.startswith("encoder.")}
     gen = {k[len("generator."):]: v for k, v in model.items() if k.startswith("generator.")}
-    new = type(net.encoder)(net.cfg).to(dev)
+    # the encoder's own options (--coord-conv, --keypoints) come with it
+    cfg = replace(net.cfg, **encoder_options(saved.get("config")))
+    new = type(net.encoder)(cfg).to(dev)
     try:
         new.load_state_dict(enc)
         if gen:
@@ -152,7 +161,10 @@ def run(net: ArmPilotNet, state_path: str, frames, seed: int, dev, pictures: int
         for cell in net.controller.cells:
             w = cell.linear.weight
             w[:, :lat] = w[:, :lat] @ mt
-    net.encoder.load_state_dict(new.state_dict())
+    if cfg == net.cfg:
+        net.encoder.load_state_dict(new.state_dict())
+    else:  # another kind of encoder: the module itself (the caller rebinds its optimiser)
+        net.encoder, net.cfg = new, cfg
     return {"encoder_from": state_path, "pictures": len(pairs), "r2": r2, "twin": twin is not None,
             "vaegan_images": saved.get("run", {}).get("images")}
 

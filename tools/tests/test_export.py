@@ -45,6 +45,7 @@ SCHEMA = {
 ALLOWED_OPS = {
     "Conv", "LeakyRelu", "Flatten", "Reshape", "Gemm", "MatMul", "Add", "Mul", "Sigmoid",
     "Tanh", "Concat", "Slice", "Split", "LayerNormalization", "Constant", "Identity",
+    "Softmax",  # the keypoint encoder's (--keypoints)
 }
 
 

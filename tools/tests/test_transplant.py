@@ -178,3 +178,41 @@ def test_onto_an_encoder_of_cropped_pictures_through_a_twin_recording(runs, tmp_
         main(["--data", cropped, "--out", str(tmp_path / "u"), "--init-from", str(root / "run1" / "state.pt"),
               "--ctl-epochs", "0"] + MODEL)
     assert "its VAE-GAN learnt pictures cropped to [0.0, 0.0, 1.0, 1.0]" in str(e.value)
+
+
+def test_onto_an_encoder_with_coordinates_and_keypoints_whose_options_come_with_it(runs, tmp_path):
+    """A VAE-GAN of ``--coord-conv --keypoints 4``; the bundle's controller moved onto it
+    without those flags (its state.pt carries them), stopped after the latents and resumed:
+    the moved run saves and exports that encoder, which `armpilot check` accepts."""
+    data, root = runs
+    src = str(root / "run0" / "bundle")
+    with pytest.raises(SystemExit) as e:  # the flags shape a new encoder; a bundle has its own
+        main(["--data", data, "--out", str(tmp_path / "x"), "--init-bundle", src, "--keypoints", "4"] + MODEL)
+    assert "--keypoints" in str(e.value) and "--encoder-from" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(["--data", data, "--out", str(tmp_path / "y"), "--keypoints", "65"] + MODEL)
+    assert "--keypoints 65: expected 0..=64" in str(e.value)
+    vg = str(tmp_path / "vg")
+    with pytest.raises(SystemExit) as e:
+        main(["--data", data, "--out", vg, "--seed", "2", "--coord-conv", "--keypoints", "4",
+              "--stop-after", "vaegan"] + MODEL)
+    assert e.value.code == 0
+    cfg = torch.load(os.path.join(vg, "state.pt"), weights_only=False)["config"]
+    assert cfg["coord_conv"] and cfg["keypoints"] == 4
+    moved = str(tmp_path / "moved")
+    args = ["--data", data, "--out", moved, "--init-bundle", src, "--encoder-from",
+            os.path.join(vg, "state.pt"), "--ctl-epochs", "1"] + MODEL
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--stop-after", "latents"])
+    assert e.value.code == 0
+    main(["--data", data, "--out", moved, "--resume", "--ctl-epochs", "1"] + MODEL)
+    s = torch.load(os.path.join(moved, "state.pt"), weights_only=False)
+    assert s["config"]["coord_conv"] and s["config"]["keypoints"] == 4 and s["run"]["epoch"] == 1
+    assert s["model"]["encoder.kp.weight"].shape[0] == 4
+    vg_w = torch.load(os.path.join(vg, "state.pt"), weights_only=False)["model"]["encoder.kp.weight"]
+    assert torch.equal(s["model"]["encoder.kp.weight"], vg_w)  # the controller trained, not the encoder
+    import onnx
+    g = onnx.load(os.path.join(moved, "bundle", "encoder.onnx"))
+    assert "Softmax" in {n.op_type for n in g.graph.node}
+    r = subprocess.run([BIN, "check", os.path.join(moved, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
