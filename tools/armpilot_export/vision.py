@@ -19,7 +19,12 @@ KP_START_SHARPNESS = 10.0  # the keypoints' softmax temperature at initialisatio
 
 class Encoder(nn.Module):
     """conv 4x4/2 3->16 (leaky ReLU 0.2), then 16->32, 32->64, 64->128 each with
-    BatchNorm and leaky ReLU; flatten (128*8*8 = 8192); linear heads to mean / logvar."""
+    BatchNorm and leaky ReLU; flatten (128*8*8 = 8192); linear heads to mean / logvar.
+
+    ``cfg.coord_conv``: the first convolution reads 5 channels, the picture's and each
+    pixel's x, y (a constant buffer, not in the state). ``cfg.keypoints`` K: the second
+    stage's maps also go through ``expected_xy``, and the mean is the head's
+    ``latent_size - 2K`` values followed by those 2K."""
 
     def __init__(self, cfg: Config = Config()):
         super().__init__()

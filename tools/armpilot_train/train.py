@@ -101,16 +101,14 @@ def main(argv=None) -> None:
         opt_a = torch.optim.Adam(fut.parameters(), lr=pr["lr"])
     st = {"stage": "vaegan", "images": 0, "epoch": 0, "history": [], "seconds": {}}
     where_saved = None
-    if a.resume and os.path.exists(ckpt):  # a moved encoder (--encoder-from) kept its own options
-        saved = torch.load(ckpt, map_location="cpu", weights_only=False)
-        opts = transplant.encoder_options(saved.get("config"))
-        if "transplant" in saved.get("run", {}) and opts != transplant.encoder_options(asdict(cfg)):
-            cfg = a.cfg = replace(cfg, **opts)
-            net.encoder = Encoder(cfg).to(dev)
-            net.cfg = cfg
-            opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
     if a.resume and os.path.exists(ckpt):
         s = torch.load(ckpt, map_location=dev, weights_only=False)
+        opts = transplant.encoder_options(s.get("config"))
+        if "transplant" in s.get("run", {}) and opts != transplant.encoder_options(asdict(cfg)):
+            # a moved encoder (--encoder-from) keeps its own options (--coord-conv, --keypoints)
+            cfg = a.cfg = net.cfg = replace(cfg, **opts)
+            net.encoder = Encoder(cfg).to(dev)
+            opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
         saved = {**CTL_DEFAULTS, **ENC_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
         saved["crop"] = tuple(saved["crop"])
         if saved["crop"] != cfg.crop:
