@@ -9,7 +9,6 @@ See tools/README.md for the bundle and golden-vector format.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import os
 import sys
 import warnings
@@ -22,49 +21,12 @@ from PIL import Image
 import torch
 
 from .hoist import CONTEXT_FILE, CONTEXT_NAME, ContextGraph, HoistedStep, OrtController, cfg_mask, context_size
-from .model import JOINTS, TASKS, ArmPilotNet, Config, EncoderMean, init_seeded
+from .model import ArmPilotNet, Config, EncoderMean, init_seeded
 from .preprocess import network_input
-
-OPSET = 17
-IMAGE_MEAN = (0.5, 0.5, 0.5)
-IMAGE_STD = (0.5, 0.5, 0.5)
-GOLDEN_TOLERANCE = 1e-4  # relative above 1: times the largest latent value (Golden.tolerance)
-PARITY_LIMIT = 1e-5  # torch vs onnxruntime, checked at export time (relative above 1, as the golden tolerance)
-ROLLOUT_TICKS = 4
-ROLLOUT_TASK = 1
-STEP_CASES = 4
-# model value y -> servo pulse: pulse = offset + scale * y (roboinstruct-2 conventions)
-PULSE = {name: (0.0, 2000.0) for name in JOINTS}
-PULSE["gripper"] = (2400.0, -1400.0)
-
-ENCODER_FILE = "encoder.onnx"
-CONTROLLER_FILE = "controller.onnx"
-GOLDEN_FILE = "golden.bin"
-RAW_IMAGE_FILE = "golden_raw.png"  # format 2: an 8-bit frame checked through our preprocessing
-RAW_SCALE = 2  # the raw frame is RAW_SCALE x the network input: an exact box average
-FORMAT_VERSION = 3  # 3: the context graph (hoist.py); 2: one step graph, still written on request
-MANIFEST_FILE = "manifest.toml"
-
-
-def state_specs(cfg: Config) -> list[tuple[str, str, int]]:
-    """(input, output, size) of each controller state tensor, in graph order: h and c of
-    every layer, then (``motion_input``) the motion state."""
-    out = []
-    for k in range(cfg.lstm_layers):
-        out += [(f"h{k}", f"h{k}_out", cfg.lstm_cells), (f"c{k}", f"c{k}_out", cfg.lstm_cells)]
-    if cfg.motion_input:
-        out.append(("motion", "motion_out", cfg.motion_state_size))
-    return out
-
-
-def state_names(cfg: Config) -> list[tuple[str, str]]:
-    """(input, output) names of the controller state, in graph order."""
-    return [(i, o) for i, o, _ in state_specs(cfg)]
-
-
-def zero_states(cfg: Config) -> list[np.ndarray]:
-    return [np.zeros((1, n), np.float32) for _, _, n in state_specs(cfg)]
-
+from .contract import (CONTROLLER_FILE, ENCODER_FILE, FORMAT_VERSION, GOLDEN_FILE, GOLDEN_TOLERANCE,
+                       IMAGE_MEAN, IMAGE_STD, MANIFEST_FILE, OPSET, PARITY_LIMIT, RAW_IMAGE_FILE, RAW_SCALE,
+                       ROLLOUT_TASK, ROLLOUT_TICKS, STEP_CASES, state_names, state_specs, zero_states)
+from .manifest import manifest_text, sha256
 
 # --------------------------------------------------------------------------- model
 
@@ -320,101 +282,6 @@ def make_golden(net: ArmPilotNet, enc: ort.InferenceSession, ctl: OrtController,
     for name, o in zip(["mu", "sigma_raw", "alpha_logits"], outs[:3]):
         gold.add(f"raw.0.{name}", o)
     return gold, errs, min_gap, raw
-
-
-# --------------------------------------------------------------------------- manifest
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def toml_str(s: str) -> str:
-    """A TOML basic string: backslashes, quotes and control characters escaped."""
-    out = s.replace("\\", "\\\\").replace('"', '\\"')
-    return '"' + "".join(c if c >= " " and c != "\x7f" else f"\\u{ord(c):04x}" for c in out) + '"'
-
-
-def toml_floats(xs) -> str:
-    return "[" + ", ".join(repr(float(x)) for x in xs) + "]"
-
-
-def manifest_text(cfg: Config, info: dict, files: dict, gold: Golden, version: int = FORMAT_VERSION) -> str:
-    L = []
-    L.append("# armpilot model bundle, written by tools/armpilot_export (do not edit by hand:")
-    L.append("# the sha256 entries in [files] cover every other file of the bundle).")
-    L.append(f"format_version = {version}")
-    L.append("tasks = [" + ", ".join(toml_str(t) for t in TASKS) + "]")
-    L.append("")
-    L.append("[model]")
-    L.append(f"name = {toml_str(info['name'])}")
-    L.append(f"version = {toml_str(info['version'])}")
-    L.append(f"description = {toml_str(info['description'])}")
-    L.append("")
-    L.append("[image]")
-    L.append(f"width = {cfg.image_size}")
-    L.append(f"height = {cfg.image_size}")
-    L.append('channel_order = "rgb"')
-    L.append('layout = "nchw"')
-    L.append(f"mean = {toml_floats(IMAGE_MEAN)}  # value = (pixel/255 - mean)/std")
-    L.append(f"std = {toml_floats(IMAGE_STD)}")
-    L.append(f"crop = {toml_floats(cfg.crop)}  # fractions x0, y0, x1, y1 of the raw frame (the training pictures')")
-    L.append("")
-    L.append("[encoder]")
-    L.append(f'file = "{ENCODER_FILE}"')
-    L.append('input = "image"')
-    L.append('output = "mean"')
-    L.append(f"latent_size = {cfg.latent_size}")
-    L.append("")
-    L.append("[controller]")
-    L.append(f'file = "{CONTROLLER_FILE}"')
-    L.append('features_input = "features"')
-    L.append("features = [" + ", ".join(f'"{b}"' for b in cfg.feature_blocks) + "]")
-    if not cfg.autoregressive:
-        L.append("autoregressive = false  # every joint from one LSTM step a tick (no prev_joint)")
-    L.append('mu = "mu"')
-    L.append('sigma = "sigma_raw"')
-    L.append('alpha = "alpha_logits"')
-    L.append("state = [")
-    for i, o, n in state_specs(cfg):
-        L.append(f'  {{ input = "{i}", output = "{o}", size = {n} }},')
-    L.append("]")
-    if version >= 3:
-        L.append("")
-        L.append("[controller.context]  # run once a tick: the latent's share of the LSTM's input products")
-        L.append(f'file = "{CONTEXT_FILE}"')
-        L.append(f'output = "{CONTEXT_NAME}"  # also the step graph\'s input, after features')
-        L.append(f"size = {context_size(cfg)}")
-    L.append("")
-    L.append("[mdn]")
-    L.append(f"components = {cfg.components}")
-    L.append('sigma_activation = "exp"')
-    L.append(f"default_bias = {float(info.get('bias', 1.0))!r}")
-    L.append("")
-    L.append("[control]")
-    L.append("rate_hz = 4.0")
-    for name in JOINTS:
-        off, scale = PULSE[name]
-        L.append("")
-        L.append("[[joints]]")
-        L.append(f'name = "{name}"')
-        L.append(f"pulse_offset = {off!r}")
-        L.append(f"pulse_scale = {scale!r}")
-    L.append("")
-    L.append("[files]")
-    for fname, h in files.items():
-        L.append(f'"{fname}" = "{h}"')
-    L.append("")
-    L.append("[golden]")
-    L.append(f'file = "{GOLDEN_FILE}"')
-    L.append(f"tolerance = {gold.tolerance()!r}")
-    L.append(f'raw_image = "{RAW_IMAGE_FILE}"  # raw.0.*: this frame through the runtime\'s preprocessing')
-    L.append(f"raw_task = {ROLLOUT_TASK}")
-    L.append("tensors = [")
-    for name, off, shape in gold.tensors:
-        L.append(f'  {{ name = "{name}", offset = {off}, shape = [{", ".join(map(str, shape))}] }},')
-    L.append("]")
-    return "\n".join(L) + "\n"
 
 
 # --------------------------------------------------------------------------- main
