@@ -140,3 +140,25 @@ pub fn dataset(what: &str, dir: &std::path::Path) -> std::process::Output {
 pub fn first_episode_json(dir: &std::path::Path) -> String {
     std::fs::read_to_string(dir.join("episodes/000000/episode.json")).unwrap()
 }
+
+/// `armpilot record --sim --out OUT` with `args` after, not yet run.
+pub fn record_sim(out: &std::path::Path, args: &[&str]) -> Command {
+    let mut c = armpilot();
+    c.args(["record", "--sim", "--out"]).arg(out).args(args);
+    c
+}
+
+/// Every episode's steps.csv and frames.mjpg under a dataset, by name, in order.
+pub fn episode_files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for n in 0.. {
+        let e = dir.join(format!("episodes/{n:06}"));
+        if !e.exists() {
+            break;
+        }
+        for f in ["steps.csv", "frames.mjpg"] {
+            out.push((format!("{n:06}/{f}"), std::fs::read(e.join(f)).unwrap()));
+        }
+    }
+    out
+}
