@@ -327,3 +327,72 @@ fn record_sim_low_approach_handed_back_low_beside_the_wrap_comes_in_from_there()
         top[1]
     );
 }
+
+/// `episode.json`'s `objects`, as (kind, place in mm).
+fn places(dir: &Path) -> Vec<(String, [f32; 2])> {
+    let v: serde_json::Value = serde_json::from_str(&common::first_episode_json(dir)).unwrap();
+    let objects = v["objects"]
+        .as_array()
+        .expect("objects in a simulated episode");
+    objects
+        .iter()
+        .map(|o| {
+            let at = |k: usize| o["at_mm"][k].as_f64().expect("at_mm: two numbers") as f32;
+            (o["kind"].as_str().unwrap().to_string(), [at(0), at(1)])
+        })
+        .collect()
+}
+
+#[test]
+fn record_sim_says_where_the_objects_stood_where_the_demonstrator_then_grasps_and_pushes() {
+    // T1: the wrap and the plate; the demonstrator's first close is on the wrap's place.
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("t1");
+    ok(record(&d, "1", &[]));
+    let p = places(&d);
+    let kinds: Vec<&str> = p.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(kinds, ["wrap", "plate"]);
+    let m = ArmModel::new(&sim_board_config().unwrap().arm);
+    let r = rows(&d);
+    let (shut, _) = first_close_after(&r, 0).expect("a grasp");
+    let t = tip(&m, r[shut].1);
+    let from = |at: [f32; 2]| (t[0] - at[0]).hypot(t[1] - at[1]);
+    assert!(
+        from(p[0].1) < 15.0,
+        "closed {:.0} mm from the wrap's recorded place",
+        from(p[0].1)
+    );
+    assert!(from(p[1].1) > 100.0, "not at the plate's");
+    // T2: the plate, then the circle of tape it is pushed into; the episode ends with the
+    // plate there (the judge's success), so the last pose is near the tape, not the start.
+    let d = tmp.path().join("t2");
+    ok(record(&d, "2", &[]));
+    let p = places(&d);
+    let kinds: Vec<&str> = p.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(kinds, ["plate", "tape-circle"]);
+    assert!(
+        common::first_episode_json(&d).contains("\"success\""),
+        "the push succeeded"
+    );
+    let (plate, tape) = (p[0].1, p[1].1);
+    assert!(
+        (plate[0] - tape[0]).hypot(plate[1] - tape[1]) > 30.0,
+        "apart at the start"
+    );
+}
+
+#[test]
+fn an_episode_json_without_objects_still_checks() {
+    // Datasets recorded before the field, and the robot's (where nothing measures it, the
+    // field is left out: src/record/robot/tests.rs), read and check.
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("d");
+    ok(record(&d, "3", &[]));
+    let path = d.join("episodes/000000/episode.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v.as_object_mut().unwrap().remove("objects");
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    let s = ok(common::dataset("check", &d));
+    assert!(s.contains("every step ok"), "{s}");
+}

@@ -172,6 +172,30 @@ fn check_episode(ds: &Dataset, n: u32) -> Result<EpisodeData, DatasetError> {
             ),
         ));
     }
+    for (k, o) in em.objects.iter().enumerate() {
+        if !super::OBJECT_KINDS.contains(&o.kind.as_str()) {
+            return Err(invalid(
+                &dir,
+                0,
+                format!(
+                    "episode.json objects[{k}].kind {:?}: expected one of {}",
+                    o.kind,
+                    super::OBJECT_KINDS.join(", ")
+                ),
+            ));
+        }
+        if !o.at_mm.iter().chain([&o.yaw_deg]).all(|v| v.abs() < 1e4) {
+            return Err(invalid(
+                &dir,
+                0,
+                format!(
+                    "episode.json objects[{k}] at_mm {:?}, yaw_deg {}: expected mm and degrees \
+                     on a table (each below 10,000 in size)",
+                    o.at_mm, o.yaw_deg
+                ),
+            ));
+        }
+    }
     if em.steps as usize != ep.steps.len() || ep.steps.is_empty() {
         return Err(invalid(
             &dir,

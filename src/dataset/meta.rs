@@ -295,4 +295,35 @@ pub struct EpisodeMeta {
     pub seed: Option<u64>,
     /// When recording started, seconds since the Unix epoch (wall clock, for people).
     pub started_unix_s: f64,
+    /// Where each object stood when the episode started, then the tape marks the task
+    /// aims at (the simulator's trials; empty, and left out of the file, on the robot,
+    /// where nothing measures it). What a training-only head or a probe can be scored
+    /// against: the pictures should say it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub objects: Vec<ObjectPlace>,
+}
+
+/// The kinds an [`ObjectPlace`] may name (`dataset check` refuses others).
+pub const OBJECT_KINDS: [&str; 7] = [
+    "wrap",
+    "plate",
+    "block",
+    "towel",
+    "pliers",
+    "tape-circle",
+    "tape-rect",
+];
+
+/// One object's place on the table at an episode's start, in the arm's frame (the base
+/// at the origin, `x` straight ahead, `y` to the left, mm).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectPlace {
+    /// What it is: `wrap`, `plate`, `block`, `towel`, `pliers`, or a tape mark on the
+    /// table, `tape-circle` or `tape-rect`.
+    pub kind: String,
+    /// Its centre (the pliers: their hinge), mm.
+    pub at_mm: [f32; 2],
+    /// Its rotation about the vertical, degrees, counter-clockwise from `x`.
+    pub yaw_deg: f32,
 }

@@ -46,7 +46,7 @@ mod meta;
 mod writer;
 
 pub use check::{DatasetInfo, EpisodeData, StepRow, TaskInfo, check, info, read_episode};
-pub use meta::{EpisodeMeta, ImageMeta, JointMeta, Meta, Outcome};
+pub use meta::{EpisodeMeta, ImageMeta, JointMeta, Meta, OBJECT_KINDS, ObjectPlace, Outcome};
 pub use writer::{EpisodeWriter, Step};
 
 use std::fs::File;

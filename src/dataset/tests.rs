@@ -260,6 +260,53 @@ fn check_names_the_episode_and_step_of_the_first_problem() {
 }
 
 #[test]
+fn objects_read_back_and_a_kind_or_place_that_is_not_one_is_refused_by_name() {
+    let place = |kind: &str, at_mm, yaw_deg| ObjectPlace {
+        kind: kind.into(),
+        at_mm,
+        yaw_deg,
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = Dataset::create_or_append(tmp.path(), meta()).unwrap();
+    let mut w = ds.begin(0, 1, "test", Some(9)).unwrap();
+    let places = vec![
+        place("wrap", [210.5, -80.25], 33.0),
+        place("tape-circle", [150.0, 200.0], 0.0),
+    ];
+    w.set_objects(places.clone());
+    let rgb = picture(0);
+    w.push(&Step {
+        t: Duration::ZERO,
+        pulses: &[1000, 2000],
+        rgb: &rgb,
+        flags: 0,
+    })
+    .unwrap();
+    let m = w.finish(Outcome::Success).unwrap();
+    assert_eq!(m.objects, places);
+    let ep = read_episode(ds.meta(), &ds.episode_dir(0)).unwrap();
+    assert_eq!(ep.meta.objects, places);
+    check(tmp.path()).unwrap();
+    let json = ds.episode_dir(0).join("episode.json");
+    let text = std::fs::read_to_string(&json).unwrap();
+    for (from, to, want) in [
+        (
+            "\"tape-circle\"",
+            "\"robot\"",
+            "objects[1].kind \"robot\": expected one of wrap, plate",
+        ),
+        ("210.5", "1e9", "objects[0] at_mm [1000000000.0, -80.25]"),
+    ] {
+        std::fs::write(&json, text.replacen(from, to, 1)).unwrap();
+        let e = check(tmp.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("episodes/000000") && e.contains(want),
+            "{want}: {e}"
+        );
+    }
+}
+
+#[test]
 fn a_bad_dataset_json_names_the_field() {
     let tmp = tempfile::tempdir().unwrap();
     let mut m = meta();

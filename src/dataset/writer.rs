@@ -35,6 +35,7 @@ pub struct EpisodeWriter {
     index: u32,
     source: String,
     seed: Option<u64>,
+    objects: Vec<super::ObjectPlace>,
     started: SystemTime,
     csv: BufWriter<File>,
     frames: BufWriter<File>,
@@ -104,6 +105,7 @@ impl EpisodeWriter {
             index,
             source: source.to_string(),
             seed,
+            objects: Vec::new(),
             started: SystemTime::now(),
             csv,
             frames,
@@ -115,6 +117,12 @@ impl EpisodeWriter {
             bytes: header.len() as u64,
             done: false,
         })
+    }
+
+    /// Say where the objects stood at the start (`episode.json`'s `objects`; the
+    /// simulator's recordings). Called before [`finish`](Self::finish), at any step.
+    pub fn set_objects(&mut self, objects: Vec<super::ObjectPlace>) {
+        self.objects = objects;
     }
 
     /// Steps written so far.
@@ -243,6 +251,7 @@ impl EpisodeWriter {
                 .started
                 .duration_since(SystemTime::UNIX_EPOCH)
                 .map_or(0.0, |d| d.as_secs_f64()),
+            objects: std::mem::take(&mut self.objects),
         };
         let text = serde_json::to_string_pretty(&meta).expect("episode metadata serialises");
         write_atomic(&self.tmp.join("episode.json"), text.as_bytes())?;

@@ -7,16 +7,17 @@
 //! the command, as the robot's loop sees it) is preprocessed and stored with the
 //! commanded pulses. The episode ends as `eval` ends it (the task's test held for
 //! [`crate::eval::episode::SETTLE`], or the time limit) and is marked with the judge's
-//! outcome. Episode `k` of the plan gets number `first + k` whatever the thread count, so
-//! a dataset recorded from a seed is the same on any machine.
+//! outcome, and its `episode.json` says where the trial's objects and tape marks stood at
+//! the start (`objects`). Episode `k` of the plan gets number `first + k` whatever the
+//! thread count, so a dataset recorded from a seed is the same on any machine.
 
 use super::{RecordError, image_spec};
 use crate::board::BoardConfig;
-use crate::dataset::{Dataset, EpisodeMeta, Outcome, Step, flags};
+use crate::dataset::{Dataset, EpisodeMeta, ObjectPlace, Outcome, Step, flags};
 use crate::eval::episode::TakeoverHow;
 use crate::eval::{Episode, Policy, episode_seed};
 use crate::model::image::Preprocessor;
-use crate::sim::task::Task;
+use crate::sim::task::{Mark, Setup, Task};
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -109,6 +110,7 @@ pub fn record_episode(
     let mut pre = Preprocessor::new(&spec, None, board.camera.width, board.camera.height)?;
     let mut rgb = vec![0u8; pre.output_len()];
     let mut w = ds.begin(index, task.number() as u8, &source, Some(seed))?;
+    w.set_objects(places(ep.setup()));
     loop {
         let t = ep.elapsed();
         let s = ep.step()?;
@@ -136,6 +138,25 @@ pub fn record_episode(
             return Ok(w.finish(outcome)?);
         }
     }
+}
+
+/// Where the trial's objects stand at its start, then its tape marks (the targets), as
+/// `episode.json` says it.
+fn places(setup: &Setup) -> Vec<ObjectPlace> {
+    let place = |kind: &str, at_mm, yaw: f32| ObjectPlace {
+        kind: kind.into(),
+        at_mm,
+        yaw_deg: yaw.to_degrees(),
+    };
+    let objects = setup
+        .objects
+        .iter()
+        .map(|o| place(o.kind.name(), o.at, o.yaw));
+    let marks = setup.marks.iter().map(|m| match *m {
+        Mark::Circle { at, .. } => place("tape-circle", at, 0.0),
+        Mark::Rect { at, yaw, .. } => place("tape-rect", at, yaw),
+    });
+    objects.chain(marks).collect()
 }
 
 /// Record `plan` into `ds`, numbering from the dataset's next episode; `progress` is

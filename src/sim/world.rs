@@ -86,6 +86,16 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// Its name, as datasets write it: `wrap`, `plate`, `block`, `towel`, `pliers`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Kind::Wrap { .. } => "wrap",
+            Kind::Plate { .. } => "plate",
+            Kind::Block { .. } => "block",
+            Kind::Towel { .. } => "towel",
+            Kind::Pliers => "pliers",
+        }
+    }
     /// The object's height above the table, mm.
     pub fn height(&self) -> f32 {
         match *self {

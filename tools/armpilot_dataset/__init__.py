@@ -65,6 +65,14 @@ class Episode:
     def __len__(self):
         return len(self.step)
 
+    @property
+    def objects(self):
+        """Where each object, then each tape mark, stood at the episode's start: dicts with
+        ``kind`` (``wrap``, ``plate``, ``block``, ``towel``, ``pliers``, ``tape-circle``,
+        ``tape-rect``), ``at_mm`` [x, y] in the arm's frame and ``yaw_deg``. The simulator's
+        episodes only; [] for the robot's and for datasets recorded before the field."""
+        return self.meta.get("objects", [])
+
     def jpeg(self, i):
         a = int(self.frame_offset[i])
         return self._frames[a:a + int(self.frame_len[i])]

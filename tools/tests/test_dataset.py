@@ -10,6 +10,7 @@ Only numpy and Pillow (and the standard library) are used.
 """
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -21,6 +22,7 @@ from armpilot_dataset import FLAG_START, Dataset  # noqa: E402
 
 DATASET = os.environ.get("ARMPILOT_DATASET")
 BIN = os.environ.get("ARMPILOT_BIN")
+KINDS = {"wrap", "plate", "block", "towel", "pliers", "tape-circle", "tape-rect"}
 
 
 def _need():
@@ -61,6 +63,11 @@ def test_metadata_and_every_episode_read():
         imgs = ep.images()
         assert imgs.shape == (n, h, w, 3) and imgs.dtype == np.uint8
         assert imgs.std() > 5, "pictures are not blank"
+        if ep.meta["source"].startswith("sim-"):
+            # the simulator says where things stood: known kinds, on the table in front
+            kinds = [o["kind"] for o in ep.objects]
+            assert kinds and set(kinds) <= KINDS, kinds
+            assert all(80 < math.hypot(*o["at_mm"]) < 450 for o in ep.objects), ep.objects
 
 
 def test_values_equal_what_the_rust_side_reads():

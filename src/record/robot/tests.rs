@@ -80,6 +80,10 @@ fn a_teleoperated_session_records_marks_discards_and_counts_right() {
     let e0 = read_episode(ds.meta(), &ds.episode_dir(0)).unwrap();
     assert_eq!(e0.meta.outcome, Outcome::Success);
     assert_eq!(e0.meta.task, 1);
+    // nothing on the robot measures where the objects are: no `objects` in the file
+    assert!(e0.meta.objects.is_empty());
+    let text = std::fs::read_to_string(ds.episode_dir(0).join("episode.json")).unwrap();
+    assert!(!text.contains("objects"), "{text}");
     // ~2.3 s at 30 Hz, the success mark on the last step, the arm moving.
     assert!(
         (60..=75).contains(&e0.steps.len()),
