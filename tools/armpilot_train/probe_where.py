@@ -15,7 +15,9 @@ episodes (the trainer's split: seed 0, 20 % held out), against the per-task mean
 what a policy that goes "to the average place" does. The ridge strength is the best of
 1 ... 10^4 on the validation episodes (an optimistic choice; the point is whether the
 information is there at all). Errors are mean absolute, us, over the six joints, then per
-joint at 4 s (docs/results.md).
+joint at 4 s (docs/results.md). Last, for datasets whose episodes say where the objects
+stood (`episode.json`'s `objects`), the same ridge from the first latent to those places:
+mean distance in mm per object and tape mark, against the per-task mean place.
 """
 import os
 import sys
@@ -109,6 +111,55 @@ def main(argv):
         print(f"T{task + 1} the pose at the first grasp ({tr.sum()}/{va.sum()} episodes): per-task mean "
               f"{base[0][:5].mean():5.1f} {np.round(base[0][:5]).astype(int)}  latent (ridge {lam}) "
               f"{e[0][:5].mean():5.1f} {np.round(e[0][:5]).astype(int)}")
+    # Where the objects stood (the dataset's `objects`, datasets recorded since the
+    # thirty-fourth session): the place itself, in mm, not the arm's pose that reaches it.
+    for task, ntr, nva, kinds, base, lam, e in object_places(latent, split):
+        each = "  ".join(f"{k} {b:5.1f} -> {x:5.1f}" for k, b, x in zip(kinds, base, e))
+        print(f"T{task + 1} where the objects stood, mm ({ntr}/{nva} episodes), "
+              f"per-task mean -> latent (ridge {lam}): {each}")
+
+
+def object_rows(latent, seqs, episodes):
+    """The first latent and where the episode's objects and tape marks stood (mm, the
+    dataset's ``objects``, flattened), for the episodes that say it."""
+    X, Y, T, K = [], [], [], {}
+    for q in seqs:
+        objects = episodes[q.episode].objects
+        if not objects:
+            continue
+        K[q.task] = [o["kind"] for o in objects]
+        X.append(latent(q.episode, int(q.frames[0])))
+        T.append(q.task)
+        Y.append(np.array([v for o in objects for v in o["at_mm"]], np.float64))
+    return X, Y, np.array(T), K
+
+
+def object_places(latent, split):
+    """Per task with 5 or more validation episodes: (task, training and validation
+    episodes, the kinds, the per-task mean place's distance from each object's recorded
+    place, the best ridge strength, the ridge's distance); distances in mm, Euclidean,
+    the mean over the validation episodes."""
+    Xtr, Ytr, Ttr, kinds = object_rows(latent, [c[0] for c in split.train], split.episodes)
+    Xva, Yva, Tva, _ = object_rows(latent, split.val, split.episodes)
+    out = []
+    for task in sorted(set(Ttr)):
+        tr, va = np.nonzero(Ttr == task)[0], np.nonzero(Tva == task)[0]
+        if len(va) < 5:
+            continue
+        A, B = np.array([Xtr[i] for i in tr]), np.array([Xva[i] for i in va])
+        Ya, Yb = np.array([Ytr[i] for i in tr]), np.array([Yva[i] for i in va])
+        mean = Ya.mean(0)
+        mu, sd = A.mean(0), A.std(0) + 1e-6
+        A, B = (A - mu) / sd, (B - mu) / sd
+        dist = lambda P: np.hypot(*(P - Yb).reshape(len(Yb), -1, 2).transpose(2, 0, 1)).mean(0)  # noqa: E731
+        best = None
+        for lam in (1, 10, 100, 1000, 10000):
+            w = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ (Ya - mean))
+            e = dist(B @ w + mean)
+            if best is None or e.mean() < best[1].mean():
+                best = (lam, e)
+        out.append((task, len(tr), len(va), kinds[task], dist(np.broadcast_to(mean, Yb.shape)), *best))
+    return out
 
 
 def ridge(Xtr, Ytr, Xva, Yva, groups):

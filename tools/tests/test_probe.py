@@ -1,4 +1,5 @@
-"""The research probe's targets (armpilot_train.probe_where): where an episode's first grasp is."""
+"""The research probe's targets (armpilot_train.probe_where): where an episode's first grasp is,
+and where its objects stood."""
 
 import os
 import sys
@@ -7,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_train.probe_where import grasp_rows, ridge  # noqa: E402
+from armpilot_train.probe_where import grasp_rows, object_places, ridge  # noqa: E402
 
 
 def seq(episode, task, gripper):
@@ -37,3 +38,25 @@ def test_the_ridge_finds_a_linear_target():
     Y = np.repeat(X[:, :1] * 0.05, 6, axis=1)
     base, lam, e = ridge(X[:150], Y[:150], X[150:], Y[150:], 1)
     assert e.mean() < 0.1 * base.mean(), (base, lam, e)
+
+
+def test_object_places_are_read_from_the_first_latent_in_mm():
+    # A latent that holds the wrap's place (and noise) against one that holds only noise:
+    # the first reads it to a few mm, the second no better than the per-task mean; an
+    # episode without `objects` (a robot's) is left out.
+    rng = np.random.default_rng(1)
+    n = 60
+    wrap = rng.uniform([150, -200], [260, 200], (n, 2))
+    plate = rng.uniform([150, -200], [260, 200], (n, 2))
+    eps = [SimpleNamespace(objects=[{"kind": "wrap", "at_mm": list(w)}, {"kind": "plate", "at_mm": list(p)}])
+           for w, p in zip(wrap, plate)] + [SimpleNamespace(objects=[])]
+    seqs = [SimpleNamespace(episode=e, task=0, frames=np.array([0])) for e in range(n + 1)]
+    noise = rng.normal(size=(n + 1, 6))
+    split = SimpleNamespace(train=[[q] for q in seqs[:40]] + [[seqs[n]]], val=seqs[40:n], episodes=eps)
+    holds = np.concatenate([np.vstack([wrap, [[0, 0]]]) / 100, noise], 1)
+    [(task, ntr, nva, kinds, base, lam, e)] = object_places(lambda ep, i: holds[ep], split)
+    assert (task, ntr, nva, kinds) == (0, 40, 20, ["wrap", "plate"])
+    assert e[0] < 5 and base[0] > 40, (base, e)  # the wrap: read
+    assert e[1] > 0.8 * base[1], (base, e)  # the plate: not in the latent
+    [(_, _, _, _, base, _, e)] = object_places(lambda ep, i: noise[ep], split)
+    assert e[0] > 0.8 * base[0], (base, e)
