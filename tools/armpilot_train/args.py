@@ -139,6 +139,10 @@ def parse(argv=None) -> argparse.Namespace:
                         "x, y of K maps of the encoder's second stage). 0: none; at most 64")
     p.add_argument("--where-seconds", default="2,4,8", metavar="S1,S2",
                    help="with --where-weight: the horizons, seconds")
+    p.add_argument("--where-objects", type=float, default=0.0, metavar="S",
+                   help="with --where-weight: the head reads instead where the objects and tape marks "
+                        "stood (the dataset's episode.json objects), from the pictures of each training "
+                        "episode's first S seconds, L1 in units of 10 mm (where.py). 0: the pose")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
                    help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
                         "last tick's) / mean: the starts, stops and turns a policy copying its last "
@@ -283,6 +287,10 @@ def parse(argv=None) -> argparse.Namespace:
                          "expected one or more horizons of more than 0, at most 60 s")
     if not (0.0 <= a.where_weight <= 100.0):
         raise SystemExit(f"--where-weight {a.where_weight}: expected 0..=100")
+    if not (0.0 <= a.where_objects <= 60.0):
+        raise SystemExit(f"--where-objects {a.where_objects}: expected seconds 0..=60")
+    if a.where_objects > 0 and a.where_weight <= 0:
+        raise SystemExit("--where-objects needs --where-weight W (the head's weight) above 0")
     if not (0 <= a.keypoints <= 64):
         raise SystemExit(f"--keypoints {a.keypoints}: expected 0..=64")
     if (a.coord_conv or a.keypoints) and (a.init_bundle or a.init_from) and not a.encoder_from:

@@ -189,14 +189,21 @@ def main(argv=None) -> None:
     split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
     wh = None
-    if a.resume and st["stage"] == "vaegan" and st.get("where", {}).get("weight", 0.0) != a.where_weight:
-        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --where-weight "
-                         f"{st.get('where', {}).get('weight', 0.0)}, not {a.where_weight}")
+    was = st.get("where", {})
+    if a.resume and st["stage"] == "vaegan" and (was.get("weight", 0.0), was.get("objects", 0.0)) != (
+            a.where_weight, a.where_objects):
+        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --where-weight {was.get('weight', 0.0)} "
+                         f"--where-objects {was.get('objects', 0.0)}, not {a.where_weight} {a.where_objects}")
     if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
-        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev)
+        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev,
+                         objects_s=a.where_objects)
+        if a.where_objects > 0 and all(np.isnan(t).all() for t, k in zip(wh.table, wh.train) if k):
+            raise SystemExit(f"--where-objects {a.where_objects}: no training episode of {a.data} says where "
+                             "its objects stood (episode.json objects: datasets the simulator recorded "
+                             "since the thirty-fourth session)")
         if where_saved:
             wh.load(where_saved)
-        st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds)}
+        st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds), "objects": a.where_objects}
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
     if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
@@ -250,7 +257,8 @@ def main(argv=None) -> None:
             before = st["images"]
             st["images"] += bs
             info = (f"D {stats['loss_d']:.3f} feat {stats['feature_mse']:.4f} pix {stats['pixel_mse']:.4f} "
-                    f"G {stats['gan']:.3f}" + (f" where {stats['where_us']:.0f} us" if wh else ""))
+                    f"G {stats['gan']:.3f}" + (f" where {stats['where_us']:.0f} {'mm' if a.where_objects else 'us'}"
+                                                 if wh else ""))
             st["history"].append({"stage": "vaegan", "images": st["images"], **stats})
             bar.show(st["images"], info)
             if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:

@@ -11,6 +11,13 @@ with its L1 loss in units of 40 us, W times, on the encoder's loss. Where the de
 goes in the next seconds is where the task's objects are, so the encoder is rewarded for
 putting them in the latent, linearly.
 
+``--where-objects S`` asks the head instead where the task's objects and tape marks stood
+(the dataset's ``objects``: the simulator's recordings say it), on each training episode's
+pictures of its first S seconds (before the arm has moved them), in units of 10 mm, as an
+offset from the training episodes' per-task mean place: the place itself, not the pose
+that reaches it (the shipped encoder's first latent reads T1's wrap to 27 mm and its plate
+to 6, docs/results.md, thirty-fourth session).
+
 Only the training episodes' pictures carry the loss (the trainer's split; the validation
 episodes stay unseen by it, so ``probe_where`` on them stays honest); the rest of each
 batch trains the VAE-GAN as before. The head has an Adam of its own and is checkpointed
@@ -24,6 +31,8 @@ import torch
 from torch import nn
 
 UNIT = 0.02  # model units (40 us)
+OBJECT_UNIT_MM = 10.0  # --where-objects: the head's unit
+OBJECT_SLOTS = 4  # places a task may have (objects, then tape marks); the rest masked
 
 
 class WhereHead(nn.Module):
@@ -62,13 +71,51 @@ def labels(split, seconds) -> tuple[list, np.ndarray]:
     return out, train
 
 
-class Where:
-    """The head, its optimiser and the labels of one run."""
+def object_labels(split, seconds: float) -> tuple[list, np.ndarray]:
+    """Per episode of ``split``, (steps, 2 * OBJECT_SLOTS) float32: where its objects and tape
+    marks stood (x, y of each, in ``OBJECT_UNIT_MM``), less the training episodes' mean for
+    its task, on its steps before ``seconds``; NaN on later steps, in slots the task has no
+    place for, and in every step of an episode that does not say (``objects`` empty). And
+    which episodes train (bool per episode)."""
+    train = np.zeros(len(split.episodes), dtype=bool)
+    for copies in split.train:
+        train[copies[0].episode] = True
+    places, tasks = [], []
+    for ep in split.episodes:
+        v = np.full(2 * OBJECT_SLOTS, np.nan, np.float32)
+        for k, o in enumerate(ep.objects[:OBJECT_SLOTS]):
+            v[2 * k:2 * k + 2] = np.asarray(o["at_mm"], np.float32) / OBJECT_UNIT_MM
+        places.append(v)
+        tasks.append(int(ep.meta["task"]))
+    places, tasks = np.array(places), np.array(tasks)
+    for t in set(tasks.tolist()):
+        of = (tasks == t) & train & ~np.isnan(places).all(1)
+        if of.any():  # the task's slots it has places in (the rest stay NaN)
+            cols = ~np.isnan(places[of]).all(0)
+            places[np.ix_(tasks == t, cols)] -= np.nanmean(places[of][:, cols], axis=0)
+    out = []
+    for ep, v in zip(split.episodes, places):
+        rows = np.tile(v, (len(ep.t_s), 1))
+        rows[np.asarray(ep.t_s) >= seconds] = np.nan
+        out.append(rows)
+    return out, train
 
-    def __init__(self, split, latent: int, joints: int, seconds, weight: float, dev, lr: float = 1e-3):
+
+class Where:
+    """The head, its optimiser and the labels of one run: the pose ``seconds`` later, or
+    (``objects_s`` > 0) where the objects stood."""
+
+    def __init__(self, split, latent: int, joints: int, seconds, weight: float, dev, lr: float = 1e-3,
+                 objects_s: float = 0.0):
         self.weight, self.dev = weight, dev
-        self.table, self.train = labels(split, seconds)
-        self.head = WhereHead(latent, joints, seconds).to(dev)
+        if objects_s > 0:
+            self.table, self.train = object_labels(split, objects_s)
+            self.head = WhereHead(latent, 2 * OBJECT_SLOTS, (0.0,)).to(dev)
+            self.scale, self.report = 1.0, OBJECT_UNIT_MM  # labels in head units; reported in mm
+        else:
+            self.table, self.train = labels(split, seconds)
+            self.head = WhereHead(latent, joints, seconds).to(dev)
+            self.scale, self.report = UNIT, 2000.0 * UNIT  # labels in model units; reported in us
         self.opt = torch.optim.Adam(self.head.parameters(), lr)
 
     def state(self) -> dict:
@@ -79,11 +126,13 @@ class Where:
         self.opt.load_state_dict(s["opt"])
 
     def loss(self, mean: torch.Tensor, pairs) -> tuple[torch.Tensor, float]:
-        """W x the head's mean L1 (in ``UNIT``s) over the pictures of training episodes among
-        ``pairs`` (episode, step), and that error in microseconds (NaN when none)."""
-        keep = [k for k, (e, _) in enumerate(pairs) if self.train[e]]
+        """W x the head's mean L1 (in its units) over the labelled values of the pictures of
+        training episodes among ``pairs`` (episode, step), and that error in microseconds
+        (the pose) or mm (the objects); NaN when none is labelled."""
+        keep = [k for k, (e, i) in enumerate(pairs) if self.train[e] and not np.isnan(self.table[e][i]).all()]
         if not keep:
             return mean.sum() * 0.0, float("nan")
         y = torch.from_numpy(np.stack([self.table[pairs[k][0]][pairs[k][1]] for k in keep])).to(self.dev)
-        err = (self.head(mean[keep]) - y / UNIT).abs().mean()
-        return self.weight * err, 2000.0 * UNIT * err.item()
+        known = ~torch.isnan(y)
+        err = (self.head(mean[keep]) - y / self.scale)[known].abs().mean()
+        return self.weight * err, self.report * err.item()

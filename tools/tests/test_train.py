@@ -119,6 +119,8 @@ def test_validation_sees_every_tick_of_an_episode_that_starts_with_the_policy():
     (["--where-seconds", "0"], "more than 0, at most 60 s"),
     (["--where-seconds", ","], "--where-seconds (none)"),
     (["--where-weight", "-1"], "--where-weight -1.0: expected 0..=100"),
+    (["--where-objects", "2"], "--where-objects needs --where-weight"),
+    (["--where-weight", "1", "--where-objects", "99"], "--where-objects 99.0: expected seconds 0..=60"),
     (["--distill-skip", "x"], "it needs --distill-weight"),
     (["--distill-weight", "4", "--distill-skip", "elsewhere"], "--distill-skip elsewhere: not one of --data"),
 ])

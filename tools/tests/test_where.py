@@ -1,9 +1,11 @@
 """The VAE-GAN stage's "where" loss (``--where-weight``, armpilot_train.where): its labels
-are the demonstrator's later commands, only training episodes carry it, it teaches the
-encoder, and a run checkpoints and resumes its head.
+are the demonstrator's later commands (or, ``--where-objects``, where the objects stood),
+only training episodes carry it, it teaches the encoder, and a run checkpoints and resumes
+its head.
 
 The run tests need the Rust recorder (ARMPILOT_BIN, as test_train.py)."""
 
+import json
 import os
 import subprocess
 import sys
@@ -16,7 +18,7 @@ import torch
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_train import data  # noqa: E402
 from armpilot_train.train import main  # noqa: E402
-from armpilot_train.where import UNIT, Where, labels  # noqa: E402
+from armpilot_train.where import OBJECT_SLOTS, OBJECT_UNIT_MM, UNIT, Where, labels, object_labels  # noqa: E402
 
 BIN = os.environ.get("ARMPILOT_BIN")
 
@@ -66,6 +68,48 @@ def test_a_latent_scaled_up_buys_the_head_nothing():
     z = torch.randn(3, 4)
     pairs = [(0, 1), (2, 5), (0, 7)]
     assert w.loss(z, pairs)[0].item() == pytest.approx(w.loss(50.0 * z, pairs)[0].item(), rel=1e-5)
+
+
+def object_split():
+    """Four episodes of two tasks (T1: wrap, plate; T4: pliers) and one that says nothing,
+    two steps a second; episodes 0, 1, 3 and 4 train."""
+    def ep(task, objects):
+        return SimpleNamespace(t_s=np.arange(8) * 0.5, meta={"task": task},
+                               objects=[{"kind": k, "at_mm": at, "yaw_deg": 0.0} for k, at in objects])
+    eps = [ep(1, [("wrap", [200.0, -100.0]), ("plate", [210.0, 120.0])]),
+           ep(1, [("wrap", [240.0, -60.0]), ("plate", [190.0, 80.0])]),
+           ep(1, [("wrap", [999.0, 999.0]), ("plate", [999.0, 999.0])]),  # validation: not in the mean
+           ep(4, [("pliers", [180.0, 150.0])]),
+           ep(4, [])]
+    seq = [[data.Sequence(e, 0, np.arange(2), np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))]
+           for e in (0, 1, 3, 4)]
+    return data.Split(eps, seq, [])
+
+
+def test_object_labels_are_the_places_less_the_tasks_mean_in_the_first_seconds():
+    table, train = object_labels(object_split(), 1.5)
+    assert train.tolist() == [True, True, False, True, True]
+    assert all(t.shape == (8, 2 * OBJECT_SLOTS) for t in table)
+    u = OBJECT_UNIT_MM
+    # T1's mean of its two training episodes: wrap (220, -80), plate (200, 100)
+    assert np.allclose(table[0][0, :4], np.array([-20, -20, 10, 20]) / u)
+    assert np.allclose(table[2][0, :4], np.array([779, 1079, 799, 899]) / u)
+    assert np.isnan(table[0][:, 4:]).all(), "T1 has two places: the other slots masked"
+    # only the first 1.5 s (steps at 0, 0.5, 1.0 s) are labelled
+    assert not np.isnan(table[1][:3, :4]).any() and np.isnan(table[1][3:]).all()
+    assert np.allclose(table[3][0, :2], 0.0), "T4's one training place is its own mean"
+    assert np.isnan(table[4]).all(), "an episode that does not say is never labelled"
+
+
+def test_the_objects_head_reports_mm_and_skips_what_is_not_labelled():
+    w = Where(object_split(), latent=4, joints=6, seconds=(2.0,), weight=1.0, dev="cpu", objects_s=1.5)
+    z = torch.zeros(3, 4)
+    # episode 0 at step 0 (labelled), step 5 (too late), episode 4 (says nothing): one row
+    loss, mm = w.loss(z, [(0, 0), (0, 5), (4, 1)])
+    want = np.abs(w.head(z[:1]).detach().numpy()[0, :4] - np.array([-2.0, -2.0, 1.0, 2.0])).mean()
+    assert abs(loss.item() - want) < 1e-5 and abs(mm - OBJECT_UNIT_MM * want) < 1e-3
+    loss, mm = w.loss(z, [(0, 5), (2, 0)])  # too late, and a validation episode
+    assert loss.item() == 0.0 and np.isnan(mm)
 
 
 def test_the_head_and_the_encoder_learn_where_the_arm_goes():
@@ -123,3 +167,20 @@ def test_a_vaegan_stage_with_the_where_loss_checkpoints_its_head_and_resumes_it(
     assert r["run"]["images"] >= 96
     again = [v["step"].item() for v in r["where"]["opt"]["state"].values()]
     assert all(b > a for a, b in zip(steps, again))  # the same Adam went on
+
+
+def test_where_objects_on_a_dataset_that_does_not_say_is_refused(tmp_path):
+    # a dataset recorded before the field: episode.json without objects
+    if not BIN:
+        pytest.skip("ARMPILOT_BIN not set")
+    d = tmp_path / "old"
+    subprocess.run([BIN, "record", "--sim", "--task", "2", "--episodes", "3", "--seed", "5", "--out", str(d)],
+                   check=True, capture_output=True)
+    for f in d.glob("episodes/*/episode.json"):
+        meta = json.loads(f.read_text())
+        del meta["objects"]
+        f.write_text(json.dumps(meta))
+    with pytest.raises(SystemExit) as e:
+        main(["--data", str(d), "--out", str(tmp_path / "run"), "--preset", "tiny", "--threads", "1",
+              "--where-weight", "0.1", "--where-objects", "2"])
+    assert "says where its objects stood" in str(e.value), e.value
