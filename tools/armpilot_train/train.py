@@ -193,7 +193,8 @@ def main(argv=None) -> None:
     if a.resume and st["stage"] == "vaegan" and (was.get("weight", 0.0), was.get("objects", 0.0)) != (
             a.where_weight, a.where_objects):
         raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --where-weight {was.get('weight', 0.0)} "
-                         f"--where-objects {was.get('objects', 0.0)}, not {a.where_weight} {a.where_objects}")
+                         f"--where-objects {was.get('objects', 0.0)}, not --where-weight {a.where_weight} "
+                         f"--where-objects {a.where_objects}")
     if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
         wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev,
                          objects_s=a.where_objects)

@@ -149,7 +149,7 @@ def test_a_vaegan_stage_with_the_where_loss_checkpoints_its_head_and_resumes_it(
         main(args + ["--vaegan-images", "64"])
     assert e.value.code == 0
     s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
-    assert s["run"]["where"] == {"weight": 0.05, "seconds": [1.0, 2.0]}
+    assert s["run"]["where"] == {"weight": 0.05, "seconds": [1.0, 2.0], "objects": 0.0}
     errs = [h["where_us"] for h in s["run"]["history"] if h["stage"] == "vaegan"]
     assert errs and all(np.isnan(x) or x > 0 for x in errs) and any(x > 0 for x in errs)
     assert s["where"]["head"]["lin.weight"].shape == (2 * 6, 256)
@@ -159,7 +159,10 @@ def test_a_vaegan_stage_with_the_where_loss_checkpoints_its_head_and_resumes_it(
     torch.save(s, os.path.join(out, "state.pt"))
     with pytest.raises(SystemExit) as e:  # not with another weight (or none)
         main([x if x != "0.05" else "0.1" for x in args] + ["--vaegan-images", "96", "--resume"])
-    assert "--where-weight 0.05, not 0.1" in str(e.value)
+    assert "--where-weight 0.05 --where-objects 0.0, not --where-weight 0.1 --where-objects 0.0" in str(e.value)
+    with pytest.raises(SystemExit) as e:  # nor with the places as the head's target instead
+        main(args + ["--where-objects", "2", "--vaegan-images", "96", "--resume"])
+    assert "not --where-weight 0.05 --where-objects 2.0" in str(e.value)
     with pytest.raises(SystemExit) as e:
         main(args + ["--vaegan-images", "96", "--resume"])
     assert e.value.code == 0
