@@ -106,6 +106,11 @@ pub struct RecordArgs {
     /// the frame its own manifest crops.
     #[arg(long, value_name = "X0,Y0,X1,Y1", value_parser = parse_crop)]
     pub crop: Option<[f32; 4]>,
+    /// `--sim`: stop each episode after its first SECONDS (0.1..=10), unmarked, `-scene` in
+    /// its source: many short episodes are many scenes, each saying where its objects stood
+    /// (`objects`), for an encoder's training (the trainer's `--scenes`), not a controller's.
+    #[arg(long, value_name = "SECONDS")]
+    pub scene_seconds: Option<f32>,
     /// Refuse to start with less free space than this on the dataset's disk, MiB.
     #[arg(long, default_value_t = 200)]
     pub min_free_mib: u64,
@@ -167,6 +172,11 @@ pub fn record(a: RecordArgs) -> Result<()> {
     {
         bail!(
             "--takeover (and its --takeover-* options), --perturb-us, --miss-grasp and --low-approach need --sim: on the robot the person teleoperating is the teacher"
+        );
+    }
+    if let Some(s) = a.scene_seconds {
+        bail!(
+            "--scene-seconds {s} is for --sim: on the robot an episode ends when you stop it (nothing there says where the objects stood)"
         );
     }
     if let Some(c) = a.crop {

@@ -36,6 +36,19 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
             a.low_approach
         );
     }
+    if let Some(s) = a.scene_seconds {
+        if !(0.1..=10.0).contains(&s) {
+            bail!(
+                "--scene-seconds {s}: expected 0.1..=10 s (how long each scene's episode runs before it stops, unmarked)"
+            );
+        }
+        if let Some(b) = &a.takeover {
+            bail!(
+                "--scene-seconds with --takeover {}: a scene stops before the policy's first burst; record scenes without a takeover",
+                b.display()
+            );
+        }
+    }
     if a.miss_grasp > 0.0
         && let Some(b) = &a.takeover
     {
@@ -172,6 +185,7 @@ pub fn record_sim(a: RecordArgs) -> Result<()> {
         takeover: a.takeover.as_deref(),
         takeover_how: how,
         crop: stored.camera.crop,
+        scene_s: a.scene_seconds,
     };
     let eps = sim::record_all(&board, &ds, &plan, &progress)?;
     let took = wall.elapsed().as_secs_f64();

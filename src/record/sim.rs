@@ -8,7 +8,8 @@
 //! commanded pulses. The episode ends as `eval` ends it (the task's test held for
 //! [`crate::eval::episode::SETTLE`], or the time limit) and is marked with the judge's
 //! outcome, and its `episode.json` says where the trial's objects and tape marks stood at
-//! the start (`objects`). Episode `k` of the plan gets number `first + k` whatever the
+//! the start (`objects`). With [`SimPlan::scene_s`] each episode stops after its first
+//! seconds instead, unmarked: a scene, for an encoder's training. Episode `k` of the plan gets number `first + k` whatever the
 //! thread count, so a dataset recorded from a seed is the same on any machine.
 
 use super::{RecordError, image_spec};
@@ -55,6 +56,12 @@ pub struct SimPlan<'a> {
     /// `camera.crop`, or the whole frame). The dataset's meta must say the same
     /// ([`crate::record::dataset_meta`] of a board with this crop).
     pub crop: Option<[f32; 4]>,
+    /// Stop each episode after its first this many seconds, marked
+    /// [`Outcome::Unmarked`] (the judge never saw it end) with `-scene` in its source: many
+    /// short episodes are many scenes — the objects' places (`objects`) and the pictures of
+    /// them before the arm has moved anything — for training an encoder, not a controller
+    /// (the trainer's `--scenes`). `None`: each episode runs to its end.
+    pub scene_s: Option<f32>,
 }
 
 /// Record one scripted episode of `task` from `seed` as episode `index` of `ds`, taught
@@ -100,6 +107,7 @@ pub fn record_episode(
         (miss_mm > 0.0, "-missed"),
         (low_mm > 0.0, "-low"),
         (takeover.is_some(), "-takeover"),
+        (plan.scene_s.is_some(), "-scene"),
     ] {
         if on {
             source.push_str(label);
@@ -128,6 +136,11 @@ pub fn record_episode(
                     0
                 },
             })?;
+        }
+        if let Some(cut) = plan.scene_s
+            && ep.elapsed().as_secs_f32() >= cut
+        {
+            return Ok(w.finish(Outcome::Unmarked)?);
         }
         if let Some(o) = s.done {
             let outcome = if o.success {

@@ -143,6 +143,11 @@ def parse(argv=None) -> argparse.Namespace:
                    help="with --where-weight: the head reads instead where the objects and tape marks "
                         "stood (the dataset's episode.json objects), from the pictures of each training "
                         "episode's first S seconds, L1 in units of 10 mm (where.py). 0: the pose")
+    p.add_argument("--scenes", nargs="+", default=[], metavar="DATASET",
+                   help="more pictures for the VAE-GAN stage alone: every episode of these datasets, "
+                        "whatever its outcome (armpilot record --sim --scene-seconds), trains the VAE-GAN "
+                        "and, with --where-objects, its where head on all its pictures; never the "
+                        "latents or the controller (data.with_scenes)")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
                    help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
                         "last tick's) / mean: the starts, stops and turns a policy copying its last "
@@ -237,6 +242,13 @@ def parse(argv=None) -> argparse.Namespace:
     if a.init_bundle and (a.init_from or a.resume or a.no_vaegan):
         raise SystemExit("--init-bundle starts a run from a bundle: not with --init-from, --resume "
                          "or --no-vaegan (resume the run it started with --resume alone)")
+    if a.scenes and (a.no_vaegan or a.init_bundle):
+        raise SystemExit("--scenes trains the VAE-GAN stage, which a --no-vaegan or --init-bundle run "
+                         "does not have: leave --scenes out, or train the encoder first")
+    for d in a.scenes:
+        if os.path.realpath(d) in {os.path.realpath(x) for x in a.data}:
+            raise SystemExit(f"--scenes {d}: also one of --data: a dataset is demonstrations or scenes, "
+                             "not both")
     if a.twin_latents_from and not (a.twin_data and a.distill_weight > 0):
         raise SystemExit("--twin-latents-from is the teacher's view of --twin-data: it needs --twin-data "
                          "and --distill-weight")

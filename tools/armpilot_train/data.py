@@ -43,6 +43,7 @@ class Split:
     episodes: list        # armpilot_dataset.Episode objects (successful ones)
     train: list           # per training episode, its offset copies (lists of Sequence)
     val: list             # per validation episode, its first copy (Sequence)
+    scenes: int = 0       # the last `scenes` episodes are pictures alone (with_scenes): no sequences
 
     def val_windows(self, window: int) -> list:
         """The validation set as the loss sees it: every validation episode whole, cut into
@@ -165,6 +166,32 @@ def load(path, rate: float, offsets: int, val_fraction: float, seed: int,
     if not train:
         raise SystemExit(f"{path}: no successful episodes to train on")
     return Split(episodes, train, val)
+
+
+def with_scenes(split: Split, paths, like: str, only_task: int | None = None) -> Split:
+    """``split`` with every episode of the datasets at ``paths`` appended as pictures alone
+    (``Split.scenes``): the VAE-GAN stage's split (``--scenes``). Their outcome does not
+    matter (``armpilot record --sim --scene-seconds`` leaves them unmarked); they add no
+    sequence, so ``train``, ``val`` and every epoch of the controller stay ``split``'s.
+    Each dataset must share fps, image and tasks with the one at ``like`` (the first
+    ``--data``)."""
+    ref = Dataset(like).meta
+    eps = []
+    for p in paths:
+        try:
+            d = Dataset(p)
+        except Exception as e:  # noqa: BLE001 - the reader's own error, named with the flag
+            raise SystemExit(f"--scenes {p}: not a readable armpilot dataset ({e})") from None
+        for key in ("fps", "image", "tasks"):
+            if d.meta.get(key) != ref.get(key):
+                raise SystemExit(f"--scenes {p}: dataset.json {key!r} differs from {like}'s: scenes "
+                                 "must be pictures of the same camera, rate and tasks")
+        got = [e for e in d.episodes() if only_task is None or e.meta["task"] - 1 == only_task]
+        if not got:
+            raise SystemExit(f"--scenes {p}: no episodes" + ("" if only_task is None else
+                                                             f" of task {only_task + 1}"))
+        eps += got
+    return Split(split.episodes + eps, split.train, split.val, scenes=len(eps))
 
 
 def normalise(images_u8: np.ndarray) -> np.ndarray:

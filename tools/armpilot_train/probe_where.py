@@ -3,6 +3,7 @@
     python -m armpilot_train.probe_where RUN/latents.pt DATASET [DATASET ...]
     python -m armpilot_train.probe_where RUN/state.pt DATASET [DATASET ...]
     python -m armpilot_train.probe_where BUNDLE_DIR DATASET [DATASET ...]
+    ... DATASET [DATASET ...] --scenes SCENES [SCENES ...]
 
 The second and third forms encode the first pictures with a checkpoint's encoder (a
 VAE-GAN stage in progress: a point on its learning curve, without the latents stage) or a
@@ -17,10 +18,15 @@ what a policy that goes "to the average place" does. The ridge strength is the b
 information is there at all). Errors are mean absolute, us, over the six joints, then per
 joint at 4 s (docs/results.md). Last, for datasets whose episodes say where the objects
 stood (`episode.json`'s `objects`), the same ridge from the first latent to those places:
-mean distance in mm per object and tape mark, against the per-task mean place.
+mean distance in mm per object and tape mark, against the per-task mean place. With
+``--scenes`` (datasets of ``armpilot record --sim --scene-seconds``), that ridge is also
+fitted on every scene's first picture (scored on the same validation episodes): what the
+latent holds given many scenes, beside what a few hundred demonstrations' first pictures
+can read from it.
 """
 import os
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -75,7 +81,15 @@ def main(argv):
     if len(argv) < 2:
         raise SystemExit("usage: python -m armpilot_train.probe_where RUN/latents.pt DATASET [DATASET ...]")
     torch.set_num_threads(1)
+    scenes = []
+    if "--scenes" in argv:
+        k = argv.index("--scenes")
+        argv, scenes = argv[:k], argv[k + 1:]
+        if not scenes or len(argv) < 2:
+            raise SystemExit("--scenes: name the scene datasets after the demonstrations' (DATASET ... --scenes SCENES ...)")
     split = data.load(argv[1:], 4.0, 8, 0.2, 0)
+    if scenes:
+        split = data.with_scenes(split, scenes, argv[1])
     saved = {} if os.path.isdir(argv[0]) else torch.load(argv[0], weights_only=False)
     if os.path.isdir(argv[0]):
         latent = bundle_encoder(argv[0], split)
@@ -135,11 +149,14 @@ def object_rows(latent, seqs, episodes):
 
 
 def object_places(latent, split):
-    """Per task with 5 or more validation episodes: (task, training and validation
-    episodes, the kinds, the per-task mean place's distance from each object's recorded
+    """Per task with 5 or more validation episodes: (task, training episodes (and
+    scenes, ``split.scenes``) and validation episodes, the kinds, the per-task mean place's distance from each object's recorded
     place, the best ridge strength, the ridge's distance); distances in mm, Euclidean,
     the mean over the validation episodes."""
-    Xtr, Ytr, Ttr, kinds = object_rows(latent, [c[0] for c in split.train], split.episodes)
+    firsts = [c[0] for c in split.train] + [
+        SimpleNamespace(episode=e, task=split.episodes[e].meta["task"] - 1, frames=[0])
+        for e in range(len(split.episodes) - split.scenes, len(split.episodes))]
+    Xtr, Ytr, Ttr, kinds = object_rows(latent, firsts, split.episodes)
     Xva, Yva, Tva, _ = object_rows(latent, split.val, split.episodes)
     out = []
     for task in sorted(set(Ttr)):

@@ -188,6 +188,17 @@ def main(argv=None) -> None:
     only = a.single_task - 1 if a.single_task else None
     split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
+    vsplit, vframes = split, frames  # the VAE-GAN stage's pictures: --scenes add to them
+    if a.scenes and st["stage"] == "vaegan":
+        if a.resume and st.get("scenes", []) != [os.path.realpath(d) for d in a.scenes]:
+            raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --scenes "
+                             f"{' '.join(st.get('scenes', [])) or '(none)'}, not {' '.join(a.scenes)}")
+        vsplit = data.with_scenes(split, a.scenes, a.data[0], only_task=only)
+        vframes = Frames(vsplit)
+        st["scenes"] = [os.path.realpath(d) for d in a.scenes]
+    elif a.resume and st["stage"] == "vaegan" and st.get("scenes"):
+        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --scenes {' '.join(st['scenes'])}: "
+                         "name them again")
     wh = None
     was = st.get("where", {})
     if a.resume and st["stage"] == "vaegan" and (was.get("weight", 0.0), was.get("objects", 0.0)) != (
@@ -196,7 +207,7 @@ def main(argv=None) -> None:
                          f"--where-objects {was.get('objects', 0.0)}, not --where-weight {a.where_weight} "
                          f"--where-objects {a.where_objects}")
     if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
-        wh = where.Where(split, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev,
+        wh = where.Where(vsplit, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev,
                          objects_s=a.where_objects)
         if a.where_objects > 0 and all(np.isnan(t).all() for t, k in zip(wh.table, wh.train) if k):
             raise SystemExit(f"--where-objects {a.where_objects}: no training episode of {a.data} says where "
@@ -206,7 +217,9 @@ def main(argv=None) -> None:
             wh.load(where_saved)
         st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds), "objects": a.where_objects}
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
-        f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}")
+        f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}"
+        + (f"; the VAE-GAN also on {vsplit.scenes} scenes ({len(vframes.index) - len(frames.index)} pictures)"
+           if vsplit.scenes else ""))
     if a.encoder_from and "transplant" not in st:  # once: a resumed run has the moved weights
         transplant.start(a, net, split, frames, st, dev, lambda paths: data.load(
             paths, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons))
@@ -237,8 +250,8 @@ def main(argv=None) -> None:
         for m in (net.encoder, net.generator, disc):
             m.to(memory_format=torch.channels_last)
         while st["images"] < total:
-            pairs = [frames.index[i] for i in rng.integers(0, len(frames.index), bs)]
-            x = frames.images(pairs).to(dev).contiguous(memory_format=torch.channels_last)
+            pairs = [vframes.index[i] for i in rng.integers(0, len(vframes.index), bs)]
+            x = vframes.images(pairs).to(dev).contiguous(memory_format=torch.channels_last)
             mean, logvar = net.encoder(x)
             loss_e, loss_g, stats = vaegan.losses(net, disc, bce, pr, x, mean, logvar, opt_d, cfg.image_size)
             params = list(net.encoder.parameters())
@@ -449,6 +462,8 @@ def main(argv=None) -> None:
             f"{names} ({ds_meta['fps']} Hz, {', '.join(ds_meta['tasks'])})"
             + (f", task {a.single_task} only" if a.single_task else "")
             + (", no VAE-GAN" if a.no_vaegan else "")
+            + (f", the VAE-GAN also on the scenes of {' + '.join(map(os.path.basename, st['scenes']))}"
+               if st.get("scenes") else "")
             + (f", from the bundle {st['init_bundle']}" if "init_bundle" in st else "")
             + (f", {st.get('joint_epoch', 0)} joint epochs" if st.get("joint_epoch") else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,

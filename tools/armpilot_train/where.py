@@ -16,7 +16,9 @@ putting them in the latent, linearly.
 pictures of its first S seconds (before the arm has moved them), in units of 10 mm, as an
 offset from the training episodes' per-task mean place: the place itself, not the pose
 that reaches it (the shipped encoder's first latent reads T1's wrap to 27 mm and its plate
-to 6, docs/results.md, thirty-fourth session).
+to 6, docs/results.md, thirty-fourth session). The trainer's ``--scenes`` (short
+unmarked episodes, ``armpilot record --sim --scene-seconds``) add scenes to it: every
+picture of theirs is labelled (``data.with_scenes``; the pose labels leave them out).
 
 Only the training episodes' pictures carry the loss (the trainer's split; the validation
 episodes stay unseen by it, so ``probe_where`` on them stays honest); the rest of each
@@ -76,10 +78,13 @@ def object_labels(split, seconds: float) -> tuple[list, np.ndarray]:
     marks stood (x, y of each, in ``OBJECT_UNIT_MM``), less the training episodes' mean for
     its task, on its steps before ``seconds``; NaN on later steps, in slots the task has no
     place for, and in every step of an episode that does not say (``objects`` empty). And
-    which episodes train (bool per episode)."""
+    which episodes train (bool per episode): the training split's, and every scene
+    (``split.scenes``, the last episodes)."""
     train = np.zeros(len(split.episodes), dtype=bool)
     for copies in split.train:
         train[copies[0].episode] = True
+    if split.scenes:
+        train[len(split.episodes) - split.scenes:] = True
     places, tasks = [], []
     for ep in split.episodes:
         v = np.full(2 * OBJECT_SLOTS, np.nan, np.float32)

@@ -52,7 +52,7 @@ def test_object_places_are_read_from_the_first_latent_in_mm():
            for w, p in zip(wrap, plate)] + [SimpleNamespace(objects=[])]
     seqs = [SimpleNamespace(episode=e, task=0, frames=np.array([0])) for e in range(n + 1)]
     noise = rng.normal(size=(n + 1, 6))
-    split = SimpleNamespace(train=[[q] for q in seqs[:40]] + [[seqs[n]]], val=seqs[40:n], episodes=eps)
+    split = SimpleNamespace(train=[[q] for q in seqs[:40]] + [[seqs[n]]], val=seqs[40:n], episodes=eps, scenes=0)
     holds = np.concatenate([np.vstack([wrap, [[0, 0]]]) / 100, noise], 1)
     [(task, ntr, nva, kinds, base, lam, e)] = object_places(lambda ep, i: holds[ep], split)
     assert (task, ntr, nva, kinds) == (0, 40, 20, ["wrap", "plate"])
@@ -60,3 +60,22 @@ def test_object_places_are_read_from_the_first_latent_in_mm():
     assert e[1] > 0.8 * base[1], (base, e)  # the plate: not in the latent
     [(_, _, _, _, base, _, e)] = object_places(lambda ep, i: noise[ep], split)
     assert e[0] > 0.8 * base[0], (base, e)
+
+
+def test_scenes_add_to_the_ridges_fit_not_to_its_score():
+    # Six demonstrations train, twenty validate; a latent holding the wrap's place among
+    # 16 dimensions of noise: six rows cannot fit it, six and a hundred scenes can
+    # (``--scenes``: the last ``scenes`` episodes, their first picture each).
+    rng = np.random.default_rng(2)
+    n_demo, n_scene = 26, 100
+    wrap = rng.uniform([150, -200], [260, 200], (n_demo + n_scene, 2))
+    eps = [SimpleNamespace(objects=[{"kind": "wrap", "at_mm": list(w)}], meta={"task": 1}) for w in wrap]
+    holds = np.concatenate([wrap / 100, rng.normal(size=(len(wrap), 16))], 1)
+    seqs = [SimpleNamespace(episode=e, task=0, frames=np.array([0])) for e in range(n_demo)]
+    split = SimpleNamespace(train=[[q] for q in seqs[:6]], val=seqs[6:], episodes=eps[:n_demo], scenes=0)
+    [(_, ntr, nva, _, base, _, alone)] = object_places(lambda ep, i: holds[ep], split)
+    assert (ntr, nva) == (6, 20)
+    split.episodes, split.scenes = eps, n_scene
+    [(_, ntr, nva, _, _, _, with_scenes)] = object_places(lambda ep, i: holds[ep], split)
+    assert (ntr, nva) == (106, 20), "the scenes fit; the same twenty score"
+    assert with_scenes[0] < 5 and alone[0] > 4 * with_scenes[0], (base, alone, with_scenes)

@@ -1,0 +1,121 @@
+"""``--scenes``: short unmarked episodes (``armpilot record --sim --scene-seconds``) add
+pictures and places to the VAE-GAN stage alone. They never reach the controller's split,
+the where head labels every picture of theirs, a run remembers them for ``--resume``, and
+what cannot be scenes is refused naming the flag.
+
+The run tests need the Rust recorder (ARMPILOT_BIN, as test_train.py)."""
+
+import json
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+from armpilot_train import data  # noqa: E402
+from armpilot_train.train import main  # noqa: E402
+from armpilot_train.where import OBJECT_UNIT_MM, object_labels  # noqa: E402
+
+BIN = os.environ.get("ARMPILOT_BIN")
+
+
+def test_a_scene_is_a_training_episode_labelled_on_every_step():
+    def ep(at, steps):
+        return SimpleNamespace(t_s=np.arange(steps) / 30.0, meta={"task": 1},
+                               objects=[{"kind": "wrap", "at_mm": at, "yaw_deg": 0.0}])
+    eps = [ep([200.0, 0.0], 90), ep([999.0, 0.0], 90), ep([220.0, 0.0], 15), ep([240.0, 0.0], 15)]
+    seq = [[data.Sequence(0, 0, np.arange(2), np.zeros((2, 2)), np.zeros((2, 2)), np.ones(2, bool))]]
+    table, train = object_labels(data.Split(eps, seq, [], scenes=2), 1.0)
+    assert train.tolist() == [True, False, True, True], "the scenes train; the validation episode not"
+    # the task's mean over the training episode and the two scenes: x 220
+    assert np.allclose(table[2][:, 0], 0.0) and np.allclose(table[3][:, 0], 20.0 / OBJECT_UNIT_MM)
+    assert not np.isnan(table[3][:, :2]).any(), "a 0.5 s scene: every step within the first second"
+    assert np.isnan(table[0][30:]).all(), "the demonstration's later steps are not"
+
+
+def record(out, task, n, seed, *extra):
+    subprocess.run([BIN, "record", "--sim", "--task", str(task), "--episodes", str(n), "--seed", str(seed),
+                    "--threads", "1", "--out", str(out), *extra], check=True, capture_output=True)
+    return str(out)
+
+
+@pytest.fixture(scope="module")
+def sets(tmp_path_factory):
+    """Two T1 demonstrations that do not say where their objects stood, and four T1 scenes
+    of 0.3 s that do."""
+    if not BIN:
+        pytest.skip("ARMPILOT_BIN not set")
+    root = tmp_path_factory.mktemp("scenes")
+    demos = record(root / "demos", 1, 2, 9)
+    for f in (root / "demos").glob("episodes/*/episode.json"):
+        meta = json.loads(f.read_text())
+        del meta["objects"]
+        f.write_text(json.dumps(meta))
+    return demos, record(root / "scenes", 1, 4, 10, "--scene-seconds", "0.3")
+
+
+def test_with_scenes_appends_pictures_and_leaves_the_controllers_split(sets):
+    demos, scenes = sets
+    split = data.load(demos, 4.0, 8, 0.5, 0)
+    v = data.with_scenes(split, [scenes], demos)
+    assert (v.scenes, len(v.episodes)) == (4, len(split.episodes) + 4)
+    assert v.train is split.train and v.val is split.val
+    assert all(e.meta["outcome"] == "unmarked" and len(e) <= 10 for e in v.episodes[-4:])
+    with pytest.raises(SystemExit) as e:
+        data.with_scenes(split, [scenes], demos, only_task=2)
+    assert f"--scenes {scenes}: no episodes of task 3" in str(e.value)
+
+
+def test_the_scenes_alone_teach_the_where_head_and_a_resume_needs_them(sets, tmp_path, capsys):
+    demos, scenes = sets
+    out = str(tmp_path / "run")
+    args = ["--data", demos, "--out", out, "--preset", "tiny", "--threads", "1", "--val", "0.5",
+            "--where-weight", "0.1", "--where-objects", "2", "--stop-after", "vaegan"]
+    with pytest.raises(SystemExit) as e:  # the demonstrations say nothing: no labels without scenes
+        main(args + ["--vaegan-images", "64"])
+    assert "says where its objects stood" in str(e.value)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "64", "--scenes", scenes])
+    assert e.value.code == 0
+    pictures = sum(len(ep) for ep in data.with_scenes(data.load(demos, 4.0, 8, 0.5, 0), [scenes], demos)
+                   .episodes[-4:])
+    assert f"the VAE-GAN also on 4 scenes ({pictures} pictures)" in capsys.readouterr().out
+    s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
+    assert s["run"]["scenes"] == [os.path.realpath(scenes)]
+    mm = [h["where_us"] for h in s["run"]["history"] if h["stage"] == "vaegan"]
+    assert any(np.isfinite(x) and x > 0 for x in mm), "the scenes' pictures carried the head's loss"
+    s["run"]["stage"] = "vaegan"  # as if stopped part way
+    torch.save(s, os.path.join(out, "state.pt"))
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "96", "--resume"])
+    assert f"trained its VAE-GAN with --scenes {os.path.realpath(scenes)}: name them again" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "96", "--resume", "--scenes", demos + "/../scenes", scenes])
+    assert "not " in str(e.value) and "--scenes" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        main(args + ["--vaegan-images", "96", "--resume", "--scenes", scenes])
+    assert e.value.code == 0
+
+
+def test_what_cannot_be_scenes_is_refused_naming_the_flag(sets, tmp_path):
+    demos, scenes = sets
+    base = ["--data", demos, "--out", str(tmp_path / "run"), "--preset", "tiny", "--threads", "1"]
+    for extra, want in ((["--scenes", scenes, "--no-vaegan"], "--scenes trains the VAE-GAN stage"),
+                        (["--scenes", demos], f"--scenes {demos}: also one of --data"),
+                        (["--scenes", str(tmp_path / "nothing")], f"--scenes {tmp_path / 'nothing'}: not a readable")):
+        with pytest.raises(SystemExit) as e:
+            main(base + extra)
+        assert want in str(e.value), e.value
+    other = tmp_path / "other"
+    subprocess.run(["cp", "-r", scenes, str(other)], check=True)
+    meta = json.loads((other / "dataset.json").read_text())
+    meta["fps"] = 15
+    (other / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--scenes", str(other)])
+    assert f"--scenes {other}: dataset.json 'fps' differs" in str(e.value), e.value
