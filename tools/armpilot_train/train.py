@@ -9,7 +9,7 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    discriminator's third conv), generator loss feature MSE - discriminator loss,
    discriminator loss the mean of three cross-entropies (real, reconstruction, prior
    sample); Adam 1e-4, beta1 0.5, weight decay 1e-5 (one step: ``vaegan.py``, shared with
-   the joint stage). A reconstruction grid PNG per epoch. ``--where-weight`` adds a
+   the joint stage; the stage's pictures and loop: ``vaegan_stage.py``, ``--scenes`` among them). A reconstruction grid PNG per epoch. ``--where-weight`` adds a
    training-only loss on the encoder: the demonstrator's later pose read from each
    training picture's latent (``where.py``).
    The sim-cpu preset adds a pixel MSE term (weight ``pixel``), weights the feature and
@@ -70,10 +70,9 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import from_bundle, init_from, joint, transplant, vaegan, where  # noqa: E402
+from . import from_bundle, init_from, joint, transplant, vaegan_stage  # noqa: E402
 from .distill import Distiller, episodes_under  # noqa: E402
-from .util import (Frames, Progress, aligned_latents, encode_episode, episode_key, log, save,  # noqa: E402
-                   save_grid)
+from .util import Frames, Progress, aligned_latents, encode_episode, episode_key, log, save  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -188,34 +187,7 @@ def main(argv=None) -> None:
     only = a.single_task - 1 if a.single_task else None
     split = data.load(a.data, a.rate, a.offsets, a.val, a.seed, only_task=only, horizons=a.horizons)
     frames = Frames(split)
-    vsplit, vframes = split, frames  # the VAE-GAN stage's pictures: --scenes add to them
-    if a.scenes and st["stage"] == "vaegan":
-        if a.resume and st.get("scenes", []) != [os.path.realpath(d) for d in a.scenes]:
-            raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --scenes "
-                             f"{' '.join(st.get('scenes', [])) or '(none)'}, not {' '.join(a.scenes)}")
-        vsplit = data.with_scenes(split, a.scenes, a.data[0], only_task=only)
-        vframes = Frames(vsplit)
-        st["scenes"] = [os.path.realpath(d) for d in a.scenes]
-    elif a.resume and st["stage"] == "vaegan" and st.get("scenes"):
-        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --scenes {' '.join(st['scenes'])}: "
-                         "name them again")
-    wh = None
-    was = st.get("where", {})
-    if a.resume and st["stage"] == "vaegan" and (was.get("weight", 0.0), was.get("objects", 0.0)) != (
-            a.where_weight, a.where_objects):
-        raise SystemExit(f"--resume: {ckpt} trained its VAE-GAN with --where-weight {was.get('weight', 0.0)} "
-                         f"--where-objects {was.get('objects', 0.0)}, not --where-weight {a.where_weight} "
-                         f"--where-objects {a.where_objects}")
-    if a.where_weight > 0 and st["stage"] == "vaegan":  # the VAE-GAN stage's "where" loss (where.py)
-        wh = where.Where(vsplit, cfg.latent_size, cfg.num_joints, a.where_seconds, a.where_weight, dev,
-                         objects_s=a.where_objects)
-        if a.where_objects > 0 and all(np.isnan(t).all() for t, k in zip(wh.table, wh.train) if k):
-            raise SystemExit(f"--where-objects {a.where_objects}: no training episode of {a.data} says where "
-                             "its objects stood (episode.json objects: datasets the simulator recorded "
-                             "since the thirty-fourth session)")
-        if where_saved:
-            wh.load(where_saved)
-        st["where"] = {"weight": a.where_weight, "seconds": list(a.where_seconds), "objects": a.where_objects}
+    vsplit, vframes, wh = vaegan_stage.inputs(a, st, split, frames, ckpt, where_saved, only, dev)
     log(f"{len(split.episodes)} episodes: {len(split.train)} training (x{a.offsets} offset copies), "
         f"{len(split.val)} validation; {len(frames.index)} pictures; preset {a.preset}"
         + (f"; the VAE-GAN also on {vsplit.scenes} scenes ({len(vframes.index) - len(frames.index)} pictures)"
@@ -239,55 +211,7 @@ def main(argv=None) -> None:
 
     # ---------------------------------------------------------------- 1. VAE-GAN
     if st["stage"] == "vaegan":
-        t0 = time.time() - st["seconds"].get("vaegan", 0.0)
-        total, bs = pr["vaegan_images"], pr["vae_batch"]
-        bar = Progress("vaegan images", total)
-        last_ckpt = time.time()
-        net.train()
-        disc.train()
-        # channels-last convolutions: 1.3x the pictures a second on a 2-core CPU (2.0 against
-        # 2.7 s a batch of 32, docs/results.md); the same function, back to contiguous after
-        for m in (net.encoder, net.generator, disc):
-            m.to(memory_format=torch.channels_last)
-        while st["images"] < total:
-            pairs = [vframes.index[i] for i in rng.integers(0, len(vframes.index), bs)]
-            x = vframes.images(pairs).to(dev).contiguous(memory_format=torch.channels_last)
-            mean, logvar = net.encoder(x)
-            loss_e, loss_g, stats = vaegan.losses(net, disc, bce, pr, x, mean, logvar, opt_d, cfg.image_size)
-            params = list(net.encoder.parameters())
-            if wh is not None:
-                lw, stats["where_us"] = wh.loss(mean, pairs)
-                loss_e = loss_e + lw
-                params += list(wh.head.parameters())
-                wh.opt.zero_grad()
-            opt_e.zero_grad()
-            opt_g.zero_grad()
-            loss_e.backward(retain_graph=True, inputs=params)
-            loss_g.backward(inputs=list(net.generator.parameters()))
-            opt_e.step()
-            opt_g.step()
-            if wh is not None:
-                wh.opt.step()
-            before = st["images"]
-            st["images"] += bs
-            info = (f"D {stats['loss_d']:.3f} feat {stats['feature_mse']:.4f} pix {stats['pixel_mse']:.4f} "
-                    f"G {stats['gan']:.3f}" + (f" where {stats['where_us']:.0f} {'mm' if a.where_objects else 'us'}"
-                                                 if wh else ""))
-            st["history"].append({"stage": "vaegan", "images": st["images"], **stats})
-            bar.show(st["images"], info)
-            if st["images"] // pr["epoch_images"] > before // pr["epoch_images"]:
-                st["epoch"] += 1
-                save_grid(os.path.join(a.out, "recon", f"vaegan_{st['epoch']:03d}.png"), x.detach().cpu(),
-                          net.generator(mean).detach().cpu())
-                log(f"vaegan epoch {st['epoch']}: {info}")
-            if time.time() - last_ckpt > 120:
-                st["seconds"]["vaegan"] = time.time() - t0
-                checkpoint()
-                last_ckpt = time.time()
-        for m in (net.encoder, net.generator, disc):
-            m.to(memory_format=torch.contiguous_format)
-        st["seconds"]["vaegan"] = time.time() - t0
-        st["epoch"] = 0
+        vaegan_stage.run(a, st, net, disc, (opt_e, opt_g, opt_d), wh, vframes, rng, bce, dev, checkpoint)
         stage_done("vaegan")
 
     # ---------------------------------------------------------------- 2. latents
