@@ -148,6 +148,10 @@ def parse(argv=None) -> argparse.Namespace:
                         "whatever its outcome (armpilot record --sim --scene-seconds), trains the VAE-GAN "
                         "and, with --where-objects, its where head on all its pictures; never the "
                         "latents or the controller (data.with_scenes)")
+    p.add_argument("--places-from", nargs="+", default=[], metavar="SCENES",
+                   help="with --init-bundle: fit, on these scene datasets (record --sim --scene-seconds), "
+                        "a ridge from the bundle's latent to each task's object places and write the "
+                        "readings into the latent dimensions its controller uses least (places.py)")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
                    help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
                         "last tick's) / mean: the starts, stops and turns a policy copying its last "
@@ -249,6 +253,9 @@ def parse(argv=None) -> argparse.Namespace:
         if os.path.realpath(d) in {os.path.realpath(x) for x in a.data}:
             raise SystemExit(f"--scenes {d}: also one of --data: a dataset is demonstrations or scenes, "
                              "not both")
+    if a.places_from and (not a.init_bundle or a.encoder_from or a.latents_from):
+        raise SystemExit("--places-from writes the places into a bundle's own latent: it needs --init-bundle "
+                         "DIR, and not --encoder-from or --latents-from (the latents change with it)")
     if a.twin_latents_from and not (a.twin_data and a.distill_weight > 0):
         raise SystemExit("--twin-latents-from is the teacher's view of --twin-data: it needs --twin-data "
                          "and --distill-weight")

@@ -44,7 +44,9 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
 ``--init-from STATE`` starts from another run's weights (``init_from.py``); ``--init-bundle DIR`` from an
 exported bundle's (``from_bundle.py``: the encoder and controller read back from the ONNX
 files and checked against onnxruntime), at the latents stage; with ``--encoder-from STATE``
-the bundle's controller on another run's encoder (``transplant.py``).
+the bundle's controller on another run's encoder (``transplant.py``); with ``--places-from
+SCENES`` the objects' places, read from the bundle's latent by a ridge fitted on many scenes,
+written into the latent dimensions its controller reads least (``places.py``).
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import from_bundle, init_from, joint, transplant, vaegan_stage  # noqa: E402
+from . import from_bundle, init_from, joint, places, transplant, vaegan_stage  # noqa: E402
 from .distill import Distiller, episodes_under  # noqa: E402
 from .util import Frames, Progress, aligned_latents, encode_episode, episode_key, log, save  # noqa: E402
 
@@ -158,6 +160,8 @@ def main(argv=None) -> None:
             st["latents_reuse"] = True
         log(f"initialised the encoder and controller from the bundle {a.init_bundle} (checked "
             f"against onnxruntime){'; latents from ' + a.latents_from if a.latents_from else ''}")
+        if a.places_from:
+            st["places"] = places.fold(net, a.places_from, a.seed, dev)
     elif a.init_from:
         st = init_from.start(a, net, disc, {"opt_e": opt_e, "opt_g": opt_g, "opt_d": opt_d, "opt_c": opt_c},
                              mu_scale, dev)
@@ -389,6 +393,8 @@ def main(argv=None) -> None:
             + (f", the VAE-GAN also on the scenes of {' + '.join(map(os.path.basename, st['scenes']))}"
                if st.get("scenes") else "")
             + (f", from the bundle {st['init_bundle']}" if "init_bundle" in st else "")
+            + (f", the objects' places read into {len(st['places']['dims'])} of its latent's dimensions "
+               f"from {st['places']['scenes']} scenes" if "places" in st else "")
             + (f", {st.get('joint_epoch', 0)} joint epochs" if st.get("joint_epoch") else ""))
     export_bundle(bundle, seed=a.seed, checkpoint=final, name=a.name, version=a.model_version,
                   description=desc, bias=a.bias)

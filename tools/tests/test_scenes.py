@@ -5,6 +5,7 @@ what cannot be scenes is refused naming the flag.
 
 The run tests need the Rust recorder (ARMPILOT_BIN, as test_train.py)."""
 
+import copy
 import json
 import os
 import subprocess
@@ -107,7 +108,8 @@ def test_what_cannot_be_scenes_is_refused_naming_the_flag(sets, tmp_path):
     base = ["--data", demos, "--out", str(tmp_path / "run"), "--preset", "tiny", "--threads", "1"]
     for extra, want in ((["--scenes", scenes, "--no-vaegan"], "--scenes trains the VAE-GAN stage"),
                         (["--scenes", demos], f"--scenes {demos}: also one of --data"),
-                        (["--scenes", str(tmp_path / "nothing")], f"--scenes {tmp_path / 'nothing'}: not a readable")):
+                        (["--scenes", str(tmp_path / "nothing")], f"--scenes {tmp_path / 'nothing'}: not a readable"),
+                        (["--places-from", scenes], "--places-from writes the places into a bundle's own latent")):
         with pytest.raises(SystemExit) as e:
             main(base + extra)
         assert want in str(e.value), e.value
@@ -119,3 +121,67 @@ def test_what_cannot_be_scenes_is_refused_naming_the_flag(sets, tmp_path):
     with pytest.raises(SystemExit) as e:
         main(base + ["--scenes", str(other)])
     assert f"--scenes {other}: dataset.json 'fps' differs" in str(e.value), e.value
+
+
+def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets, tmp_path):
+    # --places-from (places.py): the chosen dimensions of the new latent are the ridge's
+    # reading of the old one, the rest unchanged, the controller's columns for them zeroed.
+    from armpilot_export.model import ArmPilotNet, init_seeded
+    from armpilot_train import places
+    from armpilot_train.args import parse
+    _, scenes = sets
+    a = parse(["--data", scenes, "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    net = init_seeded(ArmPilotNet(a.cfg), 0)
+    old = copy.deepcopy(net.encoder).eval()
+    Z, T, S, Y = places.read_scenes(old, [scenes], "cpu")
+    assert len(set(S)) == 4 and set(T.tolist()) == {1} and "wrap@0" in Y[0] and "plate@1" in Y[0]
+    info = places.fold(net, [scenes], 0, "cpu")
+    dims = info["dims"]
+    assert len(dims) == 4, "T1: the wrap's and the plate's x, y"
+    assert [p["place"] for p in info["places"]] == ["plate@1", "wrap@0"]
+    ep = data.Dataset(scenes).episodes()[0]
+    x = torch.from_numpy(data.normalise(np.stack([ep.image(0)])))
+    with torch.no_grad():
+        z_old = old(x)[0][0].numpy().astype(np.float64)
+        z_new = net.encoder.eval()(x)[0][0].numpy().astype(np.float64)
+    rest = [d for d in range(a.cfg.latent_size) if d not in dims]
+    assert np.allclose(z_new[rest], z_old[rest], atol=1e-5), "the other dimensions as they were"
+    # the reading: the same ridge, fitted again, applied to the old latent
+    k = 0
+    for p in info["places"]:
+        name = p["place"]
+        Yn = np.array([y[name] for y in Y])
+        W, b, _, _, _, _ = places.fit_one(Z, Yn, places.held_mask(S, 0))
+        assert np.allclose(z_new[dims[k:k + 2]], info["scale"] * (W @ z_old + b), atol=1e-3)
+        k += 2
+    lat = a.cfg.latent_size
+    for c in net.controller.cells:
+        assert c.linear.weight[:, :lat][:, dims].abs().max() == 0.0
+        assert c.linear.weight[:, :lat][:, rest].abs().max() > 0.0
+
+
+def test_a_run_from_a_bundle_with_places_exports_them_in_its_encoder(sets, tmp_path):
+    import onnxruntime as ort
+    demos, scenes = sets
+    model = ["--preset", "tiny", "--threads", "1", "--val", "0.5", "--armpilot", BIN]
+    main(["--data", demos, "--out", str(tmp_path / "first")] + model)
+    src = str(tmp_path / "first" / "bundle")
+    out = str(tmp_path / "placed")
+    main(["--data", demos, "--out", out, "--init-bundle", src, "--places-from", scenes, "--ctl-epochs", "1"]
+         + model)
+    st = torch.load(os.path.join(out, "state.pt"), weights_only=False)["run"]
+    dims = st["places"]["dims"]
+    assert len(dims) == 4 and st["places"]["scenes"] == 4
+    r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert "the objects' places read into 4 of its latent's dimensions from 4 scenes" in manifest
+    img = data.normalise(data.Dataset(scenes).episodes()[2].image(0)[None])
+    a, b = (ort.InferenceSession(os.path.join(d, "encoder.onnx")).run(None, {"image": img})[0][0]
+            for d in (src, os.path.join(out, "bundle")))
+    rest = [d for d in range(len(a)) if d not in dims]
+    assert np.abs(a[rest] - b[rest]).max() < 1e-4 and np.abs(a[dims] - b[dims]).max() > 1e-3
+    with pytest.raises(SystemExit) as e:
+        main(["--data", demos, "--out", str(tmp_path / "x"), "--init-bundle", src, "--places-from", scenes,
+              "--latents-from", os.path.join(out, "latents.pt")] + model)
+    assert "not --encoder-from or --latents-from" in str(e.value)
