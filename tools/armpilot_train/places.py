@@ -58,14 +58,23 @@ def targets(ep) -> list:
     return out
 
 
-def read_scenes(encoder, paths, dev, stride: int = STRIDE):
+def read_scenes(encoder, paths, dev, stride: int = STRIDE, like=None):
     """(latents (N, latent), task per row, scene per row, targets per row) of every
-    ``stride``-th picture of every episode of the datasets at ``paths``."""
+    ``stride``-th picture of every episode of the datasets at ``paths`` (each refused
+    unless its pictures are cropped to ``like``, when given)."""
     Z, T, S, Y = [], [], [], []
     encoder.eval()
     with torch.no_grad():
         for p in paths:
-            for s, ep in enumerate(Dataset(p).episodes()):
+            try:
+                d = Dataset(p)
+            except Exception as e:  # noqa: BLE001 - the reader's own error, named with the flag
+                raise SystemExit(f"--places-from {p}: not a readable armpilot dataset ({e})") from None
+            crop = tuple(d.meta.get("image", {}).get("crop", (0.0, 0.0, 1.0, 1.0)))
+            if like is not None and crop != tuple(like):
+                raise SystemExit(f"--places-from {p}: its pictures are cropped to {list(crop)}, the "
+                                 f"bundle's encoder reads {list(like)}: record the scenes with its crop")
+            for s, ep in enumerate(d.episodes()):
                 if not ep.objects:
                     raise SystemExit(f"--places-from {p}: episode {ep.meta['index']} does not say where its "
                                      "objects stood (episode.json objects): record scenes with armpilot "
@@ -82,7 +91,8 @@ def read_scenes(encoder, paths, dev, stride: int = STRIDE):
 def fit_one(Z, Y, held, lambdas=LAMBDAS):
     """Ridge from ``Z`` to ``Y`` (both standardised on the fitting rows, ``~held``), the
     strength with the least error on ``held``: (W, b) on the raw latent giving the
-    standardised target, the target's mean and spread, that error (in the target's units)."""
+    standardised target, the target's mean and spread, that error (the mean Euclidean
+    distance, in the target's units)."""
     fit = ~held
     mu, sd = Z[fit].mean(0), Z[fit].std(0) + 1e-6
     ym, ys = Y[fit].mean(0), Y[fit].std(0) + 1e-9
@@ -91,8 +101,7 @@ def fit_one(Z, Y, held, lambdas=LAMBDAS):
     best = None
     for lam in lambdas:
         w = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ t)
-        err = np.hypot(*((B @ w) * ys + ym - Y[held]).T).mean() if Y.shape[1] == 2 else \
-            np.abs((B @ w) * ys + ym - Y[held]).mean()
+        err = np.linalg.norm((B @ w) * ys + ym - Y[held], axis=1).mean()
         if best is None or err < best[1]:
             best = (w, err, lam)
     w, err, lam = best
@@ -111,7 +120,10 @@ def held_mask(S, seed: int) -> np.ndarray:
 
 def fold(net, paths, seed: int, dev) -> dict:
     """Steps 1-3 of the module docs on ``net`` (filled from a bundle); what was done."""
-    Z, T, S, Y = read_scenes(net.encoder, paths, dev)
+    if net.cfg.keypoints or net.encoder.mean.out_features != net.cfg.latent_size:
+        raise SystemExit("--places-from: the bundle's latent ends in keypoints (--keypoints), which its "
+                         "mean head does not give: it needs an encoder whose mean head gives the whole latent")
+    Z, T, S, Y = read_scenes(net.encoder, paths, dev, like=net.cfg.crop)
     scenes = np.unique(S)
     held_all = held_mask(S, seed)
     rows, report = [], []
@@ -123,9 +135,11 @@ def fold(net, paths, seed: int, dev) -> dict:
             Yn = np.array([y[name] for y, h in zip(Y, has) if h], np.float64)
             if Yn.std(0).max() < 1e-3:
                 continue  # a place that never moves says nothing
+            if not held_all[has].any() or held_all[has].all():
+                raise SystemExit(f"--places-from: task {task}'s {name} has {int(has.sum())} pictures, none "
+                                 "held out (or none left to fit): record more of the task's scenes")
             W, b, ym, ys, err, lam = fit_one(Z[has], Yn, held_all[has])
-            base = (np.hypot(*(Yn[held_all[has]] - ym).T).mean() if "yaw" not in name
-                    else np.abs(Yn[held_all[has]] - ym).mean())
+            base = np.linalg.norm(Yn[held_all[has]] - ym, axis=1).mean()
             rows += [(W[i], b[i]) for i in range(len(W))]
             report.append({"task": task, "place": name, "held_out": round(float(err), 2),
                            "per_task_mean": round(float(base), 2), "ridge": lam})
@@ -133,6 +147,9 @@ def fold(net, paths, seed: int, dev) -> dict:
                 f"{int(held_all[has].sum())} held-out pictures (ridge {lam})")
     k = len(rows)
     lat = net.cfg.latent_size
+    if not 1 <= k <= lat // 4:
+        raise SystemExit(f"--places-from: {k} readings for a latent of {lat}: expected 1..={lat // 4} "
+                         "(scenes of a task whose places vary)")
     cells = net.controller.cells
     with torch.no_grad():
         col = torch.stack([c.linear.weight[:, :lat].norm(dim=0) for c in cells]).sum(0).cpu().numpy()

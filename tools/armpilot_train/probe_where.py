@@ -19,10 +19,11 @@ information is there at all). Errors are mean absolute, us, over the six joints,
 joint at 4 s (docs/results.md). Last, for datasets whose episodes say where the objects
 stood (`episode.json`'s `objects`), the same ridge from the first latent to those places:
 mean distance in mm per object and tape mark, against the per-task mean place. With
-``--scenes`` (datasets of ``armpilot record --sim --scene-seconds``), that ridge is also
-fitted on every scene's first picture (scored on the same validation episodes): what the
-latent holds given many scenes, beside what a few hundred demonstrations' first pictures
-can read from it.
+``--scenes`` (datasets of ``armpilot record --sim --scene-seconds``; a bundle or a
+``state.pt``, whose encoder reads them), that ridge is fitted on the demonstrations' and
+every scene's first picture instead (scored on the same validation episodes): what the
+latent holds given many scenes; run without it for what a few hundred demonstrations'
+first pictures can read from it.
 """
 import os
 import sys
@@ -95,6 +96,9 @@ def main(argv):
         latent = bundle_encoder(argv[0], split)
     elif "model" in saved:  # a checkpoint: its encoder, on the first pictures only
         latent = checkpoint_encoder(saved, split)
+    elif scenes:
+        raise SystemExit(f"--scenes with {argv[0]}: a run's latents.pt holds no scene's latent; give the "
+                         "run's state.pt or a bundle directory, whose encoder reads the scenes")
     else:
         lat = saved["latents"]
 

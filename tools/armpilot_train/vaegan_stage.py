@@ -46,7 +46,8 @@ def inputs(a, st: dict, split, frames, ckpt: str, where_saved, only, dev):
         wh = where.Where(vsplit, a.cfg.latent_size, a.cfg.num_joints, a.where_seconds, a.where_weight, dev,
                          objects_s=a.where_objects)
         if a.where_objects > 0 and all(np.isnan(t).all() for t, k in zip(wh.table, wh.train) if k):
-            raise SystemExit(f"--where-objects {a.where_objects}: no training episode of {a.data} says where "
+            raise SystemExit(f"--where-objects {a.where_objects}: no training episode of {a.data} (nor scene of "
+                             f"{a.scenes or 'no --scenes'}) says where "
                              "its objects stood (episode.json objects: datasets the simulator recorded "
                              "since the thirty-fourth session)")
         if where_saved:

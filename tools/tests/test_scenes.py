@@ -97,7 +97,8 @@ def test_the_scenes_alone_teach_the_where_head_and_a_resume_needs_them(sets, tmp
     assert f"trained its VAE-GAN with --scenes {os.path.realpath(scenes)}: name them again" in str(e.value)
     with pytest.raises(SystemExit) as e:
         main(args + ["--vaegan-images", "96", "--resume", "--scenes", demos + "/../scenes", scenes])
-    assert "not " in str(e.value) and "--scenes" in str(e.value)
+    assert f"trained its VAE-GAN with --scenes {os.path.realpath(scenes)}, not {demos}/../scenes {scenes}" \
+        in str(e.value), e.value
     with pytest.raises(SystemExit) as e:
         main(args + ["--vaegan-images", "96", "--resume", "--scenes", scenes])
     assert e.value.code == 0
@@ -132,12 +133,16 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
     _, scenes = sets
     a = parse(["--data", scenes, "--out", str(tmp_path / "run"), "--preset", "tiny"])
     net = init_seeded(ArmPilotNet(a.cfg), 0)
+    lat = a.cfg.latent_size
+    with torch.no_grad():  # four dimensions the controller does not read: the ones to take
+        for c in net.controller.cells:
+            c.linear.weight[:, [5, 6, 7, 8]] = 0.0
     old = copy.deepcopy(net.encoder).eval()
     Z, T, S, Y = places.read_scenes(old, [scenes], "cpu")
     assert len(set(S)) == 4 and set(T.tolist()) == {1} and "wrap@0" in Y[0] and "plate@1" in Y[0]
     info = places.fold(net, [scenes], 0, "cpu")
     dims = info["dims"]
-    assert len(dims) == 4, "T1: the wrap's and the plate's x, y"
+    assert dims == [5, 6, 7, 8], "T1: the wrap's and the plate's x, y, where the controller reads least"
     assert [p["place"] for p in info["places"]] == ["plate@1", "wrap@0"]
     ep = data.Dataset(scenes).episodes()[0]
     x = torch.from_numpy(data.normalise(np.stack([ep.image(0)])))
@@ -154,7 +159,6 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
         W, b, _, _, _, _ = places.fit_one(Z, Yn, places.held_mask(S, 0))
         assert np.allclose(z_new[dims[k:k + 2]], info["scale"] * (W @ z_old + b), atol=1e-3)
         k += 2
-    lat = a.cfg.latent_size
     for c in net.controller.cells:
         assert c.linear.weight[:, :lat][:, dims].abs().max() == 0.0
         assert c.linear.weight[:, :lat][:, rest].abs().max() > 0.0
@@ -185,3 +189,28 @@ def test_a_run_from_a_bundle_with_places_exports_them_in_its_encoder(sets, tmp_p
         main(["--data", demos, "--out", str(tmp_path / "x"), "--init-bundle", src, "--places-from", scenes,
               "--latents-from", os.path.join(out, "latents.pt")] + model)
     assert "not --encoder-from or --latents-from" in str(e.value)
+
+
+def test_places_refuse_scenes_of_another_crop_and_probes_refuse_latents_files(sets, tmp_path):
+    from armpilot_export.model import ArmPilotNet, init_seeded
+    from armpilot_train import places, probe_where
+    from armpilot_train.args import parse
+    demos, scenes = sets
+    other = tmp_path / "cropped"
+    subprocess.run(["cp", "-r", scenes, str(other)], check=True)
+    meta = json.loads((other / "dataset.json").read_text())
+    meta["image"]["crop"] = [0.0, 0.25, 0.75, 0.875]
+    (other / "dataset.json").write_text(json.dumps(meta))
+    a = parse(["--data", scenes, "--out", str(tmp_path / "run"), "--preset", "tiny"])
+    net = init_seeded(ArmPilotNet(a.cfg), 0)
+    with pytest.raises(SystemExit) as e:
+        places.fold(net, [str(other)], 0, "cpu")
+    assert f"--places-from {other}: its pictures are cropped to [0.0, 0.25, 0.75, 0.875]" in str(e.value)
+    with pytest.raises(SystemExit) as e:
+        places.fold(net, [str(tmp_path / "nothing")], 0, "cpu")
+    assert "not a readable armpilot dataset" in str(e.value)
+    lat = tmp_path / "latents.pt"
+    torch.save({"latents": []}, lat)
+    with pytest.raises(SystemExit) as e:
+        probe_where.main([str(lat), demos, "--scenes", scenes])
+    assert "a run's latents.pt holds no scene's latent" in str(e.value)
