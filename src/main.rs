@@ -35,7 +35,7 @@ enum Command {
     #[cfg(feature = "sim")]
     Eval(cli::eval::EvalArgs),
     /// Record demonstrations into a dataset: teleoperation on the robot (gamepad or keyboard), or `--sim`.
-    Record(cli::record::RecordArgs),
+    Record(Box<cli::record::RecordArgs>),
     /// Run the policy again on a flight-recorder episode; exit 1 at the first tick that differs
     Replay(cli::replay::ReplayArgs),
     /// Inspect a dataset: `info DIR` (what it holds), `check DIR` (every step valid).
@@ -83,7 +83,7 @@ fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Sim(a) => cli::sim::run(a),
         #[cfg(feature = "sim")]
         Command::Eval(a) => cli::eval::run(a),
-        Command::Record(a) => cli::record::record(a),
+        Command::Record(a) => cli::record::record(*a),
         Command::Replay(a) => cli::replay::replay(a),
         Command::Dataset(a) => cli::dataset::dataset(a),
         Command::Run(a) => cli::run::run(a),
