@@ -153,7 +153,7 @@ fn unknown_manifest_key() {
 fn wrong_format_version() {
     let (_t, dir) = copy_default();
     edit_manifest(&dir, |s| {
-        s.replace("format_version = 3", "format_version = 4")
+        s.replace("format_version = 3", "format_version = 5")
     });
     let (e, msg) = open_err(&dir);
     assert!(

@@ -175,7 +175,7 @@ fn manifest_errors_name_the_field() {
         |tmp, store, o| {
             let b = variant(tmp, "bad", "0.2.0");
             edit_manifest(&b, |t| {
-                t.replace("format_version = 3", "format_version = 4")
+                t.replace("format_version = 3", "format_version = 5")
             });
             dir(store, o, &b)
         },

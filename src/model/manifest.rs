@@ -8,9 +8,9 @@ pub use crate::field::FieldError;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
-/// Newest format version this runtime reads (format 3: the optional
-/// `[controller.context]` graph, run once a tick).
-pub const FORMAT_VERSION: u32 = 3;
+/// Newest format version this runtime reads (format 4: `encoder.latched`; format 3: the
+/// optional `[controller.context]` graph, run once a tick).
+pub const FORMAT_VERSION: u32 = 4;
 /// The oldest bundle format this runtime still reads (format 1: no raw-image golden case).
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 /// Upper bounds of the fixed-size buffers in the policy (checked at load).
@@ -121,6 +121,13 @@ pub struct EncoderSpec {
     pub output: String,
     /// Length of the latent vector (1..=4096).
     pub latent_size: usize,
+    /// Latent dimensions the policy holds, for the whole task, at their value on the
+    /// task's first tick (format 4; ascending, each below `latent_size`, at most a quarter
+    /// of it). A trainer writes there what the picture says before the arm moves — where
+    /// the objects stood — which later pictures, the arm in front of them, no longer say.
+    /// Default: none.
+    #[serde(default)]
+    pub latched: Vec<usize>,
 }
 
 /// A block of the controller's feature vector.

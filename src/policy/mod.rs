@@ -6,7 +6,10 @@
 //! sampled joint value, the joint-index one-hot), predicts a
 //! mixture for its joint, and a value is sampled with bias *b* ([`mdn`]) and fed to the
 //! next step. The LSTM state and the previous joint value carry across steps and ticks;
-//! [`Policy::reset`] (a task change) clears both, and the pose. The RNG is seeded: a run is reproducible.
+//! [`Policy::reset`] (a task change) clears both, and the pose. A bundle's latched latent
+//! dimensions (`encoder.latched`, format 4) are taken from the task's first tick and held
+//! for every later one: what the table looked like before the arm moved. The RNG is
+//! seeded: a run is reproducible.
 //!
 //! All buffers are sized in [`Policy::new`]; [`Policy::tick`] allocates nothing itself
 //! (tract allocates inside its runs; see `alloc_probe`).
@@ -77,6 +80,10 @@ pub struct Policy {
     task: Option<usize>,
     prev: f32,
     pose: [f32; MAX_JOINTS],
+    /// `encoder.latched`: the dimensions held, their values, whether this task took them.
+    latched: Vec<usize>,
+    held: Vec<f32>,
+    taken: bool,
 }
 
 impl Policy {
@@ -107,6 +114,9 @@ impl Policy {
             task: None,
             prev: 0.0,
             pose: [0.0; MAX_JOINTS],
+            held: vec![0.0; m.encoder.latched.len()],
+            latched: m.encoder.latched.clone(),
+            taken: false,
             bundle,
         }
     }
@@ -126,6 +136,10 @@ impl Policy {
     /// Values in the normalised CHW image [`encode`](Self::encode) takes.
     pub fn image_len(&self) -> usize {
         self.bundle.encoder.image_len()
+    }
+    /// The latent the next [`decide`](Self::decide) reads (the latched dimensions held).
+    pub fn latent(&self) -> &[f32] {
+        &self.latent
     }
     /// The selected task, `None` when idle.
     pub fn task(&self) -> Option<usize> {
@@ -175,6 +189,8 @@ impl Policy {
         self.prev = 0.0;
         self.pose = [0.0; MAX_JOINTS];
         self.write_pose();
+        self.held.fill(0.0);
+        self.taken = false;
         self.task = Some(task);
         if let Some(at) = self.layout.task {
             let onehot = &mut self.features[at..at + self.tasks];
@@ -189,9 +205,19 @@ impl Policy {
         self.task = None;
     }
 
-    /// Encode a normalised CHW image into the latent used by the next [`decide`](Self::decide).
+    /// Encode a normalised CHW image into the latent used by the next [`decide`](Self::decide)
+    /// (the latched dimensions: the first image's since the task began).
     pub fn encode(&mut self, image: &[f32]) -> Result<(), PolicyError> {
         self.bundle.encoder.encode(image, &mut self.latent)?;
+        if !self.taken && self.task.is_some() {
+            for (h, &d) in self.held.iter_mut().zip(&self.latched) {
+                *h = self.latent[d];
+            }
+            self.taken = true;
+        }
+        for (&h, &d) in self.held.iter().zip(&self.latched) {
+            self.latent[d] = h;
+        }
         if let Some(at) = self.layout.latent {
             let n = self.latent.len();
             self.features[at..at + n].copy_from_slice(&self.latent);

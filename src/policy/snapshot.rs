@@ -1,6 +1,6 @@
 //! [`Snapshot`]: everything that decides the policy's next tick besides the image — the
 //! task, the previous joint value, the arm's pose (a `pose` feature block), the sampler's
-//! RNG and the LSTM state. The flight
+//! RNG, the LSTM state and the latched latent values. The flight
 //! recorder takes one before every acting tick (into a preallocated snapshot: no
 //! allocation); `armpilot replay` restores one and runs the tick again.
 
@@ -19,7 +19,9 @@ pub struct Snapshot {
     pub pose: [f32; MAX_JOINTS],
     /// The sampler.
     pub rng: Rng,
-    /// The controller's state tensors, concatenated in the manifest's order.
+    /// The controller's state tensors, concatenated in the manifest's order; then, for a
+    /// bundle with latched latent dimensions, their held values and 1.0 once the task's
+    /// first tick took them (0.0 before: all zeros at a task's start, as the LSTM's).
     pub lstm: Vec<f32>,
 }
 
@@ -33,7 +35,8 @@ impl Policy {
             .state
             .iter()
             .map(|s| s.size)
-            .sum();
+            .sum::<usize>()
+            + self.latch_len();
         Snapshot {
             task: None,
             prev: 0.0,
@@ -57,7 +60,23 @@ impl Policy {
             out.lstm[at..end].copy_from_slice(&s[..end - at]);
             at = end;
         }
+        if self.latch_len() > 0 {
+            let end = (at + self.held.len()).min(out.lstm.len());
+            out.lstm[at..end].copy_from_slice(&self.held[..end - at]);
+            if let Some(t) = out.lstm.get_mut(end) {
+                *t = if self.taken { 1.0 } else { 0.0 };
+            }
+        }
         Ok(())
+    }
+
+    /// Values the latch adds to a snapshot's `lstm`: the held values and the taken flag.
+    fn latch_len(&self) -> usize {
+        if self.latched.is_empty() {
+            0
+        } else {
+            self.latched.len() + 1
+        }
     }
 
     /// Put the policy in the state `s` (replay; allocates inside tract).
@@ -86,6 +105,12 @@ impl Policy {
             at = end;
         }
         self.bundle.controller.set_state(&parts)?;
+        if self.latch_len() > 0 {
+            let tail = &s.lstm[at.min(s.lstm.len())..];
+            let n = self.held.len().min(tail.len());
+            self.held[..n].copy_from_slice(&tail[..n]);
+            self.taken = tail.get(self.held.len()) == Some(&1.0);
+        }
         Ok(())
     }
 }

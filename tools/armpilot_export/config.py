@@ -60,6 +60,11 @@ class Config:
     # flattened maps instead, the keypoints were left unused: the softmax stayed flat.)
     coord_conv: bool = False
     keypoints: int = 0
+    # Latent dimensions the runtime holds at their value on the task's first tick
+    # (manifest encoder.latched, format 4): where the objects stood, read before the arm
+    # moved (armpilot_train/places.py). Not part of the weights; a trainer feeding the
+    # controller holds them the same way.
+    latched: tuple = ()
 
     @property
     def feature_blocks(self) -> list:

@@ -311,6 +311,9 @@ def export_bundle(
     out.mkdir(parents=True, exist_ok=True)
     net = build_net(seed, checkpoint)
     cfg = net.cfg
+    if cfg.latched and format_version < 3:
+        raise SystemExit(f"format_version {format_version}: the checkpoint's latent holds latched "
+                         "dimensions, which need format 4 (written for it): leave --format-version out")
     if description is None:
         description = (
             f"trained weights from {Path(checkpoint).name}"

@@ -30,6 +30,8 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold, version: int = FOR
     L = []
     L.append("# armpilot model bundle, written by tools/armpilot_export (do not edit by hand:")
     L.append("# the sha256 entries in [files] cover every other file of the bundle).")
+    if cfg.latched:  # a runtime reading format 3 would not hold them: it refuses format 4
+        version = max(version, 4)
     L.append(f"format_version = {version}")
     L.append("tasks = [" + ", ".join(toml_str(t) for t in TASKS) + "]")
     L.append("")
@@ -52,6 +54,9 @@ def manifest_text(cfg: Config, info: dict, files: dict, gold, version: int = FOR
     L.append('input = "image"')
     L.append('output = "mean"')
     L.append(f"latent_size = {cfg.latent_size}")
+    if cfg.latched:
+        L.append("latched = [" + ", ".join(str(int(d)) for d in cfg.latched) + "]"
+                 "  # held at their value on the task's first tick")
     L.append("")
     L.append("[controller]")
     L.append(f'file = "{CONTROLLER_FILE}"')

@@ -36,7 +36,7 @@ PRESETS = {
 CTL_DEFAULTS = {"pose_input": False, "pose_residual": False, "pose_center": 0.0, "pose_gain": 1.0,
                 "motion_input": False, "motion_gain": 50.0, "autoregressive": True}
 # The encoder's options a checkpoint from before them lacks (its encoder had none).
-ENC_DEFAULTS = {"coord_conv": False, "keypoints": 0}
+ENC_DEFAULTS = {"coord_conv": False, "keypoints": 0, "latched": ()}
 
 
 def data_crop(path: str) -> tuple:
@@ -152,6 +152,10 @@ def parse(argv=None) -> argparse.Namespace:
                    help="with --init-bundle: fit, on these scene datasets (record --sim --scene-seconds), "
                         "a ridge from the bundle's latent to each task's object places and write the "
                         "readings into the latent dimensions its controller uses least (places.py)")
+    p.add_argument("--places-gain", type=float, default=1.0, metavar="G",
+                   help="with --places-from: the readings written G times the latent's median spread "
+                        "(Adam moves each weight by about its rate a step, so the controller's reading "
+                        "of them grows G times as fast; 0.1..=100, default 1)")
     p.add_argument("--keyframe-weight", type=float, default=0.0, metavar="G",
                    help="weigh each tick's MDN loss by 1 + G x (how far its motion departs from the "
                         "last tick's) / mean: the starts, stops and turns a policy copying its last "
@@ -159,7 +163,8 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--latents-from", metavar="FILE",
                    help="with --init-from: reuse this latents.pt (the same --data and --seed, the same "
                         "encoder) instead of recomputing it; with --init-bundle: a latents.pt of a run "
-                        "from the same bundle, whose episodes are not encoded again")
+                        "from the same bundle (with --places-from, the same places; any --places-gain), "
+                        "whose episodes are not encoded again (one is, to check)")
     p.add_argument("--name", default="armpilot-trained")
     p.add_argument("--bias", type=float, default=1.0,
                    help="the bundle's default bias b (manifest [mdn] default_bias; the runtime's "
@@ -253,9 +258,13 @@ def parse(argv=None) -> argparse.Namespace:
         if os.path.realpath(d) in {os.path.realpath(x) for x in a.data}:
             raise SystemExit(f"--scenes {d}: also one of --data: a dataset is demonstrations or scenes, "
                              "not both")
-    if a.places_from and (not a.init_bundle or a.encoder_from or a.latents_from):
+    if a.places_from and (not a.init_bundle or a.encoder_from):
         raise SystemExit("--places-from writes the places into a bundle's own latent: it needs --init-bundle "
-                         "DIR, and not --encoder-from or --latents-from (the latents change with it)")
+                         "DIR, and not --encoder-from")
+    if not (0.1 <= a.places_gain <= 100.0):
+        raise SystemExit(f"--places-gain {a.places_gain}: expected 0.1..=100")
+    if a.places_gain != 1.0 and not a.places_from:
+        raise SystemExit("--places-gain scales the readings of --places-from: it needs --places-from SCENES")
     if a.twin_latents_from and not (a.twin_data and a.distill_weight > 0):
         raise SystemExit("--twin-latents-from is the teacher's view of --twin-data: it needs --twin-data "
                          "and --distill-weight")

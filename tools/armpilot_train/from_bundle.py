@@ -30,6 +30,21 @@ from armpilot_export.model import ArmPilotNet  # noqa: E402
 from .nets import fold_mu_scale  # noqa: E402
 
 
+def latched_of(bundle: str) -> tuple:
+    """The latent dimensions the bundle's runtime holds from the task's first tick (its
+    manifest's ``encoder.latched``, format 4; none if it lists none)."""
+    import tomllib
+    path = os.path.join(bundle, "manifest.toml")
+    try:
+        with open(path, "rb") as f:
+            held = tomllib.load(f).get("encoder", {}).get("latched", [])
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise SystemExit(f"--init-bundle: {path}: cannot read the manifest ({e})")
+    if not isinstance(held, list) or not all(isinstance(d, int) for d in held):
+        raise SystemExit(f"--init-bundle: {path}: encoder.latched {held!r}: expected a list of latent dimensions")
+    return tuple(held)
+
+
 def crop_of(bundle: str) -> tuple:
     """The crop of the camera frame the bundle's encoder reads (its manifest's
     ``image.crop``; the whole frame if it says none)."""

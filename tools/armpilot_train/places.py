@@ -18,7 +18,7 @@ controller its answer:
    the scenes times the norm of its column in the LSTM's input weights) become those
    readings: their rows of the encoder's linear mean head are replaced by the ridge folded
    into it (linear on linear: no new operation, the same bundle contract), scaled to the
-   latent's median spread, and their columns in the controller are zeroed, so the
+   latent's median spread (times ``--places-gain``), and their columns in the controller are zeroed, so the
    controller starts as the bundle's, less what those dimensions said;
 4. the controller stage then learns to read them (the latents stage encodes every episode
    again); a ``--distill-weight`` teacher is this controller as it starts.
@@ -118,7 +118,7 @@ def held_mask(S, seed: int) -> np.ndarray:
     return np.array([s in held for s in S])
 
 
-def fold(net, paths, seed: int, dev) -> dict:
+def fold(net, paths, seed: int, dev, gain: float = 1.0) -> dict:
     """Steps 1-3 of the module docs on ``net`` (filled from a bundle); what was done."""
     if net.cfg.keypoints or net.encoder.mean.out_features != net.cfg.latent_size:
         raise SystemExit("--places-from: the bundle's latent ends in keypoints (--keypoints), which its "
@@ -155,7 +155,7 @@ def fold(net, paths, seed: int, dev) -> dict:
         col = torch.stack([c.linear.weight[:, :lat].norm(dim=0) for c in cells]).sum(0).cpu().numpy()
         use = col * Z.std(0)
         dims = np.sort(np.argsort(use)[:k])
-        scale = float(np.median(Z.std(0)))
+        scale = float(np.median(Z.std(0))) * gain
         Wm = torch.tensor(np.stack([r[0] for r in rows]), dtype=torch.float32, device=dev)
         bm = torch.tensor([r[1] for r in rows], dtype=torch.float32, device=dev)
         head = net.encoder.mean
@@ -168,6 +168,29 @@ def fold(net, paths, seed: int, dev) -> dict:
             c.linear.weight[:, d] = 0.0
     share = float(use[dims].sum() / use.sum())
     log(f"places: {k} readings into latent dimensions {dims.tolist()} (their share of what the "
-        f"controller read: {100 * share:.1f} %), scaled to the latent's median spread {scale:.3f}")
-    return {"from": [os.path.realpath(p) for p in paths], "dims": dims.tolist(), "scale": scale,
+        f"controller read: {100 * share:.1f} %), scaled to {gain:g} x the latent's median spread: {scale:.3f}")
+    return {"from": [os.path.realpath(p) for p in paths], "dims": dims.tolist(), "scale": scale, "gain": gain,
             "share": share, "scenes": int(len(scenes)), "pictures": int(len(Z)), "places": report}
+
+
+def reuse(saved: dict, info: dict, source: str) -> dict:
+    """A ``--latents-from`` file's latents for this run's fold ``info``: the same dimensions
+    hold the same readings, at this run's gain (a file from before ``--places-gain`` has
+    none and was written at gain 1; one without places cannot be reused). The caller
+    checks one episode against the encoder."""
+    old = saved.get("places", {"dims": info["dims"], "gain": 1.0})
+    if old is None or list(old["dims"]) != list(info["dims"]):
+        raise SystemExit(f"--latents-from {source}: its latents hold "
+                         f"{'no places' if old is None else 'the places in dimensions ' + str(list(old['dims']))}"
+                         f", this run's fold writes them into {info['dims']}: reuse the latents of a run "
+                         "with the same --init-bundle, --places-from and --seed")
+    r = info["gain"] / old["gain"]
+    if r == 1.0:
+        return saved
+    d = torch.as_tensor(info["dims"])
+    out = []
+    for z in saved["latents"]:
+        z = z.clone()
+        z[:, d] *= r
+        out.append(z)
+    return {**saved, "latents": out}

@@ -74,7 +74,8 @@ from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, f
                    mdn_nll)
 from . import from_bundle, init_from, joint, places, transplant, vaegan_stage  # noqa: E402
 from .distill import Distiller, episodes_under  # noqa: E402
-from .util import Frames, Progress, aligned_latents, encode_episode, episode_key, log, save  # noqa: E402
+from .util import (Frames, Progress, aligned_latents, check_reused, encode_episode, episode_key, latch,  # noqa: E402
+                   log, save)
 
 
 def main(argv=None) -> None:
@@ -111,7 +112,9 @@ def main(argv=None) -> None:
             net.encoder = Encoder(cfg).to(dev)
             opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
         saved = {**CTL_DEFAULTS, **ENC_DEFAULTS, "crop": WHOLE, **(s.get("config") or {})}
-        saved["crop"] = tuple(saved["crop"])
+        saved["crop"], saved["latched"] = tuple(saved["crop"]), tuple(saved["latched"])
+        if saved["latched"]:  # held from the first tick: the bundle's or the places' (places.py)
+            cfg = a.cfg = net.cfg = replace(cfg, latched=saved["latched"])
         if saved["crop"] != cfg.crop:
             raise SystemExit(f"--resume: {ckpt} was trained on pictures cropped to {list(saved['crop'])}, "
                              f"--data's are cropped to {list(cfg.crop)}")
@@ -160,8 +163,19 @@ def main(argv=None) -> None:
             st["latents_reuse"] = True
         log(f"initialised the encoder and controller from the bundle {a.init_bundle} (checked "
             f"against onnxruntime){'; latents from ' + a.latents_from if a.latents_from else ''}")
+        held = from_bundle.latched_of(a.init_bundle)
+        if held and a.places_from:
+            raise SystemExit(f"--init-bundle {a.init_bundle}: its latent already holds places (encoder."
+                             "latched): start --places-from from the bundle it was trained from")
         if a.places_from:
-            st["places"] = places.fold(net, a.places_from, a.seed, dev)
+            st["places"] = places.fold(net, a.places_from, a.seed, dev, a.places_gain)
+            held = tuple(st["places"]["dims"])
+        if held:  # the runtime holds them from the task's first tick; the latents will too
+            if a.encoder_from or pr["joint_epochs"] > 0:
+                raise SystemExit("latched latent dimensions (--places-from, or a bundle's encoder.latched) "
+                                 "are held in the latents stage's latents: not with --encoder-from or "
+                                 "--joint-epochs, whose encoder's pictures are not latched")
+            cfg = a.cfg = net.cfg = replace(cfg, latched=held)
     elif a.init_from:
         st = init_from.start(a, net, disc, {"opt_e": opt_e, "opt_g": opt_g, "opt_d": opt_d, "opt_c": opt_c},
                              mu_scale, dev)
@@ -227,7 +241,13 @@ def main(argv=None) -> None:
         have = {}  # from --latents-from with --init-bundle: the same encoder, other --data
         if st.get("latents_reuse") and os.path.exists(lat_path):
             saved = torch.load(lat_path, weights_only=False)
+            if "places" in st:
+                saved = places.reuse(saved, st["places"], a.latents_from)
+            elif saved.get("places"):
+                raise SystemExit(f"--latents-from {a.latents_from}: its latents hold object places "
+                                 "(--places-from), this run's encoder does not")
             have = dict(zip(saved.get("episodes", []), saved["latents"]))
+            check_reused(net.encoder, frames, split, have, a.latents_from, dev)
         bar = Progress("latents episodes", len(split.episodes))
         with torch.no_grad():
             for e, ep in enumerate(split.episodes):
@@ -237,13 +257,15 @@ def main(argv=None) -> None:
                     continue
                 lat.append(encode_episode(net.encoder, frames, e, dev))
                 bar.show(e + 1, "")
-        save(lat_path, {"latents": lat, "episodes": [episode_key(ep) for ep in split.episodes]})
+        save(lat_path, {"latents": lat, "episodes": [episode_key(ep) for ep in split.episodes],
+                        "places": {k: st["places"][k] for k in ("dims", "gain")} if "places" in st else None})
         st["seconds"]["latents"] = time.time() - t0
         stage_done("latents")
     latents = None
     if os.path.exists(lat_path):
         latents = aligned_latents(torch.load(lat_path, weights_only=False), split, lambda: data.load(
             a.data, a.rate, a.offsets, a.val, a.seed, horizons=a.horizons).episodes)
+        latents = latch(latents, cfg.latched)
 
     # ---------------------------------------------------------------- 3. controller
     seq = SeqController(net.controller, mu_scale)

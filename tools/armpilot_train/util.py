@@ -58,6 +58,22 @@ def encode_episode(encoder, frames: Frames, e: int, dev) -> torch.Tensor:
                       for i in range(0, n, 256)])
 
 
+def check_reused(encoder, frames: Frames, split, have: dict, source: str, dev, tol: float = 1e-3) -> None:
+    """The first of ``split``'s episodes found in ``have`` (reused latents, by key) encoded
+    again by ``encoder`` must give them back: a file of another encoder is refused, naming
+    it, before the controller trains on it."""
+    for e, ep in enumerate(split.episodes):
+        if episode_key(ep) in have:
+            with torch.no_grad():
+                new, old = encode_episode(encoder, frames, e, dev), have[episode_key(ep)]
+            err = float((new - old).abs().max()) if new.shape == old.shape else float("inf")
+            if not err <= tol:
+                raise SystemExit(f"--latents-from {source}: episode {ep.path} encoded again differs from "
+                                 f"its saved latents by {err:.3g} (expected at most {tol:g}): they are "
+                                 "another encoder's; leave --latents-from out to encode them")
+            return
+
+
 def save_grid(path: str, real: torch.Tensor, recon: torch.Tensor, n: int = 8) -> None:
     """Inputs on the top row, reconstructions below (the paper's figure)."""
     n = min(n, real.shape[0])
@@ -76,6 +92,20 @@ def save(path: str, state: dict) -> None:
 def episode_key(ep) -> str:
     """An episode's identity across loads: its directory, resolved."""
     return os.path.realpath(ep.path)
+
+
+def latch(latents: list, dims) -> list:
+    """Each episode's latents with ``dims`` held at their first picture's values, as the
+    runtime holds a bundle's ``encoder.latched`` from the task's first tick."""
+    if not dims:
+        return latents
+    d = torch.as_tensor(list(dims))
+    out = []
+    for z in latents:
+        z = z.clone()
+        z[:, d] = z[:1, d]
+        out.append(z)
+    return out
 
 
 def aligned_latents(saved: dict, split, legacy_order) -> list:

@@ -110,7 +110,9 @@ def test_what_cannot_be_scenes_is_refused_naming_the_flag(sets, tmp_path):
     for extra, want in ((["--scenes", scenes, "--no-vaegan"], "--scenes trains the VAE-GAN stage"),
                         (["--scenes", demos], f"--scenes {demos}: also one of --data"),
                         (["--scenes", str(tmp_path / "nothing")], f"--scenes {tmp_path / 'nothing'}: not a readable"),
-                        (["--places-from", scenes], "--places-from writes the places into a bundle's own latent")):
+                        (["--places-from", scenes], "--places-from writes the places into a bundle's own latent"),
+                        (["--places-gain", "2"], "--places-gain scales the readings of --places-from"),
+                        (["--places-gain", "0"], "--places-gain 0.0: expected 0.1..=100")):
         with pytest.raises(SystemExit) as e:
             main(base + extra)
         assert want in str(e.value), e.value
@@ -140,8 +142,10 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
     old = copy.deepcopy(net.encoder).eval()
     Z, T, S, Y = places.read_scenes(old, [scenes], "cpu")
     assert len(set(S)) == 4 and set(T.tolist()) == {1} and "wrap@0" in Y[0] and "plate@1" in Y[0]
+    twice = copy.deepcopy(net)
     info = places.fold(net, [scenes], 0, "cpu")
     dims = info["dims"]
+    assert places.fold(twice, [scenes], 0, "cpu", gain=3.0)["dims"] == dims
     assert dims == [5, 6, 7, 8], "T1: the wrap's and the plate's x, y, where the controller reads least"
     assert [p["place"] for p in info["places"]] == ["plate@1", "wrap@0"]
     ep = data.Dataset(scenes).episodes()[0]
@@ -159,6 +163,9 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
         W, b, _, _, _, _ = places.fit_one(Z, Yn, places.held_mask(S, 0))
         assert np.allclose(z_new[dims[k:k + 2]], info["scale"] * (W @ z_old + b), atol=1e-3)
         k += 2
+    with torch.no_grad():
+        z_3 = twice.encoder.eval()(x)[0][0].numpy().astype(np.float64)
+    assert np.allclose(z_3[dims], 3.0 * z_new[dims], atol=1e-4) and np.allclose(z_3[rest], z_new[rest])
     for c in net.controller.cells:
         assert c.linear.weight[:, :lat][:, dims].abs().max() == 0.0
         assert c.linear.weight[:, :lat][:, rest].abs().max() > 0.0
@@ -180,15 +187,44 @@ def test_a_run_from_a_bundle_with_places_exports_them_in_its_encoder(sets, tmp_p
     assert r.returncode == 0, r.stderr
     manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
     assert "the objects' places read into 4 of its latent's dimensions from 4 scenes" in manifest
+    # the runtime holds them from the task's first tick (format 4), as the latents were
+    assert "format_version = 4" in manifest and f"latched = [{', '.join(map(str, dims))}]" in manifest
+    lat = torch.load(os.path.join(out, "latents.pt"), weights_only=False)["latents"]
+    from armpilot_train.util import latch
+    for z, h in zip(lat, latch(lat, dims)):
+        assert torch.equal(h[:, dims], z[:1, dims].expand(len(z), -1)) and torch.equal(h[:, :dims[0]], z[:, :dims[0]])
+        assert len(z) > 1 and not torch.equal(z[:, dims], h[:, dims]), "the pictures' own readings vary"
+    # a resumed run keeps them latched (the saved config) and exports them again
+    main(["--data", demos, "--out", out, "--resume", "--ctl-epochs", "2"] + model)
+    again_manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
+    assert f"latched = [{', '.join(map(str, dims))}]" in again_manifest
     img = data.normalise(data.Dataset(scenes).episodes()[2].image(0)[None])
     a, b = (ort.InferenceSession(os.path.join(d, "encoder.onnx")).run(None, {"image": img})[0][0]
             for d in (src, os.path.join(out, "bundle")))
     rest = [d for d in range(len(a)) if d not in dims]
     assert np.abs(a[rest] - b[rest]).max() < 1e-4 and np.abs(a[dims] - b[dims]).max() > 1e-3
+    # its latents serve another run of the same fold, at another gain: the places' dimensions
+    # scaled, the rest as they were, none encoded again but the one checked
+    again = str(tmp_path / "again")
+    placed = ["--data", demos, "--init-bundle", src, "--places-from", scenes, "--ctl-epochs", "1"] + model
+    main(placed + ["--out", again, "--latents-from", os.path.join(out, "latents.pt"), "--places-gain", "2"])
+    z1, z2 = (torch.load(os.path.join(d, "latents.pt"), weights_only=False) for d in (out, again))
+    assert z1["places"] == {"dims": dims, "gain": 1.0} and z2["places"] == {"dims": dims, "gain": 2.0}
+    for x, y in zip(z1["latents"], z2["latents"]):
+        assert torch.allclose(y[:, dims], 2.0 * x[:, dims]) and torch.equal(y[:, rest], x[:, rest])
+    st2 = torch.load(os.path.join(again, "state.pt"), weights_only=False)["run"]
+    assert st2["latents_reused"] == len(z1["latents"]) and st2["places"]["gain"] == 2.0
+    # a file without the places, or another encoder's, is refused naming it
+    first = os.path.join(tmp_path, "first", "latents.pt")
     with pytest.raises(SystemExit) as e:
-        main(["--data", demos, "--out", str(tmp_path / "x"), "--init-bundle", src, "--places-from", scenes,
-              "--latents-from", os.path.join(out, "latents.pt")] + model)
-    assert "not --encoder-from or --latents-from" in str(e.value)
+        main(placed + ["--out", str(tmp_path / "x"), "--latents-from", first])
+    assert f"--latents-from {first}: its latents hold no places" in str(e.value), e.value
+    bad = str(tmp_path / "bad.pt")
+    z1["latents"] = [z + 0.01 for z in z1["latents"]]
+    torch.save(z1, bad)
+    with pytest.raises(SystemExit) as e:
+        main(placed + ["--out", str(tmp_path / "y"), "--latents-from", bad])
+    assert f"--latents-from {bad}: episode" in str(e.value) and "another encoder's" in str(e.value), e.value
 
 
 def test_places_refuse_scenes_of_another_crop_and_probes_refuse_latents_files(sets, tmp_path):

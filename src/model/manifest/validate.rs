@@ -53,6 +53,26 @@ impl Manifest {
             "encoder.latent_size",
             "1..=4096",
         )?;
+        let held = &self.encoder.latched;
+        if !held.is_empty() {
+            check(
+                self.format_version >= 4,
+                "encoder.latched",
+                "format_version 4 or later (a runtime reading format 3 would not hold them)",
+            )?;
+            let n = self.encoder.latent_size;
+            check(
+                held.len() <= n / 4
+                    && held.windows(2).all(|w| w[0] < w[1])
+                    && held.iter().all(|&d| d < n),
+                "encoder.latched",
+                format!(
+                    "ascending latent dimensions, each below encoder.latent_size {n}, at most {} \
+                     of them (got {held:?})",
+                    n / 4
+                ),
+            )?;
+        }
         check(
             !self.tasks.is_empty() && self.tasks.len() <= MAX_TASKS,
             "tasks",
