@@ -152,6 +152,9 @@ def parse(argv=None) -> argparse.Namespace:
                    help="with --init-bundle: fit, on these scene datasets (record --sim --scene-seconds), "
                         "a ridge from the bundle's latent to each task's object places and write the "
                         "readings into the latent dimensions its controller uses least (places.py)")
+    p.add_argument("--places-tasks", type=int, nargs="+", default=[], metavar="K",
+                   help="with --places-from: only these tasks' places (1..=5; default every task the "
+                        "scenes have)")
     p.add_argument("--places-gain", type=float, default=1.0, metavar="G",
                    help="with --places-from: the readings written G times the latent's median spread "
                         "(Adam moves each weight by about its rate a step, so the controller's reading "
@@ -258,11 +261,16 @@ def parse(argv=None) -> argparse.Namespace:
         if os.path.realpath(d) in {os.path.realpath(x) for x in a.data}:
             raise SystemExit(f"--scenes {d}: also one of --data: a dataset is demonstrations or scenes, "
                              "not both")
+    for k in a.places_tasks:
+        if not 1 <= k <= 5:
+            raise SystemExit(f"--places-tasks {k}: expected task numbers 1..=5")
     if a.places_from and (not a.init_bundle or a.encoder_from):
         raise SystemExit("--places-from writes the places into a bundle's own latent: it needs --init-bundle "
                          "DIR, and not --encoder-from")
     if not (0.1 <= a.places_gain <= 100.0):
         raise SystemExit(f"--places-gain {a.places_gain}: expected 0.1..=100")
+    if a.places_tasks and not a.places_from:
+        raise SystemExit("--places-tasks picks the places of --places-from: it needs --places-from SCENES")
     if a.places_gain != 1.0 and not a.places_from:
         raise SystemExit("--places-gain scales the readings of --places-from: it needs --places-from SCENES")
     if a.twin_latents_from and not (a.twin_data and a.distill_weight > 0):

@@ -118,7 +118,7 @@ def held_mask(S, seed: int) -> np.ndarray:
     return np.array([s in held for s in S])
 
 
-def fold(net, paths, seed: int, dev, gain: float = 1.0) -> dict:
+def fold(net, paths, seed: int, dev, gain: float = 1.0, tasks=None) -> dict:
     """Steps 1-3 of the module docs on ``net`` (filled from a bundle); what was done."""
     if net.cfg.keypoints or net.encoder.mean.out_features != net.cfg.latent_size:
         raise SystemExit("--places-from: the bundle's latent ends in keypoints (--keypoints), which its "
@@ -128,6 +128,8 @@ def fold(net, paths, seed: int, dev, gain: float = 1.0) -> dict:
     held_all = held_mask(S, seed)
     rows, report = [], []
     for task in sorted(set(T.tolist())):
+        if tasks and task not in tasks:
+            continue  # --places-tasks: only these tasks' places
         on = T == task
         names = sorted({n for y, o in zip(Y, on) if o for n in y})
         for name in names:
@@ -170,6 +172,7 @@ def fold(net, paths, seed: int, dev, gain: float = 1.0) -> dict:
     log(f"places: {k} readings into latent dimensions {dims.tolist()} (their share of what the "
         f"controller read: {100 * share:.1f} %), scaled to {gain:g} x the latent's median spread: {scale:.3f}")
     return {"from": [os.path.realpath(p) for p in paths], "dims": dims.tolist(), "scale": scale, "gain": gain,
+            "tasks": sorted(tasks) if tasks else None,
             "share": share, "scenes": int(len(scenes)), "pictures": int(len(Z)), "places": report}
 
 

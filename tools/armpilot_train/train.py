@@ -168,7 +168,7 @@ def main(argv=None) -> None:
             raise SystemExit(f"--init-bundle {a.init_bundle}: its latent already holds places (encoder."
                              "latched): start --places-from from the bundle it was trained from")
         if a.places_from:
-            st["places"] = places.fold(net, a.places_from, a.seed, dev, a.places_gain)
+            st["places"] = places.fold(net, a.places_from, a.seed, dev, a.places_gain, set(a.places_tasks))
             held = tuple(st["places"]["dims"])
         if held:  # the runtime holds them from the task's first tick; the latents will too
             if a.encoder_from or pr["joint_epochs"] > 0:

@@ -112,7 +112,9 @@ def test_what_cannot_be_scenes_is_refused_naming_the_flag(sets, tmp_path):
                         (["--scenes", str(tmp_path / "nothing")], f"--scenes {tmp_path / 'nothing'}: not a readable"),
                         (["--places-from", scenes], "--places-from writes the places into a bundle's own latent"),
                         (["--places-gain", "2"], "--places-gain scales the readings of --places-from"),
-                        (["--places-gain", "0"], "--places-gain 0.0: expected 0.1..=100")):
+                        (["--places-gain", "0"], "--places-gain 0.0: expected 0.1..=100"),
+                        (["--places-tasks", "1"], "--places-tasks picks the places of --places-from"),
+                        (["--places-tasks", "6"], "--places-tasks 6: expected task numbers 1..=5")):
         with pytest.raises(SystemExit) as e:
             main(base + extra)
         assert want in str(e.value), e.value
@@ -142,10 +144,13 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
     old = copy.deepcopy(net.encoder).eval()
     Z, T, S, Y = places.read_scenes(old, [scenes], "cpu")
     assert len(set(S)) == 4 and set(T.tolist()) == {1} and "wrap@0" in Y[0] and "plate@1" in Y[0]
-    twice = copy.deepcopy(net)
+    twice, old_net = copy.deepcopy(net), copy.deepcopy(net)
     info = places.fold(net, [scenes], 0, "cpu")
     dims = info["dims"]
     assert places.fold(twice, [scenes], 0, "cpu", gain=3.0)["dims"] == dims
+    with pytest.raises(SystemExit) as e:  # --places-tasks 2: the T1 scenes have none of its places
+        places.fold(copy.deepcopy(old_net), [scenes], 0, "cpu", tasks={2})
+    assert "--places-from: 0 readings for a latent of" in str(e.value), e.value
     assert dims == [5, 6, 7, 8], "T1: the wrap's and the plate's x, y, where the controller reads least"
     assert [p["place"] for p in info["places"]] == ["plate@1", "wrap@0"]
     ep = data.Dataset(scenes).episodes()[0]
