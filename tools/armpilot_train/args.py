@@ -8,10 +8,11 @@ import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_dataset import Dataset  # noqa: E402
 from armpilot_export.model import Config  # noqa: E402
 
-WHOLE = (0.0, 0.0, 1.0, 1.0)  # the crop of a dataset (or a checkpoint) that says none
+from . import data  # noqa: E402
+
+WHOLE = data.WHOLE  # the crop of a dataset (or a checkpoint) that says none
 STAGES = ["vaegan", "latents", "controller", "joint", "export"]
 
 PRESETS = {
@@ -40,18 +41,9 @@ ENC_DEFAULTS = {"coord_conv": False, "keypoints": 0, "latched": ()}
 
 
 def data_crop(path: str) -> tuple:
-    """The crop of the camera frame a dataset's pictures were taken from (its dataset.json
-    ``image.crop``; the whole frame if it has none). Datasets trained together share it
-    (``data.load`` refuses any whose ``image`` differs)."""
-    try:
-        crop = Dataset(path).meta.get("image", {}).get("crop", list(WHOLE))
-    except Exception as e:  # missing, unreadable, not a dataset: the same to the user
-        raise SystemExit(f"--data {path}: not a readable armpilot dataset ({e})")
-    if (not isinstance(crop, list) or len(crop) != 4
-            or not all(isinstance(v, (int, float)) for v in crop)):
-        raise SystemExit(f"--data {path}: dataset.json image.crop {crop!r}: expected four fractions "
-                         "[x0, y0, x1, y1]")
-    return tuple(float(v) for v in crop)
+    """The crop of the camera frame a dataset's pictures were taken from (``data.crop_of``).
+    Datasets trained together share it (``data.load`` refuses any whose ``image`` differs)."""
+    return data.crop_of(data.open_set(path, "--data"), path, "--data")
 
 
 def parse(argv=None) -> argparse.Namespace:

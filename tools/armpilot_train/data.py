@@ -25,6 +25,37 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from armpilot_dataset import Dataset  # noqa: E402
 
 PERTURBED = 8  # the dataset's flags bit (src/dataset/mod.rs, flags::PERTURBED)
+# What datasets trained, or pictured, together must agree on (their dataset.json).
+SHARED = ("fps", "image", "tasks")
+WHOLE = (0.0, 0.0, 1.0, 1.0)  # the whole camera frame: a dataset.json without image.crop
+
+
+def open_set(path: str, flag: str) -> Dataset:
+    """The armpilot dataset at ``path``, or a SystemExit naming ``flag``, the path and the
+    reader's error (missing, unreadable, not a dataset: the same to the user)."""
+    try:
+        return Dataset(path)
+    except Exception as e:  # noqa: BLE001 - the reader's own error, named with the flag
+        raise SystemExit(f"{flag} {path}: not a readable armpilot dataset ({e})") from None
+
+
+def check_agrees(d: Dataset, path: str, flag: str, ref: dict, ref_path: str, why: str) -> None:
+    """Refuse ``d`` (at ``path``, given with ``flag``) unless its dataset.json agrees with
+    ``ref`` (the one at ``ref_path``) on :data:`SHARED`; ``why`` says what needs them equal."""
+    for key in SHARED:
+        if d.meta.get(key) != ref.get(key):
+            raise SystemExit(f"{flag} {path}: dataset.json {key!r} differs from {ref_path}'s: {why}")
+
+
+def crop_of(d: Dataset, path: str, flag: str) -> tuple:
+    """The crop of the camera frame ``d``'s pictures were taken from (dataset.json
+    ``image.crop``; :data:`WHOLE` if it has none), checked: four numbers."""
+    crop = d.meta.get("image", {}).get("crop", list(WHOLE))
+    if (not isinstance(crop, list) or len(crop) != 4
+            or not all(isinstance(v, (int, float)) for v in crop)):
+        raise SystemExit(f"{flag} {path}: dataset.json image.crop {crop!r}: expected four fractions "
+                         "[x0, y0, x1, y1]")
+    return tuple(float(v) for v in crop)
 
 
 @dataclass
@@ -133,12 +164,10 @@ def load(path, rate: float, offsets: int, val_fraction: float, seed: int,
     episodes of each task train, the rest validate (split by episode, seeded).
     ``horizons`` (ticks): each sequence also carries :func:`futures_of` its poses."""
     paths = [path] if isinstance(path, str) else list(path)
-    sets = [Dataset(p) for p in paths]
+    sets = [open_set(p, "--data") for p in paths]
     for p, d in zip(paths[1:], sets[1:]):
-        for key in ("fps", "image", "tasks"):
-            if d.meta.get(key) != sets[0].meta.get(key):
-                raise SystemExit(f"{p}: dataset.json {key!r} differs from {paths[0]}'s: "
-                                 "datasets trained together must share fps, image and tasks")
+        check_agrees(d, p, "--data", sets[0].meta, paths[0],
+                     "datasets trained together must share fps, image and tasks")
     rng = np.random.default_rng(seed)
     episodes, train, val = [], [], []
     by_task: dict[int, list] = {}
@@ -175,17 +204,12 @@ def with_scenes(split: Split, paths, like: str, only_task: int | None = None) ->
     sequence, so ``train``, ``val`` and every epoch of the controller stay ``split``'s.
     Each dataset must share fps, image and tasks with the one at ``like`` (the first
     ``--data``)."""
-    ref = Dataset(like).meta
+    ref = open_set(like, "--data").meta
     eps = []
     for p in paths:
-        try:
-            d = Dataset(p)
-        except Exception as e:  # noqa: BLE001 - the reader's own error, named with the flag
-            raise SystemExit(f"--scenes {p}: not a readable armpilot dataset ({e})") from None
-        for key in ("fps", "image", "tasks"):
-            if d.meta.get(key) != ref.get(key):
-                raise SystemExit(f"--scenes {p}: dataset.json {key!r} differs from {like}'s: scenes "
-                                 "must be pictures of the same camera, rate and tasks")
+        d = open_set(p, "--scenes")
+        check_agrees(d, p, "--scenes", ref, like,
+                     "scenes must be pictures of the same camera, rate and tasks")
         got = [e for e in d.episodes() if only_task is None or e.meta["task"] - 1 == only_task]
         if not got:
             raise SystemExit(f"--scenes {p}: no episodes" + ("" if only_task is None else

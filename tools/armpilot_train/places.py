@@ -30,16 +30,12 @@ controller has the task vector to tell them apart.
 from __future__ import annotations
 
 import os
-import sys
 
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from armpilot_dataset import Dataset  # noqa: E402
-
-from . import data  # noqa: E402
-from .util import log  # noqa: E402
+from . import data
+from .util import log
 
 STRIDE = 5  # every 5th picture of a scene (30 Hz: 3 of a half-second scene)
 LAMBDAS = (1.0, 10.0, 100.0, 1000.0, 10000.0)
@@ -66,11 +62,8 @@ def read_scenes(encoder, paths, dev, stride: int = STRIDE, like=None):
     encoder.eval()
     with torch.no_grad():
         for p in paths:
-            try:
-                d = Dataset(p)
-            except Exception as e:  # noqa: BLE001 - the reader's own error, named with the flag
-                raise SystemExit(f"--places-from {p}: not a readable armpilot dataset ({e})") from None
-            crop = tuple(d.meta.get("image", {}).get("crop", (0.0, 0.0, 1.0, 1.0)))
+            d = data.open_set(p, "--places-from")
+            crop = data.crop_of(d, p, "--places-from")
             if like is not None and crop != tuple(like):
                 raise SystemExit(f"--places-from {p}: its pictures are cropped to {list(crop)}, the "
                                  f"bundle's encoder reads {list(like)}: record the scenes with its crop")

@@ -18,7 +18,8 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    of a CPU the paper's losses let the discriminator win outright (loss 0.000 after 2,000
    pictures) and the generator drew noise (measured). The paper preset keeps the
    paper's losses and rate.
-2. ``latents``: every picture of every episode through the trained encoder (mean).
+2. ``latents``: every picture of every episode through the trained encoder (mean;
+   ``latents_stage.py``).
 3. ``controller``: the 3-layer layer-normalised LSTM with skip connections and the MDN
    head, on whole episodes at the model's rate (offset copies), one step per joint,
    teacher forcing of the previous joint; plain MDN negative log-likelihood, RMSProp,
@@ -72,10 +73,9 @@ from .export_run import armpilot_check  # noqa: E402
 from .batches import batch_of, futures_batch, keyframe_weights, latent_spread  # noqa: E402
 from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, fold_mu_scale,  # noqa: E402
                    mdn_nll)
-from . import from_bundle, init_from, joint, places, transplant, vaegan_stage  # noqa: E402
+from . import from_bundle, init_from, joint, latents_stage, places, transplant, vaegan_stage  # noqa: E402
 from .distill import Distiller, episodes_under  # noqa: E402
-from .util import (Frames, Progress, aligned_latents, check_reused, encode_episode, episode_key, latch,  # noqa: E402
-                   log, save)
+from .util import Frames, Progress, log, save  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -235,37 +235,9 @@ def main(argv=None) -> None:
     # ---------------------------------------------------------------- 2. latents
     lat_path = os.path.join(a.out, "latents.pt")
     if st["stage"] == "latents":
-        t0 = time.time()
-        net.eval()
-        lat = []
-        have = {}  # from --latents-from with --init-bundle: the same encoder, other --data
-        if st.get("latents_reuse") and os.path.exists(lat_path):
-            saved = torch.load(lat_path, weights_only=False)
-            if "places" in st:
-                saved = places.reuse(saved, st["places"], a.latents_from)
-            elif saved.get("places"):
-                raise SystemExit(f"--latents-from {a.latents_from}: its latents hold object places "
-                                 "(--places-from), this run's encoder does not")
-            have = dict(zip(saved.get("episodes", []), saved["latents"]))
-            check_reused(net.encoder, frames, split, have, a.latents_from, dev)
-        bar = Progress("latents episodes", len(split.episodes))
-        with torch.no_grad():
-            for e, ep in enumerate(split.episodes):
-                if episode_key(ep) in have:
-                    lat.append(have[episode_key(ep)])
-                    st["latents_reused"] = st.get("latents_reused", 0) + 1
-                    continue
-                lat.append(encode_episode(net.encoder, frames, e, dev))
-                bar.show(e + 1, "")
-        save(lat_path, {"latents": lat, "episodes": [episode_key(ep) for ep in split.episodes],
-                        "places": {k: st["places"][k] for k in ("dims", "gain")} if "places" in st else None})
-        st["seconds"]["latents"] = time.time() - t0
+        latents_stage.run(a, st, net, split, frames, lat_path, dev)
         stage_done("latents")
-    latents = None
-    if os.path.exists(lat_path):
-        latents = aligned_latents(torch.load(lat_path, weights_only=False), split, lambda: data.load(
-            a.data, a.rate, a.offsets, a.val, a.seed, horizons=a.horizons).episodes)
-        latents = latch(latents, cfg.latched)
+    latents = latents_stage.load(a, split, lat_path, cfg.latched)
 
     # ---------------------------------------------------------------- 3. controller
     seq = SeqController(net.controller, mu_scale)
