@@ -7,7 +7,9 @@
 //! hashes and golden vectors and its fit to the board, and builds everything the loop
 //! needs (policy, preprocessor, buffers). The loop takes it with a non-blocking
 //! `try_recv` at the start of a tick; if a task is running, the new policy starts it
-//! afresh (LSTM state reset). The old bundle is handed back and dropped on the
+//! afresh (LSTM state reset; a bundle with `encoder.latched` takes those dimensions from
+//! the first picture after the swap, where the arm may already stand in the view, not
+//! from the task's first). The old bundle is handed back and dropped on the
 //! housekeeping thread, so no tick pays for freeing it, and its pages are given back to
 //! the system (`malloc_trim`: glibc would keep them); `service-status.toml` names the new
 //! bundle only once the loop has swapped it in. A bundle that fails any check — hashes,
