@@ -119,6 +119,11 @@ def fold(net, paths, seed: int, dev, gain: float = 1.0, tasks=None) -> dict:
     Z, T, S, Y = read_scenes(net.encoder, paths, dev, like=net.cfg.crop)
     scenes = np.unique(S)
     held_all = held_mask(S, seed)
+    missing = sorted(set(tasks or ()) - set(T.tolist()))
+    if missing:
+        raise SystemExit(f"--places-tasks {missing[0]}: the scenes of --places-from hold no episode of "
+                         f"task {missing[0]}: record its scenes (record --sim --task {missing[0]} "
+                         "--scene-seconds S) or leave it out")
     rows, report = [], []
     for task in sorted(set(T.tolist())):
         if tasks and task not in tasks:

@@ -149,8 +149,8 @@ def test_places_fold_the_scenes_ridge_into_the_least_read_latent_dimensions(sets
     dims = info["dims"]
     assert places.fold(twice, [scenes], 0, "cpu", gain=3.0)["dims"] == dims
     with pytest.raises(SystemExit) as e:  # --places-tasks 2: the T1 scenes have none of its places
-        places.fold(copy.deepcopy(old_net), [scenes], 0, "cpu", tasks={2})
-    assert "--places-from: 0 readings for a latent of" in str(e.value), e.value
+        places.fold(copy.deepcopy(old_net), [scenes], 0, "cpu", tasks={1, 2})
+    assert "--places-tasks 2: the scenes of --places-from hold no episode of task 2" in str(e.value), e.value
     assert dims == [5, 6, 7, 8], "T1: the wrap's and the plate's x, y, where the controller reads least"
     assert [p["place"] for p in info["places"]] == ["plate@1", "wrap@0"]
     ep = data.Dataset(scenes).episodes()[0]
