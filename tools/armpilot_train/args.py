@@ -202,6 +202,11 @@ def parse(argv=None) -> argparse.Namespace:
                         "controller read back from the ONNX files (checked against onnxruntime), "
                         "the latents of --data computed with its encoder, then --ctl-epochs of the "
                         "controller; the model arguments must be the bundle's (from_bundle.py)")
+    p.add_argument("--fresh-controller", action="store_true",
+                   help="with --init-bundle: keep only the bundle's encoder; the controller is seeded "
+                        "from --seed and trained from scratch for --ctl-epochs (with --places-from, "
+                        "the places held from its first epoch); not with --distill-weight, whose "
+                        "teacher would be the seeded controller")
     p.add_argument("--encoder-from", metavar="STATE",
                    help="with --init-bundle: the encoder (and generator) of this run's state.pt "
                         "instead of the bundle's, the bundle's controller mapped onto its latent "
@@ -278,6 +283,12 @@ def parse(argv=None) -> argparse.Namespace:
                          "--init-bundle DIR")
     if not (0.0 <= a.distill_weight <= 100.0):
         raise SystemExit(f"--distill-weight {a.distill_weight}: expected 0..=100")
+    if a.fresh_controller and not a.init_bundle:
+        raise SystemExit("--fresh-controller keeps a bundle's encoder and seeds its controller: it needs "
+                         "--init-bundle DIR (without it every run's controller is seeded)")
+    if a.fresh_controller and (a.distill_weight > 0 or a.encoder_from):
+        raise SystemExit("--fresh-controller: not with --distill-weight (the teacher would be the seeded "
+                         "controller) or --encoder-from (which moves the bundle's controller)")
     if a.distill_skip and a.distill_weight <= 0:
         raise SystemExit("--distill-skip names datasets the teacher leaves out: it needs --distill-weight W "
                          "(W > 0)")

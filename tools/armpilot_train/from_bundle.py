@@ -10,7 +10,9 @@ use it. The controller's gate weights were split at export into the latent's sha
 context graph) and the rest (the step graph); they are joined again. The means' scale
 (``--mu-scale-us``) is taken out of the head. The generator, the discriminator and the
 logvar head are not in a bundle: they stay seeded, so such a run trains the controller
-(and may run the joint stage), not the VAE-GAN.
+(and may run the joint stage), not the VAE-GAN. With ``--fresh-controller`` only the
+encoder is kept: the controller is read and checked like the rest, then put back to the
+run's seeded one, to be trained from scratch on the bundle's latent.
 
 Every import is checked: the rebuilt networks must compute what onnxruntime computes from
 the bundle's files, on a synthetic picture and a random controller step, to 1e-4.
@@ -80,10 +82,12 @@ def _by_shape(inits: dict, shape, path: str, what: str) -> list:
     return out
 
 
-def load(net: ArmPilotNet, bundle: str, mu_scale: float) -> None:
+def load(net: ArmPilotNet, bundle: str, mu_scale: float, controller: bool = True) -> None:
     """Fill ``net``'s encoder and controller from the bundle directory ``bundle`` (see the
-    module docs), then check them against onnxruntime."""
+    module docs), then check them against onnxruntime; ``controller=False`` keeps the
+    seeded controller ``net`` came with (``--fresh-controller``)."""
     cfg = net.cfg
+    seeded = None if controller else {k: v.clone() for k, v in net.controller.state_dict().items()}
     enc_path = os.path.join(bundle, "encoder.onnx")
     ctl_path = os.path.join(bundle, "controller.onnx")
     ctx_path = os.path.join(bundle, "context.onnx")
@@ -131,6 +135,8 @@ def load(net: ArmPilotNet, bundle: str, mu_scale: float) -> None:
         c.head.bias.copy_(t(ctl["controller.head.bias"]))
     check(net, bundle)
     fold_mu_scale(c, 1.0 / mu_scale)  # the head in the run's scaled units
+    if seeded is not None:  # the bundle's encoder alone; its controller was only checked
+        c.load_state_dict(seeded)
 
 
 def check(net: ArmPilotNet, bundle: str, tol: float = 1e-4) -> float:

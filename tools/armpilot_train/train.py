@@ -149,7 +149,7 @@ def main(argv=None) -> None:
     elif a.resume:
         raise SystemExit(f"--resume: no {ckpt}")
     elif a.init_bundle:
-        from_bundle.load(net, a.init_bundle, mu_scale)
+        from_bundle.load(net, a.init_bundle, mu_scale, controller=not a.fresh_controller)
         theirs = from_bundle.crop_of(a.init_bundle)
         if theirs != cfg.crop and not a.encoder_from:
             raise SystemExit(f"--init-bundle {a.init_bundle}: its encoder reads pictures cropped to "
@@ -157,7 +157,7 @@ def main(argv=None) -> None:
                              "its crop, or move its controller onto an encoder of these pictures "
                              "(--encoder-from STATE --twin-data DATASETS)")
         st = {"stage": "latents", "images": 0, "epoch": 0, "history": [], "seconds": {},
-              "init_bundle": os.path.abspath(a.init_bundle)}
+              "init_bundle": os.path.abspath(a.init_bundle), "fresh_controller": a.fresh_controller}
         if a.latents_from:  # the latents stage encodes only the episodes it lacks
             shutil.copyfile(a.latents_from, os.path.join(a.out, "latents.pt"))
             st["latents_reuse"] = True
@@ -387,6 +387,7 @@ def main(argv=None) -> None:
             + (f", the VAE-GAN also on the scenes of {' + '.join(map(os.path.basename, st['scenes']))}"
                if st.get("scenes") else "")
             + (f", from the bundle {st['init_bundle']}" if "init_bundle" in st else "")
+            + (" (its encoder; the controller trained from scratch)" if st.get("fresh_controller") else "")
             + (f", the objects' places read into {len(st['places']['dims'])} of its latent's dimensions "
                f"from {st['places']['scenes']} scenes" if "places" in st else "")
             + (f", {st.get('joint_epoch', 0)} joint epochs" if st.get("joint_epoch") else ""))

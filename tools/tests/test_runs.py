@@ -113,6 +113,35 @@ def test_a_run_starts_from_a_bundle_and_its_export_computes_what_the_bundle_did(
     assert "nope/encoder.onnx: no such file" in str(e.value)
 
 
+def test_a_fresh_controller_keeps_only_the_bundles_encoder(dataset, tmp_path):
+    model, src = first_bundle(dataset, tmp_path)
+    out = str(tmp_path / "fresh")
+    main(["--data", dataset, "--out", out, "--init-bundle", src, "--fresh-controller", "--ctl-epochs", "0",
+          "--seed", "5"] + model)
+    final = torch.load(os.path.join(out, "final.pt"), weights_only=False)["model"]
+    bundled = torch.load(os.path.join(os.path.dirname(src), "final.pt"), weights_only=False)["model"]
+    seeded = init_seeded(ArmPilotNet(Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True,
+                                            pose_center=0.75, pose_gain=10.0, motion_input=True)), 5).state_dict()
+    ctl = [k for k in final if k.startswith("controller.")]
+    enc = [k for k in final if k.startswith("encoder.") and "running" not in k and k.endswith("weight")]
+    assert ctl and enc
+    # the controller is the seeded one of --seed 5, not the bundle's; the encoder the bundle's
+    assert all(torch.allclose(final[k], seeded[k], atol=1e-6) for k in ctl)
+    assert not all(torch.allclose(final[k], bundled[k], atol=1e-3) for k in ctl)
+    conv0 = "encoder.conv.0.weight"
+    assert torch.allclose(final[conv0], bundled[conv0], atol=1e-6)
+    assert "the controller trained from scratch" in open(os.path.join(out, "bundle", "manifest.toml")).read()
+    r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for extra, said in ((["--distill-weight", "2"], "--distill-weight"), ([], "--init-bundle DIR")):
+        args = ["--data", dataset, "--out", str(tmp_path / "no"), "--fresh-controller"] + extra + model
+        if extra:
+            args += ["--init-bundle", src]
+        with pytest.raises(SystemExit) as e:
+            main(args)
+        assert "--fresh-controller" in str(e.value) and said in str(e.value)
+
+
 def test_the_joint_stage_from_a_bundle_trains_its_encoder_on_the_controllers_loss(dataset, tmp_path):
     import onnxruntime as ort
     model, src = first_bundle(dataset, tmp_path)
