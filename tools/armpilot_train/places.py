@@ -19,7 +19,9 @@ controller its answer:
    readings: their rows of the encoder's linear mean head are replaced by the ridge folded
    into it (linear on linear: no new operation, the same bundle contract), scaled to the
    latent's median spread (times ``--places-gain``), and their columns in the controller are zeroed, so the
-   controller starts as the bundle's, less what those dimensions said;
+   controller starts as the bundle's, less what those dimensions said (with
+   ``--fresh-controller`` the controller is the seeded one, whose columns are alike, so
+   the dimensions that vary least over the scenes are taken);
 4. the controller stage then learns to read them (the latents stage encodes every episode
    again); a ``--distill-weight`` teacher is this controller as it starts.
 
