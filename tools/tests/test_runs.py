@@ -123,13 +123,12 @@ def test_a_fresh_controller_keeps_only_the_bundles_encoder(dataset, tmp_path):
     seeded = init_seeded(ArmPilotNet(Config(conv_channels=TINY.conv_channels, pose_input=True, pose_residual=True,
                                             pose_center=0.75, pose_gain=10.0, motion_input=True)), 5).state_dict()
     ctl = [k for k in final if k.startswith("controller.")]
-    enc = [k for k in final if k.startswith("encoder.") and "running" not in k and k.endswith("weight")]
-    assert ctl and enc
+    enc = ["encoder.conv.0.weight", "encoder.mean.weight", "encoder.mean.bias"]
+    assert ctl and all(k in final for k in enc)
     # the controller is the seeded one of --seed 5, not the bundle's; the encoder the bundle's
     assert all(torch.allclose(final[k], seeded[k], atol=1e-6) for k in ctl)
     assert not all(torch.allclose(final[k], bundled[k], atol=1e-3) for k in ctl)
-    conv0 = "encoder.conv.0.weight"
-    assert torch.allclose(final[conv0], bundled[conv0], atol=1e-6)
+    assert all(torch.allclose(final[k], bundled[k], atol=1e-6) for k in enc)
     assert "the controller trained from scratch" in open(os.path.join(out, "bundle", "manifest.toml")).read()
     r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
