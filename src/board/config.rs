@@ -99,19 +99,6 @@ pub struct ControlConfig {
     /// is summed by one thread in the same order).
     #[serde(default = "default_model_threads")]
     pub model_threads: usize,
-    /// When no joint has moved more than `still_us` for this long, the arm goes home and
-    /// the task starts again, its time limit running on (`runtime::retry`; 0.5..=600 s).
-    /// Default: off.
-    #[serde(default)]
-    pub retry_when_still_s: Option<f32>,
-    /// How far (us, every joint) the arm may drift and still count as still (1..=500;
-    /// default 20).
-    #[serde(default = "default_still_us")]
-    pub still_us: u16,
-}
-
-fn default_still_us() -> u16 {
-    20
 }
 
 fn default_stats_interval() -> f32 {
@@ -254,20 +241,6 @@ impl BoardConfig {
             return Err(FieldError::new(
                 "control.task_time_limit_s",
                 "a time in (0, 86400] seconds",
-            ));
-        }
-        if let Some(s) = c.retry_when_still_s
-            && !(s.is_finite() && (0.5..=600.0).contains(&s))
-        {
-            return Err(FieldError::new(
-                "control.retry_when_still_s",
-                "0.5..=600 seconds without a move before the task starts again",
-            ));
-        }
-        if !(1..=500).contains(&c.still_us) {
-            return Err(FieldError::new(
-                "control.still_us",
-                "1..=500 us a joint may drift and count as still",
             ));
         }
         if !(c.stats_interval_s.is_finite()

@@ -35,14 +35,6 @@ pub struct EvalArgs {
     /// Control rate of a bundle policy, Hz (default: the bundle's).
     #[arg(long)]
     pub rate: Option<f32>,
-    /// Start a task again from home when the arm has not moved for this long, seconds
-    /// (the board's `control.retry_when_still_s`; default: off, the paper's protocol).
-    #[arg(long, value_name = "S")]
-    pub retry_still: Option<f32>,
-    /// With --retry-still: how far a joint may drift and still count as still, us
-    /// (the board's `control.still_us`; default 20).
-    #[arg(long, value_name = "US")]
-    pub still_us: Option<u16>,
     /// Write an animated GIF of every episode into this directory (created if missing).
     #[arg(long, value_name = "DIR")]
     pub gif: Option<PathBuf>,
@@ -87,26 +79,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         Some(b) => Policy::Bundle(b),
         None => Policy::Scripted,
     };
-    let mut board = sim_board_config()?;
-    if let Some(s) = a.retry_still {
-        if bundle.is_none() {
-            bail!(
-                "--retry-still {s}: it restarts a bundle's task; the scripted demonstrator has none"
-            );
-        }
-        if !(s.is_finite() && (0.5..=600.0).contains(&s)) {
-            bail!("--retry-still {s}: expected 0.5..=600 seconds without a move");
-        }
-        board.control.retry_when_still_s = Some(s);
-        if let Some(u) = a.still_us {
-            if !(1..=500).contains(&u) {
-                bail!("--still-us {u}: expected 1..=500 us");
-            }
-            board.control.still_us = u;
-        }
-    } else if a.still_us.is_some() {
-        bail!("--still-us sets what --retry-still counts as still: it needs --retry-still S");
-    }
+    let board = sim_board_config()?;
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -232,7 +205,7 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
 /// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_object_mm": [x, y],
-/// "closed_speed_mm_s": …, "grasps": n, "reached": "…", "reached_at_s": …, "retries": n}]}]}`
+/// "closed_speed_mm_s": …, "grasps": n, "reached": "…", "reached_at_s": …}]}]}`
 /// (`sim::task::Approach`; `null` where the gripper never came low or never closed;
 /// `reached_at_s`: when the furthest milestone was first reached, `null` for "nothing")
 fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
@@ -246,7 +219,7 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                 .filter(|o| o.task == r.task)
                 .map(|o| {
                     format!(
-                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"grasps\": {}, \"reached\": \"{}\", \"reached_at_s\": {}, \"retries\": {}}}",
+                        "{{\"seed\": {}, \"success\": {}, \"time_to_success_s\": {}, \"seconds\": {:.3}, \"low_mm\": {}, \"closed_mm\": {}, \"closed_offset_mm\": {}, \"closed_object_mm\": {}, \"closed_speed_mm_s\": {}, \"grasps\": {}, \"reached\": \"{}\", \"reached_at_s\": {}}}",
                         o.seed,
                         o.success,
                         num(o.time_to_success),
@@ -264,7 +237,6 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
                             .get(usize::from(o.reached))
                             .unwrap_or(&"?"),
                         num(o.reached_at),
-                        o.retries,
                     )
                 })
                 .collect();

@@ -75,9 +75,6 @@ pub struct Outcome {
     pub reached_at: Option<f32>,
     /// How near the gripper came to the task's object.
     pub approach: Approach,
-    /// Times the runtime started the task again after the arm stood still
-    /// (`control.retry_when_still_s`; 0 for the scripted demonstrator).
-    pub retries: u64,
 }
 
 /// A frame of the episode for pictures: simulated time and where the arm and objects were.
@@ -377,10 +374,6 @@ impl Episode {
             reached: self.judge.reached(),
             reached_at: self.judge.reached_at_s(),
             approach: self.judge.approach(),
-            retries: match &self.driver {
-                Driver::Bundle(rt) => rt.stats().counters.retries,
-                Driver::Scripted(..) => 0,
-            },
         }
     }
 

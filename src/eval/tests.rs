@@ -82,7 +82,6 @@ fn failures_are_counted_by_the_furthest_milestone() {
             closed_speed_mm_s: (reached > 0).then_some(if success { 5.0 } else { 80.0 }),
             grasps: u32::from(reached > 0),
         },
-        retries: 0,
     };
     let out = [
         o(Task::PickPlace, false, 0),

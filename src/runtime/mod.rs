@@ -14,8 +14,6 @@
 //!   `serial.reconnect_interval_ms`, handshakes, re-homes, then goes Idle.
 //! - Model fault (non-finite mixture): the task stops and the arm homes; LEDs show fault.
 //! - Overrun: counted; the next tick starts on the schedule grid (no catch-up burst).
-//! - Stuck (`control.retry_when_still_s`, off by default): the arm has not moved for that
-//!   long; it goes home and the task starts again ([`retry`]), the time limit running on.
 //!
 //! # Lifecycle
 //! [`Runtime::new`] takes a bundle made ready by `pipeline::prepare` (checked against the
@@ -30,7 +28,6 @@ pub mod devices;
 pub mod flight;
 pub mod reload;
 pub mod replay;
-mod retry;
 #[cfg(feature = "sim")]
 pub mod simboard;
 pub mod state;
@@ -115,7 +112,6 @@ pub struct Runtime {
     reload: Option<reload::Reloader>,
     flight: Option<flight::Flight>,
     dump_request: Arc<std::sync::atomic::AtomicBool>,
-    still: retry::StillWatch,
 }
 
 impl Runtime {
@@ -123,13 +119,7 @@ impl Runtime {
     /// size every buffer but the frame buffer. Opens no device.
     pub fn new(board: BoardConfig, pipe: Pipeline, dev: Devices) -> Result<Runtime, RuntimeError> {
         let flight = flight::Flight::new(&board, &pipe);
-        let c = &board.control;
-        let still = retry::StillWatch::new(
-            c.retry_when_still_s.map(Duration::from_secs_f32),
-            c.still_us,
-        );
         Ok(Runtime {
-            still,
             dev,
             pipe,
             running: None,

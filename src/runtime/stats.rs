@@ -120,8 +120,6 @@ pub struct Counters {
     pub reload_failures: u64,
     /// Task presses beyond the model's task count (ignored; the first is logged).
     pub unknown_task_presses: u64,
-    /// Tasks started again after the arm stood still (`control.retry_when_still_s`).
-    pub retries: u64,
 }
 
 /// Per-stage timing rings and the counters of one control loop.

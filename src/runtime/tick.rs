@@ -101,7 +101,6 @@ impl Runtime {
             match self.state.on_event(e, now, tasks) {
                 Action::Start(k) => {
                     self.pipe.policy.reset(usize::from(k))?;
-                    self.still.start(self.dev.arm.last_commanded(), now);
                     log::info!("task {} started", u16::from(k) + 1);
                 }
                 Action::Home => return Ok(self.end_task(StopReason::Button)),
@@ -118,53 +117,11 @@ impl Runtime {
         if self.state.running_task().is_none() {
             return Ok(TickOutcome::Idle);
         }
-        if self.still.returning() {
-            return Ok(self.return_home(now));
-        }
-        self.act(now)
-    }
-
-    /// On the way home before a retry (`retry`): one safety-limited step towards the home
-    /// pose; once there, the policy starts the task again and has the arm.
-    fn return_home(&mut self, now: Duration) -> TickOutcome {
-        let mut home = [0.0f32; MAX_JOINTS];
-        for (h, j) in home.iter_mut().zip(self.dev.arm.joints()) {
-            *h = f32::from(j.home_us);
-        }
-        let n = self.dev.arm.joints().len().min(MAX_JOINTS);
-        let period = self.pipe.settings().period;
-        let (arm, to) = (&mut self.dev.arm, &home[..n]);
-        match in_device(|| arm.command(to, period)) {
-            Ok(()) => {
-                self.stats.counters.commands += 1;
-                let arm = &self.dev.arm;
-                let there = arm
-                    .last_commanded()
-                    .iter()
-                    .zip(arm.joints())
-                    .all(|(p, j)| *p == j.home_us);
-                if there && let Some(k) = self.state.running_task() {
-                    if let Err(e) = self.pipe.policy.reset(usize::from(k)) {
-                        log::error!("{e}; stopping the task");
-                        return self.end_task(StopReason::Fault);
-                    }
-                    self.still.resume(arm.last_commanded(), now);
-                }
-                TickOutcome::Commanded
-            }
-            Err(e) if e.is_link_down() => self.link_lost(e),
-            Err(e) => {
-                log::error!("{e}; stopping the task");
-                if self.state.on_fault(FaultKind::Model) == Action::Home {
-                    self.home();
-                }
-                TickOutcome::Stopped(StopReason::Fault)
-            }
-        }
+        self.act()
     }
 
     /// Frame → network → arm, for a running task.
-    fn act(&mut self, now: Duration) -> Result<TickOutcome, RuntimeError> {
+    fn act(&mut self) -> Result<TickOutcome, RuntimeError> {
         let Some(running) = self.running.as_mut() else {
             return Err(RuntimeError::NotStarted);
         };
@@ -270,22 +227,6 @@ impl Runtime {
                     && f.clamped(corrected)
                 {
                     f.dump("safety-clamps");
-                }
-                if self.still.commanded(self.dev.arm.last_commanded(), now) {
-                    self.stats.counters.retries += 1;
-                    if self.still.in_place {
-                        // experiment: the policy's memory cleared, the arm left where it is
-                        if let Some(k) = self.state.running_task() {
-                            self.pipe.policy.reset(usize::from(k))?;
-                        }
-                        self.still.resume(self.dev.arm.last_commanded(), now);
-                    }
-                    log::info!(
-                        "the arm has not moved for {:.1} s: homing and starting the task again \
-                         (retry {})",
-                        self.board.control.retry_when_still_s.unwrap_or(0.0),
-                        self.still.retries
-                    );
                 }
                 Ok(TickOutcome::Commanded)
             }
