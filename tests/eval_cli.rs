@@ -279,3 +279,46 @@ fn bench_reports_the_full_tick() {
     assert!((v["full_tick_ms"]["median"].as_f64().unwrap() - median).abs() < 1e-3 + median * 1e-3);
     assert!(v["encoder_ms"]["p99"].as_f64().unwrap() > 0.0, "{v}");
 }
+
+#[test]
+fn eval_bias_samples_as_the_bundles_own_bias_would_and_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let eval = |policy: &str, extra: &[&str], json: &std::path::Path| {
+        let out = common::armpilot()
+            .args(["eval", "--policy", policy, "--task", "1", "--episodes", "2"])
+            .args(["--seed", "1000000", "--threads", "1", "--json"])
+            .arg(json)
+            .args(extra)
+            .output()
+            .unwrap();
+        let stdout = common::ok(out);
+        let text = std::fs::read_to_string(json).unwrap();
+        let outcomes = text[text.find("\"tasks\"").unwrap()..].to_string();
+        (stdout, text, outcomes)
+    };
+    let default = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default");
+    let (stdout, text, flagged) = eval(default, &["--bias", "10"], &tmp.path().join("a.json"));
+    assert!(stdout.contains(" · b = 10 · "), "{stdout}");
+    assert!(text.contains("\"bias\": 10, "), "{text}");
+    // the same as a copy of the bundle whose manifest says b = 10
+    let (_guard, copy) = common::copy_bundle("models/default");
+    common::edit_manifest(&copy, |m| {
+        m.replace("default_bias = 3.0", "default_bias = 10.0")
+    });
+    let (stdout, _, own) = eval(copy.to_str().unwrap(), &[], &tmp.path().join("b.json"));
+    assert!(stdout.contains(" · b = 10 · "), "{stdout}");
+    assert_eq!(flagged, own);
+    // and another bias samples other motions
+    let (_, text, other) = eval(default, &["--bias", "0"], &tmp.path().join("c.json"));
+    assert!(text.contains("\"bias\": 0, "), "{text}");
+    assert_ne!(flagged, other);
+    let refused = |args: &[&str]| {
+        let out = common::armpilot().arg("eval").args(args).output().unwrap();
+        assert!(!out.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let e = refused(&["--policy", default, "--bias", "11"]);
+    assert!(e.contains("--bias 11") && e.contains("0..=10"), "{e}");
+    let e = refused(&["--bias", "2"]);
+    assert!(e.contains("--bias 2") && e.contains("--policy DIR"), "{e}");
+}

@@ -4,11 +4,14 @@
 //! whole runtime. One row per task: successes/N, the 95 % Wilson interval, the median time
 //! to success; then, for the tasks with failures, how far they got (the count at each
 //! furthest milestone, `Task::milestones`). `--json FILE` writes every episode with its
-//! milestone, `--gif DIR` an animated picture of each (`eval::gif`). The exit status says whether the
+//! milestone, `--gif DIR` an animated picture of each (`eval::gif`). `--bias B` samples a
+//! bundle's mixtures with the paper's bias b instead of the bundle's `mdn.default_bias`
+//! (as the board's `control.bias` does on the robot). The exit status says whether the
 //! evaluation ran, not whether the policy succeeded.
 
 use anyhow::{Context, Result, bail};
 use armpilot::eval::{self, Outcome, Policy, Summary};
+use armpilot::model::manifest::Manifest;
 use armpilot::runtime::simboard::sim_board_config;
 use armpilot::sim::task::Task;
 use std::path::PathBuf;
@@ -35,6 +38,9 @@ pub struct EvalArgs {
     /// Control rate of a bundle policy, Hz (default: the bundle's).
     #[arg(long)]
     pub rate: Option<f32>,
+    /// Sampling bias b of a bundle policy, 0..=10 (default: the bundle's `mdn.default_bias`).
+    #[arg(long)]
+    pub bias: Option<f32>,
     /// Write an animated GIF of every episode into this directory (created if missing).
     #[arg(long, value_name = "DIR")]
     pub gif: Option<PathBuf>,
@@ -79,7 +85,24 @@ pub fn run(a: EvalArgs) -> Result<()> {
         Some(b) => Policy::Bundle(b),
         None => Policy::Scripted,
     };
-    let board = sim_board_config()?;
+    let mut board = sim_board_config()?;
+    if let Some(b) = a.bias {
+        if bundle.is_none() {
+            bail!(
+                "--bias {b}: the scripted demonstrators sample nothing; --bias needs --policy DIR"
+            );
+        }
+        if !(b.is_finite() && (0.0..=10.0).contains(&b)) {
+            bail!("--bias {b}: expected a bias b in 0..=10");
+        }
+        board.control.bias = Some(b);
+    }
+    let bias = bundle.as_ref().and_then(|d| {
+        a.bias.or_else(|| {
+            let text = std::fs::read_to_string(d.join("manifest.toml")).ok()?;
+            Some(Manifest::parse(&text).ok()?.mdn.default_bias)
+        })
+    });
     let threads = a
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -123,8 +146,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let outcomes = eval::run_all(&board, &plan, &progress)?;
     let rows = eval::summarize(&tasks, &outcomes);
+    let b = bias.map_or(String::new(), |b| format!(" · b = {b}"));
     println!(
-        "policy {} · {} episodes per task · seed {} · {:.1} s wall on {threads} thread(s)",
+        "policy {}{b} · {} episodes per task · seed {} · {:.1} s wall on {threads} thread(s)",
         a.policy,
         a.episodes,
         a.seed,
@@ -177,7 +201,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
     }
     if let Some(path) = &a.json {
-        std::fs::write(path, to_json(&a, &rows, &outcomes))
+        std::fs::write(path, to_json(&a, bias, &rows, &outcomes))
             .with_context(|| format!("writing {}", path.display()))?;
         println!("episodes: {}", path.display());
     }
@@ -201,14 +225,15 @@ fn milestone_counts(r: &Summary) -> Vec<String> {
         .collect()
 }
 
-/// `{"policy": …, "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
+/// `{"policy": …, "bias": b (the one sampled with; `null` for the scripted demonstrators),
+/// "seed": …, "tasks": [{"task": 1, "name": …, "episodes": N, "successes": k,
 /// "wilson95": [lo, hi], "median_time_s": t, "failures_by_milestone": {"nothing": n, …},
 /// "outcomes": [{"seed": …, "success": …, "time_to_success_s": …, "seconds": …,
 /// "low_mm": …, "closed_mm": …, "closed_offset_mm": [along, across], "closed_object_mm": [x, y],
 /// "closed_speed_mm_s": …, "grasps": n, "reached": "…", "reached_at_s": …}]}]}`
 /// (`sim::task::Approach`; `null` where the gripper never came low or never closed;
 /// `reached_at_s`: when the furthest milestone was first reached, `null` for "nothing")
-fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
+fn to_json(a: &EvalArgs, bias: Option<f32>, rows: &[Summary], outcomes: &[Outcome]) -> String {
     let num = |v: Option<f32>| v.map_or("null".to_string(), |t| format!("{t:.3}"));
     let pair = |[a, b]: [f32; 2]| format!("[{a:.3}, {b:.3}]");
     let tasks: Vec<String> = rows
@@ -262,8 +287,9 @@ fn to_json(a: &EvalArgs, rows: &[Summary], outcomes: &[Outcome]) -> String {
         })
         .collect();
     let policy = a.policy.replace('\\', "\\\\").replace('"', "\\\"");
+    let bias = bias.map_or("null".to_string(), |b| format!("{b}"));
     format!(
-        "{{\"policy\": \"{policy}\", \"seed\": {}, \"tasks\": [{}]}}\n",
+        "{{\"policy\": \"{policy}\", \"bias\": {bias}, \"seed\": {}, \"tasks\": [{}]}}\n",
         a.seed,
         tasks.join(", ")
     )
