@@ -205,8 +205,10 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--fresh-controller", action="store_true",
                    help="with --init-bundle: keep only the bundle's encoder; the controller is seeded "
                         "from --seed and trained from scratch for --ctl-epochs (with --places-from, "
-                        "the places held from its first epoch); not with --distill-weight, whose "
-                        "teacher would be the seeded controller, or --encoder-from")
+                        "the places held from its first epoch), and may be another network than the "
+                        "bundle's (--no-autoregressive, --single-task K: the paper's ablations on one "
+                        "encoder); not with --distill-weight, whose teacher would be the seeded "
+                        "controller, or --encoder-from")
     p.add_argument("--encoder-from", metavar="STATE",
                    help="with --init-bundle: the encoder (and generator) of this run's state.pt "
                         "instead of the bundle's, the bundle's controller mapped onto its latent "

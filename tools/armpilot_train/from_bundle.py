@@ -11,11 +11,13 @@ context graph) and the rest (the step graph); they are joined again. The means' 
 (``--mu-scale-us``) is taken out of the head. The generator, the discriminator and the
 logvar head are not in a bundle: they stay seeded, so such a run trains the controller
 (and may run the joint stage), not the VAE-GAN. With ``--fresh-controller`` only the
-encoder is kept: the controller is read and checked like the rest, then put back to the
-run's seeded one, to be trained from scratch on the bundle's latent.
+encoder is read: the run's controller stays the seeded one, trained from scratch on the
+bundle's latent, and it may be another network than the bundle's (``--no-autoregressive``,
+``--single-task K``: the paper's ablation rows on one encoder).
 
 Every import is checked: the rebuilt networks must compute what onnxruntime computes from
-the bundle's files, on a synthetic picture and a random controller step, to 1e-4.
+the bundle's files, on a synthetic picture and a random controller step, to 1e-4 (the
+encoder alone with ``--fresh-controller``).
 """
 
 from __future__ import annotations
@@ -85,13 +87,12 @@ def _by_shape(inits: dict, shape, path: str, what: str) -> list:
 def load(net: ArmPilotNet, bundle: str, mu_scale: float, controller: bool = True) -> None:
     """Fill ``net``'s encoder and controller from the bundle directory ``bundle`` (see the
     module docs), then check them against onnxruntime; ``controller=False`` keeps the
-    seeded controller ``net`` came with (``--fresh-controller``)."""
+    seeded controller ``net`` came with (``--fresh-controller``), whatever its shape."""
     cfg = net.cfg
-    seeded = None if controller else {k: v.clone() for k, v in net.controller.state_dict().items()}
     enc_path = os.path.join(bundle, "encoder.onnx")
     ctl_path = os.path.join(bundle, "controller.onnx")
     ctx_path = os.path.join(bundle, "context.onnx")
-    enc, ctl, ctx = _inits(enc_path), _inits(ctl_path), _inits(ctx_path)
+    enc = _inits(enc_path)
     def t(a):
         return torch.from_numpy(np.array(a))
     with torch.no_grad():
@@ -115,7 +116,11 @@ def load(net: ArmPilotNet, bundle: str, mu_scale: float, controller: bool = True
                 bn.running_var.fill_(1.0 - bn.eps)
         e.mean.weight.copy_(t(enc["encoder.mean.weight"]))
         e.mean.bias.copy_(t(enc["encoder.mean.bias"]))
-
+    if not controller:  # the bundle's encoder alone; the controller stays the seeded one
+        check(net, bundle, controller=False)
+        return
+    ctl, ctx = _inits(ctl_path), _inits(ctx_path)
+    with torch.no_grad():
         c = net.controller
         n, lat = cfg.lstm_cells, cfg.latent_size
         context = _by_shape(ctx, (lat, cfg.lstm_layers * 4 * n), ctx_path, "latent weight")[0]
@@ -135,14 +140,13 @@ def load(net: ArmPilotNet, bundle: str, mu_scale: float, controller: bool = True
         c.head.bias.copy_(t(ctl["controller.head.bias"]))
     check(net, bundle)
     fold_mu_scale(c, 1.0 / mu_scale)  # the head in the run's scaled units
-    if seeded is not None:  # the bundle's encoder alone; its controller was only checked
-        c.load_state_dict(seeded)
 
 
-def check(net: ArmPilotNet, bundle: str, tol: float = 1e-4) -> float:
+def check(net: ArmPilotNet, bundle: str, tol: float = 1e-4, controller: bool = True) -> float:
     """The largest difference between ``net`` and onnxruntime on the bundle's files (a
-    synthetic picture through the encoder; one controller step from a random state with the
-    context graph); over ``tol`` is an error naming the file."""
+    synthetic picture through the encoder; unless ``controller`` is false, one controller
+    step from a random state with the context graph); over ``tol`` is an error naming the
+    file."""
     import onnxruntime as ort
     from armpilot_export.export import normalise, state_specs, synthetic_image
     cfg = net.cfg
@@ -150,7 +154,7 @@ def check(net: ArmPilotNet, bundle: str, tol: float = 1e-4) -> float:
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     sess = {f: ort.InferenceSession(os.path.join(bundle, f"{f}.onnx"), opts, providers=["CPUExecutionProvider"])
-            for f in ("encoder", "context", "controller")}
+            for f in (("encoder", "context", "controller") if controller else ("encoder",))}
     img = normalise(synthetic_image(cfg.image_size))
     with torch.no_grad():
         mine = net.encoder(torch.from_numpy(img))[0].numpy()
@@ -159,6 +163,8 @@ def check(net: ArmPilotNet, bundle: str, tol: float = 1e-4) -> float:
     if err_e > tol:
         raise SystemExit(f"--init-bundle: {bundle}/encoder.onnx: the imported encoder differs by {err_e:.2e} "
                          f"(over {tol:g}): not a bundle of this architecture")
+    if not controller:
+        return err_e
     rng = np.random.default_rng(0)
     feats = rng.normal(0, 1, (1, cfg.feature_size)).astype(np.float32)
     feats[0, cfg.feature_size - cfg.num_joints:] = np.eye(cfg.num_joints)[0]

@@ -132,6 +132,17 @@ def test_a_fresh_controller_keeps_only_the_bundles_encoder(dataset, tmp_path):
     assert "the controller trained from scratch" in open(os.path.join(out, "bundle", "manifest.toml")).read()
     r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    # another network than the bundle's (the paper's ablations on one encoder): a controller
+    # without the autoregression, one epoch, on the same encoder
+    nar = str(tmp_path / "fresh-nar")
+    main(["--data", dataset, "--out", nar, "--init-bundle", src, "--fresh-controller", "--ctl-epochs", "1",
+          "--no-autoregressive"] + model)
+    final = torch.load(os.path.join(nar, "final.pt"), weights_only=False)["model"]
+    assert all(torch.allclose(final[k], bundled[k], atol=1e-6) for k in enc)
+    assert final["controller.cells.0.linear.weight"].shape != bundled["controller.cells.0.linear.weight"].shape
+    assert "autoregressive = false" in open(os.path.join(nar, "bundle", "manifest.toml")).read()
+    r = subprocess.run([BIN, "check", os.path.join(nar, "bundle")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
     for extra, said in ((["--distill-weight", "2"], "--distill-weight"), ([], "--init-bundle DIR")):
         args = ["--data", dataset, "--out", str(tmp_path / "no"), "--fresh-controller"] + extra + model
         if extra:
