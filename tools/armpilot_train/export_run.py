@@ -5,7 +5,9 @@
 
 What the trainer's export stage does at the end of a run, at any epoch: the means' scale
 folded into the head (``--mu-scale-us``), the bundle written by tools/armpilot_export
-(golden vectors), ``armpilot check`` run on it when the binary is given or found.
+(golden vectors), ``armpilot check`` run on it when the binary is given or found. The
+default description names the run, its controller and joint epochs, and ``no VAE-GAN``
+for that ablation, so a bundle exported mid-run says how far its run had gone.
 """
 
 from __future__ import annotations
@@ -70,7 +72,10 @@ def main(argv=None) -> None:
         shutil.rmtree(a.out)
     run = s["run"]
     desc = a.description or (f"{os.path.basename(os.path.normpath(a.run))} at controller epoch "
-                             f"{run.get('epoch')} (stage {run.get('stage')})")
+                             f"{run.get('epoch')}"
+                             + (f", joint epoch {run['joint_epoch']}" if run.get("joint_epoch") else "")
+                             + (", no VAE-GAN" if run.get("no_vaegan") else "")
+                             + f" (stage {run.get('stage')})")
     export_bundle(a.out, seed=0, checkpoint=final, name=a.name, version=a.model_version, description=desc,
                   verbose=False, bias=a.bias)
     print(f"{a.out}: {desc}, bias {a.bias}")

@@ -288,6 +288,12 @@ def test_the_joint_stage_and_no_vaegan_runs_train_resume_and_export(dataset, tmp
     s = torch.load(os.path.join(out, "state.pt"), weights_only=False)
     assert s["run"]["joint_epoch"] == 1 and s["run"]["no_vaegan"]
     assert not os.path.exists(os.path.join(out, "latents.pt"))
+    # exported as it stands, mid-run: the bundle says how far the ablation had gone
+    from armpilot_train import export_run
+    mid = str(tmp_path / "mid")
+    export_run.main([out, mid, "--armpilot", BIN])
+    assert "novae at controller epoch 0, joint epoch 1, no VAE-GAN" in \
+        open(os.path.join(mid, "manifest.toml")).read()
     main(args + ["--resume"])  # --joint-epochs 2: the second epoch, then the export
     hist = json.load(open(os.path.join(out, "history.json")))
     assert [(h["stage"], h["epoch"]) for h in hist["history"]] == [("joint", 1), ("joint", 2)]
