@@ -25,8 +25,8 @@ Stages (each checkpointed; ``--resume`` continues where a run stopped):
    teacher forcing of the previous joint; plain MDN negative log-likelihood, RMSProp,
    gradient clip 1.0, dropout 0.5; an epoch passes every training episode once at a
    random one of its offset copies, as a window of ``window`` ticks (the paper's 50; from
-   the episode's start half of the time, the LSTM starting from zero;
-   ``--windows-per-episode`` draws several an epoch); validation NLL, the heaviest
+   the episode's start half of the time, the LSTM starting from zero; ``--windows-per-episode``
+   draws several an epoch; a resumed run goes on with the saved draws); validation NLL, the heaviest
    component's and the mixture mean's errors (µs) per epoch on the held-out episodes
    whole, cut into consecutive windows (``Split.val_windows``; NaN where no step of them
    is the demonstrator's). ``--sigma-floor-us`` bounds the mixture's sigma in the loss, so that
@@ -75,7 +75,7 @@ from .nets import (Discriminator, FutureHead, SeqController, drop_task_vector, f
                    mdn_nll)
 from . import from_bundle, init_from, joint, latents_stage, places, transplant, vaegan_stage  # noqa: E402
 from .distill import Distiller, episodes_under  # noqa: E402
-from .util import Frames, Progress, log, save  # noqa: E402
+from .util import Frames, Progress, draws, log, save  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -194,12 +194,13 @@ def main(argv=None) -> None:
     st["keyframe_weight"] = a.keyframe_weight
     st["latent_noise"] = a.latent_noise
     st["single_task"] = a.single_task
+    rng = draws(a.seed, st, s if a.resume else None)
 
     def checkpoint():
         save(ckpt, {"model": net.state_dict(), "disc": disc.state_dict(), "opt_e": opt_e.state_dict(),
                     "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "opt_c": opt_c.state_dict(),
-                    "run": st, "torch_rng": torch.get_rng_state(), "config": asdict(cfg),
-                    **({"aux": fut.state_dict(), "opt_a": opt_a.state_dict()} if fut else {}),
+                    "run": st, "torch_rng": torch.get_rng_state(), "np_rng": rng.bit_generator.state,
+                    "config": asdict(cfg), **({"aux": fut.state_dict(), "opt_a": opt_a.state_dict()} if fut else {}),
                     **({"where": wh.state()} if wh else {})})
 
     only = a.single_task - 1 if a.single_task else None
@@ -217,7 +218,6 @@ def main(argv=None) -> None:
             cfg = a.cfg = net.cfg
             opt_e = torch.optim.Adam(net.encoder.parameters(), lr, betas=(0.5, 0.999), weight_decay=1e-5)
         checkpoint()
-    rng = np.random.default_rng(a.seed + st["images"] + 1000 * st["epoch"])
     bce = torch.nn.BCEWithLogitsLoss()
 
     def stage_done(name):

@@ -1,5 +1,5 @@
 """The trainer's small helpers: the log line, a progress bar, pictures decoded on demand,
-the reconstruction grid, an atomic checkpoint write."""
+the reconstruction grid, an atomic checkpoint write, the windows' draws."""
 
 from __future__ import annotations
 
@@ -12,6 +12,17 @@ import torch
 from PIL import Image
 
 from . import data
+
+
+def draws(seed: int, st: dict, saved: dict | None) -> np.random.Generator:
+    """The windows' draws of a run (``st``): a resumed run goes on with its checkpoint's
+    (``saved["np_rng"]``), so stopping and resuming trains what one run would; a new run, or
+    a checkpoint from before they were saved, seeded by how far it had got (the joint epochs
+    too, so a resumed joint stage does not draw its first epochs' windows again)."""
+    rng = np.random.default_rng(seed + st["images"] + 1000 * st["epoch"] + 100_003 * st.get("joint_epoch", 0))
+    if saved and "np_rng" in saved:
+        rng.bit_generator.state = saved["np_rng"]
+    return rng
 
 
 def log(msg: str) -> None:

@@ -298,6 +298,11 @@ def test_the_joint_stage_and_no_vaegan_runs_train_resume_and_export(dataset, tmp
     hist = json.load(open(os.path.join(out, "history.json")))
     assert [(h["stage"], h["epoch"]) for h in hist["history"]] == [("joint", 1), ("joint", 2)]
     assert all(math.isfinite(h["val_nll"]) for h in hist["history"])
+    # stopped and resumed, it trained what one run of two epochs does: the same weights
+    whole = str(tmp_path / "whole")
+    main(base + ["--out", whole, "--no-vaegan", "--joint-epochs", "2", "--joint-batch", "2"])
+    resumed, straight = (torch.load(os.path.join(d, "state.pt"), weights_only=False)["model"] for d in (out, whole))
+    assert resumed.keys() == straight.keys() and all(torch.equal(resumed[k], straight[k]) for k in resumed)
     manifest = open(os.path.join(out, "bundle", "manifest.toml")).read()
     assert "no VAE-GAN" in manifest and "2 joint epochs" in manifest
     r = subprocess.run([BIN, "check", os.path.join(out, "bundle")], capture_output=True, text=True)
